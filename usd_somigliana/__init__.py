@@ -1,0 +1,38 @@
+"""usd_somigliana: Somigliana, Green and mean value cage coordinates and deformation.
+
+The numerical core (this package without its ``usd`` subpackage) takes and returns numpy
+arrays and never imports pxr. Importing the package compiles nothing: the numba kernels
+compile (or load from their on-disk cache) on first use.
+"""
+
+from .cage import validate_cage, validate_polygon
+from .coordinates import (
+    GreenBinding,
+    MeanValueBinding,
+    SomiglianaBinding,
+    green_coordinates,
+    mean_value_coordinates,
+    somigliana_coordinates,
+)
+from .coordinates2d import (
+    green_coordinates_2d,
+    mean_value_coordinates_2d,
+    somigliana_coordinates_2d,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "GreenBinding",
+    "MeanValueBinding",
+    "SomiglianaBinding",
+    "green_coordinates",
+    "green_coordinates_2d",
+    "mean_value_coordinates",
+    "mean_value_coordinates_2d",
+    "somigliana_coordinates",
+    "somigliana_coordinates_2d",
+    "validate_cage",
+    "validate_polygon",
+    "__version__",
+]

@@ -1,0 +1,42 @@
+"""Named numerical tolerances, each with the reason for its value.
+
+Every tolerance used by the library or the tests lives here, so that a change of
+precision is made in one place and reviewed with its justification.
+"""
+
+# --- library ---------------------------------------------------------------------------
+
+#: Relative zero-area threshold for cage faces: a face whose area is below this fraction of
+#: the squared bounding-box diagonal has no well-defined normal (its normal would be made of
+#: round-off), so the cage is refused.
+ZERO_AREA = 1e-14
+
+#: A query point closer than this fraction of the cage's bounding-box diagonal to a cage face
+#: counts as "on the cage" and is refused: the coordinates are singular on the cage. The
+#: closed form stays exact far below the 1e-6 the API promises; 1e-10 leaves round-off room.
+ON_CAGE = 1e-10
+
+#: Winding-number acceptance: inside a closed outward cage the winding number is 1 and outside
+#: it is 0, exactly in exact arithmetic. A point is inside when |w - 1| < INSIDE_WINDING.
+#: Anything in between (0.25 < w < 0.75 etc.) means a point on the cage or a broken cage.
+INSIDE_WINDING = 0.25
+
+# --- tests -----------------------------------------------------------------------------
+
+#: Float64 identities (partition of unity, linear and affine precision) of the closed form.
+#: A sum of O(F) terms of size O(1) accumulates a few hundred ulps at most; near the cage
+#: individual terms grow like L/d (d = distance), so 1e-12 relative still leaves margin for
+#: points down to 1e-6 of the cage size as measured.
+IDENTITY_RTOL = 1e-12
+
+#: Agreement of the closed form with the 3n^2 Gauss-Legendre reference quadrature at points
+#: whose distance to the cage is at least 0.2 of the cage size: the n = 32 rule converges
+#: there to better than 1e-9 (measured), far above round-off.
+QUADRATURE_FAR_RTOL = 1e-8
+
+#: Float32 evaluation (deformation default precision): sums of ~10V + 7F float32 products
+#: of size O(1) lose about sqrt(B) * 6e-8; relative to the cage size 1e-5 is safe.
+FLOAT32_EVAL = 1e-5
+
+#: Float64 evaluation of deformations (similarity invariance, rest pose).
+FLOAT64_EVAL = 1e-10
