@@ -5,6 +5,7 @@ arrays and never imports pxr. Importing the package compiles nothing: the numba 
 compile (or load from their on-disk cache) on first use.
 """
 
+from ._plugin_path import schema_plugin_path
 from .cage import validate_cage, validate_polygon
 from .coordinates import (
     GreenBinding,

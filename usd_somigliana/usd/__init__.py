@@ -1,0 +1,65 @@
+"""usd_somigliana.usd: the SomiglianaBindingAPI schema and binding read/write on USD stages.
+
+Importing this package registers the codeless schema plugin (see
+:func:`usd_somigliana.schema_plugin_path`) with USD. Do it before the first stage is opened:
+USD reads plugins into its schema registry only once per process. If that already happened
+and the schema is missing, the import warns (:class:`SchemaRegistrationWarning`) and
+:func:`bind` raises :class:`SchemaRegistrationError`; reading existing bindings still works.
+This is the only part of usd_somigliana that imports pxr.
+"""
+
+import warnings
+
+from ._registration import (
+    PLUGIN_NAME,
+    SCHEMA_NAME,
+    SchemaRegistrationError,
+    SchemaRegistrationWarning,
+    register_schema,
+    schema_is_registered,
+)
+
+try:
+    register_schema()
+except SchemaRegistrationError as _exc:
+    warnings.warn(str(_exc), SchemaRegistrationWarning, stacklevel=2)
+
+from .binding import (  # noqa: E402  (after registration, on purpose)
+    COORDINATE_KINDS,
+    FORMAT_VERSION,
+    PARAMETER_FALLBACKS,
+    BindingInfo,
+    BindingParameters,
+    bind,
+    binding_status,
+    bound_prims,
+    cage_triangles,
+    read_binding,
+    read_parameters,
+    topology_hash,
+    world_points,
+    world_transform,
+)
+
+__all__ = [
+    "BindingInfo",
+    "BindingParameters",
+    "COORDINATE_KINDS",
+    "FORMAT_VERSION",
+    "PARAMETER_FALLBACKS",
+    "PLUGIN_NAME",
+    "SCHEMA_NAME",
+    "SchemaRegistrationError",
+    "SchemaRegistrationWarning",
+    "bind",
+    "binding_status",
+    "bound_prims",
+    "cage_triangles",
+    "read_binding",
+    "read_parameters",
+    "register_schema",
+    "schema_is_registered",
+    "topology_hash",
+    "world_points",
+    "world_transform",
+]
