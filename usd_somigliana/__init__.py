@@ -15,6 +15,7 @@ from .coordinates import (
     mean_value_coordinates,
     somigliana_coordinates,
 )
+from .deform import deform
 from .coordinates2d import (
     green_coordinates_2d,
     mean_value_coordinates_2d,
@@ -27,6 +28,7 @@ __all__ = [
     "GreenBinding",
     "MeanValueBinding",
     "SomiglianaBinding",
+    "deform",
     "green_coordinates",
     "green_coordinates_2d",
     "mean_value_coordinates",

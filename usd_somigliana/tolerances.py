@@ -40,3 +40,16 @@ FLOAT32_EVAL = 1e-5
 
 #: Float64 evaluation of deformations (similarity invariance, rest pose).
 FLOAT64_EVAL = 1e-10
+
+# --- deformation (usd_somigliana/deform.py) ---------------------------------------------
+
+#: rotation_blend="cayley" refuses a face whose rotation relative to the global one has
+#: 1 + tr(R) = 4 cos^2(theta/2) below this, i.e. within ~1e-6 rad of 180 degrees: there the
+#: Cayley (Gibbs) vector tan(theta/2) k is ~1e6 and beyond it round-off decides its sign.
+CAYLEY_SINGULAR = 1e-12
+
+#: The log map takes the sign of the rotation axis from the skew part (R - R^T)/2 = sin(theta) k
+#: only when |sin(theta)| exceeds this; below it (within 1e-12 rad of 180 degrees, where the
+#: skew part is round-off of size 1e-16) the axis sign is canonical, so that faces turned by
+#: exactly 180 degrees agree instead of averaging +pi k and -pi k to zero.
+LOG_MAP_PI = 1e-12
