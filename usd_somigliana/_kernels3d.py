@@ -354,9 +354,24 @@ def _somigliana_kernel(pts, x_all, faces, edges, face_edges, face_sign, frame, l
             Lxy = -I2s * INV_8PI
             Lxn = hI1x * INV_8PI
             Lyn = hI1y * INV_8PI
+            u = frame[f]
             base = off + 7 * f
             row[base] = K0 * INV_4PI
-            _rotate_sym_store(frame, f, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn, row, base + 1, 1.0)
+            g0, g1, g2, g3, g4, g5 = _rotate_sym(u, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn)
+            row[base + 1] = g0
+            row[base + 2] = g1
+            row[base + 3] = g2
+            row[base + 4] = g3
+            row[base + 5] = g4
+            row[base + 6] = g5
+            # Sigma_k (local) = alpha_k M0 + g_kx Mx + g_ky My, each rotated once per face:
+            # in-plane alpha J2 + J3 g ; in-plane/normal -h (alpha A1 + J2 g) ;
+            # normal/normal alpha J0 + h^2 g.A1
+            a0, a1, a2, a3, a4, a5 = _rotate_sym(u, J2xx, J2yy, J0, J2s, -h * A1x, -h * A1y)
+            b0, b1, b2, b3, b4, b5 = _rotate_sym(u, j3xxx, j3yxy, h * h * A1x, 0.5 * (j3xxy + j3yxx), -h * J2xx,
+                             -h * J2s)
+            c0, c1, c2, c3, c4, c5 = _rotate_sym(u, j3xxy, j3yyy, h * h * A1y, 0.5 * (j3xyy + j3yxy), -h * J2s,
+                             -h * J2yy)
 
             # ---- vertex terms ----
             for k in range(3):
@@ -371,54 +386,41 @@ def _somigliana_kernel(pts, x_all, faces, edges, face_edges, face_sign, frame, l
                 ay = alpha * I1y + I2s * gx + I2yy * gy
                 for c in range(3):
                     row[vb + 1 + c] += (ay * frame[f, 0, c] - ax * frame[f, 1, c]) * INV_4PI
-                # Sigma local: in-plane alpha J2 + J3 g ; off -h (alpha A1 + J2 g) ;
-                # normal alpha J0 + h^2 g.A1
-                Sxx = alpha * J2xx + j3xxx * gx + j3xxy * gy
-                Syy = alpha * J2yy + j3yxy * gx + j3yyy * gy
-                Sxy = alpha * J2s + 0.5 * ((j3xxy + j3yxx) * gx + (j3xyy + j3yxy) * gy)
-                Sxn = -h * (alpha * A1x + J2xx * gx + J2s * gy)
-                Syn = -h * (alpha * A1y + J2s * gx + J2yy * gy)
-                Snn = alpha * J0 + h * h * (gx * A1x + gy * A1y)
-                _rotate_sym_add(frame, f, Sxx, Syy, Snn, Sxy, Sxn, Syn, row, vb + 4, INV_4PI)
+                al = alpha * INV_4PI
+                bx = gx * INV_4PI
+                by = gy * INV_4PI
+                row[vb + 4] += al * a0 + bx * b0 + by * c0
+                row[vb + 5] += al * a1 + bx * b1 + by * c1
+                row[vb + 6] += al * a2 + bx * b2 + by * c2
+                row[vb + 7] += al * a3 + bx * b3 + by * c3
+                row[vb + 8] += al * a4 + bx * b4 + by * c4
+                row[vb + 9] += al * a5 + bx * b5 + by * c5
 
 
 @njit(cache=True, inline="always")
-def _rotate_sym(frame, f, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn):
-    # G = Q^T L Q with Q rows (u1, u2, n): G = sum_ab L_ab q_a q_b^T
-    G = np.empty(6)
-    u = frame[f]
-    for idx in range(6):
-        if idx < 3:
-            r = idx
-            c = idx
-        elif idx == 3:
-            r = 0
-            c = 1
-        elif idx == 4:
-            r = 0
-            c = 2
-        else:
-            r = 1
-            c = 2
-        G[idx] = (Lxx * u[0, r] * u[0, c] + Lyy * u[1, r] * u[1, c] + Lnn * u[2, r] * u[2, c]
-                  + Lxy * (u[0, r] * u[1, c] + u[1, r] * u[0, c])
-                  + Lxn * (u[0, r] * u[2, c] + u[2, r] * u[0, c])
-                  + Lyn * (u[1, r] * u[2, c] + u[2, r] * u[1, c]))
-    return G
+def _rotate_sym(u, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn):
+    """Q^T L Q for a symmetric L given in the face frame (Q rows u1, u2, n = u[0..2]).
 
-
-@njit(cache=True, inline="always")
-def _rotate_sym_store(frame, f, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn, row, at, scale):
-    G = _rotate_sym(frame, f, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn)
-    for k in range(6):
-        row[at + k] = scale * G[k]
-
-
-@njit(cache=True, inline="always")
-def _rotate_sym_add(frame, f, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn, row, at, scale):
-    G = _rotate_sym(frame, f, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn)
-    for k in range(6):
-        row[at + k] += scale * G[k]
+    Returns the global xx, yy, zz, xy, xz, yz entries as a tuple (no allocation).
+    """
+    # W = L Q (rows a = x, y, n of the local frame; columns c = global x, y, z)
+    w00 = Lxx * u[0, 0] + Lxy * u[1, 0] + Lxn * u[2, 0]
+    w01 = Lxx * u[0, 1] + Lxy * u[1, 1] + Lxn * u[2, 1]
+    w02 = Lxx * u[0, 2] + Lxy * u[1, 2] + Lxn * u[2, 2]
+    w10 = Lxy * u[0, 0] + Lyy * u[1, 0] + Lyn * u[2, 0]
+    w11 = Lxy * u[0, 1] + Lyy * u[1, 1] + Lyn * u[2, 1]
+    w12 = Lxy * u[0, 2] + Lyy * u[1, 2] + Lyn * u[2, 2]
+    w20 = Lxn * u[0, 0] + Lyn * u[1, 0] + Lnn * u[2, 0]
+    w21 = Lxn * u[0, 1] + Lyn * u[1, 1] + Lnn * u[2, 1]
+    w22 = Lxn * u[0, 2] + Lyn * u[1, 2] + Lnn * u[2, 2]
+    # G = Q^T W
+    gxx = u[0, 0] * w00 + u[1, 0] * w10 + u[2, 0] * w20
+    gyy = u[0, 1] * w01 + u[1, 1] * w11 + u[2, 1] * w21
+    gzz = u[0, 2] * w02 + u[1, 2] * w12 + u[2, 2] * w22
+    gxy = u[0, 0] * w01 + u[1, 0] * w11 + u[2, 0] * w21
+    gxz = u[0, 0] * w02 + u[1, 0] * w12 + u[2, 0] * w22
+    gyz = u[0, 1] * w02 + u[1, 1] * w12 + u[2, 1] * w22
+    return gxx, gyy, gzz, gxy, gxz, gyz
 
 
 @njit(cache=True, parallel=True)
