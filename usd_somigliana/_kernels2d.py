@@ -69,57 +69,81 @@ def _classify_kernel(cage, pts, winding, dist):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _edge_local(cage, k, j, x, y):  # pragma: no cover - compiled
-    """Edge frame and local coordinates of (x, y) for edge k -> j.
+def _sym_entries(tt, tn, nn, tx, ty):  # pragma: no cover - compiled
+    """xx, yy, xy of tt tau tau^T + tn (tau n^T + n tau^T) + nn n n^T, n = (ty, -tx)."""
+    xx = tt * tx * tx + 2.0 * tn * tx * ty + nn * ty * ty
+    yy = tt * ty * ty - 2.0 * tn * tx * ty + nn * tx * tx
+    xy = (tt - nn) * tx * ty + tn * (ty * ty - tx * tx)
+    return xx, yy, xy
 
-    Returns tx, ty, nx, ny, L, s0, s1, h, alpha, R0^2, R1^2. The subtended angle and the
-    height come from the cross and dot products of r0 = p0 - x and r1 = p1 - x, which are
-    bit-identical in the two edges sharing a vertex: the angles then telescope to 2 pi to
-    round-off even next to a vertex, and h is accurate relative to the nearer endpoint
-    distance (a projection of the far endpoint's vector would carry ulp * L of error).
+
+@njit(cache=True, inline="always")
+def _edge_local(r0x, r0y, r1x, r1y, tx, ty, L):  # pragma: no cover - compiled
+    """Local coordinates s0, s1, h and subtended angle alpha of the point for one edge.
+
+    r0 = p0 - x and r1 = p1 - x are the *same* floating-point vectors in the two edges that
+    share a vertex (the callers compute them once per vertex), so the angles telescope to
+    2 pi to round-off even next to a vertex; h = -(r0 x r1)/L is accurate relative to the
+    nearer endpoint distance (a projection of the far endpoint's vector would carry ulp * L
+    of error, i.e. 1e-10 relative at 1e-6 of the size).
     """
-    ex = cage[j, 0] - cage[k, 0]
-    ey = cage[j, 1] - cage[k, 1]
-    L = math.sqrt(ex * ex + ey * ey)
-    tx = ex / L
-    ty = ey / L
-    nx = ty
-    ny = -tx
-    r0x = cage[k, 0] - x
-    r0y = cage[k, 1] - y
-    r1x = cage[j, 0] - x
-    r1y = cage[j, 1] - y
     cr = r0x * r1y - r0y * r1x
     alpha = math.atan2(cr, r0x * r1x + r0y * r1y)
     h = -cr / L
     s0 = r0x * tx + r0y * ty
     s1 = r1x * tx + r1y * ty
-    R0sq = r0x * r0x + r0y * r0y
-    R1sq = r1x * r1x + r1y * r1y
-    return tx, ty, nx, ny, L, s0, s1, h, alpha, R0sq, R1sq
+    return s0, s1, h, alpha
 
 
 @njit(cache=True, parallel=True)
-def _somigliana_kernel(cage, pts, out):  # pragma: no cover - compiled
+def _somigliana_kernel(cage, frames, pts, out):  # pragma: no cover - compiled
     V = cage.shape[0]
     base = 5 * V
     for p in prange(pts.shape[0]):
         x = pts[p, 0]
         y = pts[p, 1]
         row = out[p]
-        for q in range(base + 4 * V):
+        for q in range(base):
             row[q] = 0.0
+        # vertex 0, kept for the closing edge
+        f0x = cage[0, 0] - x
+        f0y = cage[0, 1] - y
+        f0sq = f0x * f0x + f0y * f0y
+        f0l = 0.5 * math.log(f0sq)
+        r0x, r0y, R0sq, lR0 = f0x, f0y, f0sq, f0l
         for k in range(V):
             j = k + 1 if k + 1 < V else 0
-            tx, ty, nx, ny, L, s0, s1, h, alpha, R0sq, R1sq = _edge_local(cage, k, j, x, y)
-            lR0 = 0.5 * math.log(R0sq)
-            lR1 = 0.5 * math.log(R1sq)
-            A1 = lR1 - lR0
+            if j == 0:
+                r1x, r1y, R1sq, lR1 = f0x, f0y, f0sq, f0l
+            else:
+                r1x = cage[j, 0] - x
+                r1y = cage[j, 1] - y
+                R1sq = r1x * r1x + r1y * r1y
+                lR1 = 0.5 * math.log(R1sq)
+            tx = frames[k, 0]
+            ty = frames[k, 1]
+            L = frames[k, 2]
             invL = 1.0 / L
+            s0, s1, h, alpha = _edge_local(r0x, r0y, r1x, r1y, tx, ty, L)
+            A1 = lR1 - lR0
+            ha = h * alpha
             # Green vertex weight: (1/2pi) int N (r.n)/R^2 ds with (r.n) = -h.
             row[5 * k] += (s1 * alpha + h * A1) * invL * _INV_2PI
-            row[5 * j] += (-s0 * alpha - h * A1) * invL * _INV_2PI
-            # S = (1/pi) h int N r r^T/R^4 ds, r r^T = s^2 tt - h s (tn + nt) + h^2 nn.
+            row[5 * j] -= (s0 * alpha + h * A1) * invL * _INV_2PI
+            # Edge fields: psi = -(1/2pi) int log R, H = (1/4pi) int r r^T/R^2.
+            psi = -(s1 * lR1 - s0 * lR0 - L - ha) * _INV_2PI
+            e = base + 4 * k
+            row[e] = psi
+            xx, yy, xy = _sym_entries((L + ha) * _INV_4PI, -h * A1 * _INV_4PI,
+                                      -ha * _INV_4PI, tx, ty)
+            row[e + 1] = xx
+            row[e + 2] = yy
+            row[e + 3] = xy
+            # Skew weight from the exact identity w_i = psi_i/L_i - psi_{i-1}/L_{i-1}.
+            row[5 * k + 1] += psi * invL
+            row[5 * j + 1] -= psi * invL
+            # S = (1/pi) h int N r r^T/R^4 ds, r r^T = s^2 tt - h s (tn + nt) + h^2 nn,
+            # from the h-weighted moments h^m int s^q/R^4 (all finite as h -> 0 off the edge).
             g0 = h / R0sq
             g1 = h / R1sq
             h3J0 = 0.5 * (s1 * g1 - s0 * g0) - 0.5 * alpha
@@ -128,60 +152,48 @@ def _somigliana_kernel(cage, pts, out):  # pragma: no cover - compiled
             hJ2 = -alpha - h3J0
             h2J2 = h * hJ2
             hJ3 = h * A1 - h3J1
-            for side in range(2):
-                if side == 0:
-                    c0 = s1 * invL
-                    c1 = -invL
-                    vi = k
-                else:
-                    c0 = -s0 * invL
-                    c1 = invL
-                    vi = j
-                tt = (c0 * hJ2 + c1 * hJ3) * _INV_PI
-                tn = -(c0 * h2J1 + c1 * h2J2) * _INV_PI
-                nn = (c0 * h3J0 + c1 * h3J1) * _INV_PI
-                row[5 * vi + 2] += tt * tx * tx + 2.0 * tn * tx * nx + nn * nx * nx
-                row[5 * vi + 3] += tt * ty * ty + 2.0 * tn * ty * ny + nn * ny * ny
-                row[5 * vi + 4] += tt * tx * ty + tn * (tx * ny + nx * ty) + nn * nx * ny
-            # Edge fields: psi = -(1/2pi) int log R, H = (1/4pi) int r r^T/R^2.
-            ha = h * alpha
-            e = base + 4 * k
-            row[e] = -(s1 * lR1 - s0 * lR0 - L - ha) * _INV_2PI
-            tt = (L + ha) * _INV_4PI
-            tn = -h * A1 * _INV_4PI
-            nn = -ha * _INV_4PI
-            row[e + 1] = tt * tx * tx + 2.0 * tn * tx * nx + nn * nx * nx
-            row[e + 2] = tt * ty * ty + 2.0 * tn * ty * ny + nn * ny * ny
-            row[e + 3] = tt * tx * ty + tn * (tx * ny + nx * ty) + nn * nx * ny
-        # Skew weight from the exact identity w_i = psi_i/L_i - psi_{i-1}/L_{i-1}.
-        for i in range(V):
-            km = i - 1 if i > 0 else V - 1
-            exm = cage[i, 0] - cage[km, 0]
-            eym = cage[i, 1] - cage[km, 1]
-            jn = i + 1 if i + 1 < V else 0
-            exn = cage[jn, 0] - cage[i, 0]
-            eyn = cage[jn, 1] - cage[i, 1]
-            row[5 * i + 1] = (row[base + 4 * i] / math.sqrt(exn * exn + eyn * eyn)
-                              - row[base + 4 * km] / math.sqrt(exm * exm + eym * eym))
+            # start vertex: N = (s1 - s)/L; end vertex: N = (s - s0)/L
+            c = invL * _INV_PI
+            xx, yy, xy = _sym_entries((s1 * hJ2 - hJ3) * c, -(s1 * h2J1 - h2J2) * c,
+                                      (s1 * h3J0 - h3J1) * c, tx, ty)
+            row[5 * k + 2] += xx
+            row[5 * k + 3] += yy
+            row[5 * k + 4] += xy
+            xx, yy, xy = _sym_entries((hJ3 - s0 * hJ2) * c, -(h2J2 - s0 * h2J1) * c,
+                                      (h3J1 - s0 * h3J0) * c, tx, ty)
+            row[5 * j + 2] += xx
+            row[5 * j + 3] += yy
+            row[5 * j + 4] += xy
+            r0x, r0y, R0sq, lR0 = r1x, r1y, R1sq, lR1
 
 
 @njit(cache=True, parallel=True)
-def _green_kernel(cage, pts, phi, psi):  # pragma: no cover - compiled
+def _green_kernel(cage, frames, pts, phi, psi):  # pragma: no cover - compiled
     V = cage.shape[0]
     for p in prange(pts.shape[0]):
         x = pts[p, 0]
         y = pts[p, 1]
         for i in range(V):
             phi[p, i] = 0.0
+        f0x = cage[0, 0] - x
+        f0y = cage[0, 1] - y
+        f0l = 0.5 * math.log(f0x * f0x + f0y * f0y)
+        r0x, r0y, lR0 = f0x, f0y, f0l
         for k in range(V):
             j = k + 1 if k + 1 < V else 0
-            tx, ty, nx, ny, L, s0, s1, h, alpha, R0sq, R1sq = _edge_local(cage, k, j, x, y)
-            lR0 = 0.5 * math.log(R0sq)
-            lR1 = 0.5 * math.log(R1sq)
+            if j == 0:
+                r1x, r1y, lR1 = f0x, f0y, f0l
+            else:
+                r1x = cage[j, 0] - x
+                r1y = cage[j, 1] - y
+                lR1 = 0.5 * math.log(r1x * r1x + r1y * r1y)
+            L = frames[k, 2]
+            s0, s1, h, alpha = _edge_local(r0x, r0y, r1x, r1y, frames[k, 0], frames[k, 1], L)
             hA1 = h * (lR1 - lR0)
             phi[p, k] += (s1 * alpha + hA1) / L * _INV_2PI
-            phi[p, j] += (-s0 * alpha - hA1) / L * _INV_2PI
+            phi[p, j] -= (s0 * alpha + hA1) / L * _INV_2PI
             psi[p, k] = -(s1 * lR1 - s0 * lR0 - L - h * alpha) * _INV_2PI
+            r0x, r0y, lR0 = r1x, r1y, lR1
 
 
 @njit(cache=True, parallel=True)
@@ -194,17 +206,20 @@ def _mean_value_kernel(cage, pts, w):  # pragma: no cover - compiled
         # A/(r r' + D) when D >= 0, (r r' - D)/A otherwise (A = cross, D = dot).
         row = w[p]
         total = 0.0
-        r_first = 0.0
         t_prev = 0.0
         t_first = 0.0
+        fx = cage[0, 0] - x
+        fy = cage[0, 1] - y
+        r_first = math.sqrt(fx * fx + fy * fy)
+        ax, ay, ra = fx, fy, r_first
         for k in range(V):
             j = k + 1 if k + 1 < V else 0
-            ax = cage[k, 0] - x
-            ay = cage[k, 1] - y
-            bx = cage[j, 0] - x
-            by = cage[j, 1] - y
-            ra = math.sqrt(ax * ax + ay * ay)
-            rb = math.sqrt(bx * bx + by * by)
+            if j == 0:
+                bx, by, rb = fx, fy, r_first
+            else:
+                bx = cage[j, 0] - x
+                by = cage[j, 1] - y
+                rb = math.sqrt(bx * bx + by * by)
             A = ax * by - ay * bx
             D = ax * bx + ay * by
             if D >= 0.0:
@@ -213,17 +228,24 @@ def _mean_value_kernel(cage, pts, w):  # pragma: no cover - compiled
                 t = (ra * rb - D) / A
             if k == 0:
                 t_first = t
-                r_first = ra
             else:
                 # vertex k sits between edges k-1 and k
                 row[k] = (t_prev + t) / ra
                 total += row[k]
             t_prev = t
+            ax, ay, ra = bx, by, rb
         row[0] = (t_prev + t_first) / r_first
         total += row[0]
         inv = 1.0 / total
         for i in range(V):
             row[i] *= inv
+
+
+def edge_frames(polygon) -> np.ndarray:
+    """(V, 3) per edge: unit tangent (tx, ty) and length L; the outward normal is (ty, -tx)."""
+    e = np.roll(polygon.points, -1, axis=0) - polygon.points
+    L = np.sqrt(np.einsum("ij,ij->i", e, e))
+    return np.ascontiguousarray(np.c_[e / L[:, None], L])
 
 
 def classify(polygon, pts: np.ndarray):
@@ -253,12 +275,14 @@ def somigliana_chunk(polygon, pts: np.ndarray, out: np.ndarray) -> None:
 
     Valid for any point off the cage (inside or outside); no validation is done here.
     """
-    _somigliana_kernel(polygon.points, np.ascontiguousarray(pts, dtype=np.float64), out)
+    _somigliana_kernel(polygon.points, edge_frames(polygon),
+                       np.ascontiguousarray(pts, dtype=np.float64), out)
 
 
 def green_chunk(polygon, pts: np.ndarray, phi: np.ndarray, psi: np.ndarray) -> None:
     """Fill ``phi`` (n, V) and ``psi`` (n, V) with 2D Green coordinates of ``pts``."""
-    _green_kernel(polygon.points, np.ascontiguousarray(pts, dtype=np.float64), phi, psi)
+    _green_kernel(polygon.points, edge_frames(polygon),
+                  np.ascontiguousarray(pts, dtype=np.float64), phi, psi)
 
 
 def mean_value_chunk(polygon, pts: np.ndarray, w: np.ndarray) -> None:

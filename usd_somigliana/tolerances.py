@@ -41,6 +41,19 @@ FLOAT32_EVAL = 1e-5
 #: Float64 evaluation of deformations (similarity invariance, rest pose).
 FLOAT64_EVAL = 1e-10
 
+# --- 2D coordinates (usd_somigliana/coordinates2d.py) ----------------------------------
+
+#: 2D closed form against the composite Gauss-Legendre reference (usd_somigliana.reference2d,
+#: 24 nodes x 32 sub-intervals per edge) at points at least 0.02 of the polygon size from
+#: it, relative to the largest field: the rule converges there to ~2e-15 (measured on the
+#: square, L-shape and star), so 1e-12 leaves room for round-off and nothing for a wrong term.
+QUADRATURE_2D_RTOL = 1e-12
+
+#: 2D Somigliana at nu = 1e9 against its nu -> infinity limit T_i = phi_i I + w_i J: the
+#: nu-dependent factors differ from their limits by 1/(2 (nu - 1)) = 5e-10, multiplying
+#: stored fields of size up to ~10 (log-large next to a vertex at 1e-6 of the size).
+NU_LIMIT_2D = 1e-8
+
 # --- deformation (usd_somigliana/deform.py) ---------------------------------------------
 
 #: rotation_blend="cayley" refuses a face whose rotation relative to the global one has
