@@ -22,6 +22,30 @@ def cube(size: float = 1.0):
     return v, f
 
 
+def dented_cube():
+    """Non-convex cube whose top face is a 4-triangle fan around a centre pushed down to
+    z = 0.6: the lines through the dented edges and the planes of the dented faces pass
+    through the interior (extended-edge-line test points)."""
+    v, _ = cube()
+    v = np.vstack([v, [[0.5, 0.5, 0.6]]])
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4],
+                  [8, 1, 5], [8, 5, 7], [8, 7, 3], [8, 3, 1]])
+    return v, f
+
+
+def dented_cube_edge_line_points():
+    """Interior points exactly on the extended lines of the dented edges of dented_cube."""
+    v, _ = dented_cube()
+    c = v[8]
+    out = []
+    for corner in (1, 3, 5, 7):
+        d = c - v[corner]
+        for t in (0.2, 0.5, 0.8):
+            out.append(c + t * d)
+    return np.array(out)
+
+
 def tetrahedron():
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
     f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
@@ -117,6 +141,7 @@ CAGES_3D = {
     "cube": cube,
     "icosphere": lambda: icosphere(1),
     "l_prism": l_prism,
+    "dented_cube": dented_cube,
 }
 
 POLYGONS_2D = {
