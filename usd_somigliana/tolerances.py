@@ -66,3 +66,18 @@ CAYLEY_SINGULAR = 1e-12
 #: skew part is round-off of size 1e-16) the axis sign is canonical, so that faces turned by
 #: exactly 180 degrees agree instead of averaging +pi k and -pi k to zero.
 LOG_MAP_PI = 1e-12
+
+# --- USD bindings (usd_somigliana/usd/binding.py) ----------------------------------------
+
+#: Unit round-off of float32: the coordinate arrays and rest points are stored as float32,
+#: so a float64 value x comes back from a file within |x| 2^-24 (round to nearest).
+FLOAT32_STORAGE = 2.0 ** -24
+
+#: Numbers of a golden .usda baseline (float32 values printed shortest-round-trip): a change
+#: of the kernels' float64 round-off can move a stored float32 by an ulp (1.2e-7 relative);
+#: 1e-6 allows a few ulps and nothing that a real change of the coordinates would give.
+GOLDEN_RTOL = 1e-6
+
+#: Absolute part of the same comparison, for values near zero in a scene of size ~1: one
+#: float32 ulp of a number of size 1 is 1.2e-7.
+GOLDEN_ATOL = 1e-6
