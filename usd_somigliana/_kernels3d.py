@@ -21,6 +21,7 @@ from numba import njit, prange
 from . import tolerances as tol
 from .cage import Cage
 
+FM = {"contract"}
 INV_4PI = 1.0 / (4.0 * np.pi)
 INV_8PI = 1.0 / (8.0 * np.pi)
 
@@ -150,7 +151,7 @@ def _point_distances(x, pts, d, R):
         R[v] = np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FM)
 def _edge_integrals(d, R, edges, edge_dir, edge_len, full, eq):
     """1D integrals along every undirected edge, from its first to its second vertex.
 
@@ -214,7 +215,7 @@ def _edge_integrals(d, R, edges, edge_dir, edge_len, full, eq):
         eq[e, 5] = dR
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FM)
 def _somigliana_kernel(pts, x_all, faces, edges, face_edges, face_sign, frame, loc, grad, etau,
                        em, edge_dir, edge_len, out):  # noqa: C901 (one fused loop on purpose)
     V = pts.shape[0]
@@ -397,7 +398,7 @@ def _somigliana_kernel(pts, x_all, faces, edges, face_edges, face_sign, frame, l
                 row[vb + 9] += al * a5 + bx * b5 + by * c5
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=FM)
 def _rotate_sym(u, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn):
     """Q^T L Q for a symmetric L given in the face frame (Q rows u1, u2, n = u[0..2]).
 
