@@ -1,0 +1,120 @@
+"""Bind benchmark at the paper's scene size (issue "Exact Somigliana coordinates").
+
+Prints, for 39,000 points inside a 94-vertex, 184-face cage:
+- the closed-form bind wall time, first call (numba compilation included: the kernels are
+  compiled into a fresh cache directory) and warm, point-face pairs per second, and the largest
+  partition-of-unity error |sum_i T_i - I|;
+- in the same run, the paper's 3n^2 quadrature with n = 50 (7,500 points per face) on a subset
+  of points, scaled up to the full point count, with its own partition-of-unity error;
+- Green and mean value coordinates on the same scene, and the peak memory.
+Never asserts anything. Run: python benchmarks/bench_bind.py [--points N] [--subset M]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+if "--warm-cache" not in sys.argv:
+    os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="somigliana-bench-cache-")
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from scene import N_POINTS, paper_cage, paper_points  # noqa: E402
+
+import usd_somigliana as us  # noqa: E402
+
+
+def rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def pu_error(T: np.ndarray) -> float:
+    return float(np.abs(T.sum(axis=1) - np.eye(3)).max())
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=N_POINTS)
+    ap.add_argument("--subset", type=int, default=40, help="points for the quadrature run")
+    ap.add_argument("--order", type=int, default=50, help="Gauss order n (3 n^2 per face)")
+    ap.add_argument("--warm-cache", action="store_true", help="reuse the on-disk numba cache")
+    args = ap.parse_args()
+
+    import numba
+
+    v, f = paper_cage()
+    x = paper_points(v, f, args.points)
+    n, F = len(x), len(f)
+    pairs = n * F
+    print(f"scene: {n} points, cage {len(v)} vertices / {F} faces; "
+          f"numba threads: {numba.config.NUMBA_NUM_THREADS}")
+    rss0 = rss_mb()
+
+    t = time.perf_counter()
+    b = us.somigliana_coordinates(v, f, x)
+    first = time.perf_counter() - t
+    warm = []
+    for _ in range(3):
+        del b
+        t = time.perf_counter()
+        b = us.somigliana_coordinates(v, f, x)
+        warm.append(time.perf_counter() - t)
+    best = min(warm)
+    T = b.vertex_matrices(0.3)
+    err_cf = pu_error(T)
+    print(f"closed form  first call {first:7.3f} s (incl. compilation), warm {best:6.3f} s "
+          f"(runs {', '.join(f'{w:.3f}' for w in warm)})")
+    print(f"             {pairs / best / 1e6:7.2f} M point-face pairs/s, "
+          f"{best / pairs * 1e9:6.1f} ns per pair; max |sum T - I| = {err_cf:.2e}")
+    print(f"             binding {b.nbytes / 2**20:.0f} MiB float64 "
+          f"(10V + 7F = {10 * len(v) + 7 * F} numbers per point)")
+    del T
+
+    t = time.perf_counter()
+    g = us.green_coordinates(v, f, x)
+    tg = time.perf_counter() - t
+    t = time.perf_counter()
+    g = us.green_coordinates(v, f, x)
+    tg = min(tg, time.perf_counter() - t)
+    t = time.perf_counter()
+    m = us.mean_value_coordinates(v, f, x)
+    tm = time.perf_counter() - t
+    t = time.perf_counter()
+    m = us.mean_value_coordinates(v, f, x)
+    tm = min(tm, time.perf_counter() - t)
+    print(f"green        warm {tg:6.3f} s; max |sum phi - 1| = "
+          f"{np.abs(g.vertex_weights.sum(1) - 1).max():.2e}")
+    print(f"mean value   warm {tm:6.3f} s; max |sum w - 1| = "
+          f"{np.abs(m.vertex_weights.sum(1) - 1).max():.2e}")
+    del g, m
+
+    from usd_somigliana.reference import reference_somigliana
+
+    sub = x[np.linspace(0, n - 1, args.subset).astype(int)]
+    reference_somigliana(v, f, sub[:2], 0.3, n=4)          # compile outside the timing
+    t = time.perf_counter()
+    Tq, Kq = reference_somigliana(v, f, sub, 0.3, n=args.order)
+    tq = time.perf_counter() - t
+    scaled = tq * n / len(sub)
+    bs = us.somigliana_coordinates(v, f, sub)
+    dev = np.abs(bs.vertex_matrices(0.3) - Tq).max() / np.abs(Tq).max()
+    print(f"quadrature   {3 * args.order ** 2} points/face: {tq:.2f} s for {len(sub)} points "
+          f"-> {scaled:.1f} s scaled to {n}; max |sum T - I| = {pu_error(Tq):.2e}; "
+          f"max |T_quad - T_closed| / max|T| = {dev:.2e}")
+    print(f"ratio        quadrature (scaled) / closed form warm = {scaled / best:.0f}x")
+    print(f"goal         bind <= 1.5 s with |sum T - I| <= 1e-10: "
+          f"{'met' if best <= 1.5 and err_cf <= 1e-10 else 'NOT met'} "
+          f"({best:.3f} s, {err_cf:.1e})")
+    print(f"memory       peak RSS {rss_mb():.0f} MiB (at start {rss0:.0f} MiB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

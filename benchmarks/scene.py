@@ -1,0 +1,49 @@
+"""The benchmark scene at the paper's size: 39,000 points inside a 94-vertex, 184-face cage.
+
+The cage is the convex hull of 94 points spread evenly (Fibonacci lattice) on an ellipsoid,
+then dented inward at a few vertices so it is not convex; the points are drawn uniformly
+inside it (seeded). Shared by the benchmark scripts so their figures refer to one scene.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+N_POINTS = 39_000
+N_CAGE_VERTICES = 94
+
+
+def paper_cage() -> tuple[np.ndarray, np.ndarray]:
+    """(94, 3) points and (184, 3) outward triangles."""
+    from scipy.spatial import ConvexHull
+
+    n = N_CAGE_VERTICES
+    i = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / n)
+    azim = np.pi * (1.0 + 5.0 ** 0.5) * i
+    p = np.c_[np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)]
+    p *= [1.0, 0.7, 1.3]
+    faces = ConvexHull(p).simplices.copy()
+    centre = p.mean(axis=0)
+    for k, (a, b, c) in enumerate(faces):
+        if np.dot(np.cross(p[b] - p[a], p[c] - p[a]), p[a] - centre) < 0:
+            faces[k] = [a, c, b]
+    # dent every 9th vertex inward by 15%: a non-convex cage with reflex edges
+    p[::9] *= 0.85
+    return p, faces
+
+
+def paper_points(cage_points, cage_faces, n: int = N_POINTS, seed: int = 0) -> np.ndarray:
+    """(n, 3) seeded points strictly inside the cage."""
+    from usd_somigliana._kernels3d import winding_numbers
+
+    rng = np.random.default_rng(seed)
+    lo, hi = cage_points.min(axis=0), cage_points.max(axis=0)
+    out = []
+    have = 0
+    while have < n:
+        cand = rng.uniform(lo, hi, size=(2 * n, 3))
+        keep = cand[np.abs(winding_numbers(cage_points, cage_faces, cand) - 1.0) < 1e-6]
+        out.append(keep)
+        have += len(keep)
+    return np.vstack(out)[:n]
