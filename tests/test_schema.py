@@ -245,19 +245,20 @@ def test_plugin_path_variable_serves_hosts_that_start_usd_first():
 
 # --- packaging --------------------------------------------------------------------------
 
-def _source_packages() -> set[str]:
-    root = REPO / "usd_somigliana"
-    return {str(p.parent.relative_to(REPO)) for p in root.rglob("__init__.py")
-            if "__pycache__" not in p.parts}
-
-
 @pytest.mark.skipif(os.environ.get("USD_SOMIGLIANA_WHEEL_TEST") != "1",
                     reason="set USD_SOMIGLIANA_WHEEL_TEST=1 to build and install the wheel")
 def test_wheel_installs_and_registers_the_schema(tmp_path):
-    # Build from a copy, so that the build leaves nothing (build/, *.egg-info) in the tree.
+    # Build from a copy of what the build reads, so that it leaves nothing (build/,
+    # *.egg-info) in the tree and does not copy virtual environments or caches.
     src = tmp_path / "src"
-    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
-        ".git", "__pycache__", "build", "dist", "*.egg-info", ".venv*", ".pytest_cache"))
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md", "LICENSE", "setup.py", "setup.cfg",
+                 "MANIFEST.in"):
+        if (REPO / name).is_file():
+            shutil.copy2(REPO / name, src / name)
+    for name in ("usd_somigliana", "schemas"):
+        shutil.copytree(REPO / name, src / name,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc"))
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
     python = str(venv / "bin" / "python")
@@ -296,10 +297,9 @@ def test_wheel_installs_and_registers_the_schema(tmp_path):
     assert {"plugInfo.json", "generatedSchema.usda", "schema.usda"} <= set(got["files"])
     assert got["no_pxr"] and got["registered"] and got["mesh"] and not got["xform"]
     assert got["nu"] == pytest.approx(0.3, rel=1e-7)
-    # The package list in pyproject.toml is explicit: every package of the tree must ship.
-    for rel in _source_packages():
-        assert (package.parent / rel / "__init__.py").is_file(), f"{rel} missing from the wheel"
-    for module in (REPO / "usd_somigliana").rglob("*.py"):
-        rel = module.relative_to(REPO)
-        if "__pycache__" not in rel.parts:
-            assert (package.parent / rel).is_file(), f"{rel} missing from the wheel"
+    # The package list in pyproject.toml is explicit: every module of the tree that was
+    # built (the copy, not the live tree, which others may be editing) must ship.
+    modules = [m.relative_to(src) for m in (src / "usd_somigliana").rglob("*.py")]
+    assert Path("usd_somigliana", "usd", "binding.py") in modules
+    for rel in modules:
+        assert (package.parent / rel).is_file(), f"{rel} missing from the wheel"
