@@ -81,3 +81,12 @@ GOLDEN_RTOL = 1e-6
 #: Absolute part of the same comparison, for values near zero in a scene of size ~1: one
 #: float32 ulp of a number of size 1 is 1.2e-7.
 GOLDEN_ATOL = 1e-6
+
+# --- binding validators (usd_somigliana/usd/validation.py) -------------------------------
+
+#: RestPoseValidator warns when a bound prim's (or its cage's) world points at bind time are
+#: farther than this fraction of their size (bounding-box diagonal or largest coordinate,
+#: whichever is larger) from the stored float32 rest points. Storage rounds by 2^-24 of a
+#: coordinate and the world transform adds a few float64 ulps, so 1e-5 ignores round-off and
+#: still catches an edit of 0.001% of the size (well below anything visible).
+REST_POSE_EDITED = 1e-5

@@ -1,0 +1,299 @@
+"""UsdValidation validators for SomiglianaBindingAPI bindings (what ``usdsomigliana check`` runs).
+
+The usd-core wheel has no ``usdchecker``, but it has ``pxr.UsdValidation``: this module
+registers Python prim validators with its registry, so that any tool that builds a
+``UsdValidation.ValidationContext`` from them (or from their keyword ``usdSomigliana``) checks
+bindings the way ``usdchecker`` checks core schemas:
+
+``usdSomigliana:BindingValidator`` (errors)
+    Everything :func:`usd_somigliana.usd.binding_status` finds on a bound prim, one error each,
+    named by kind: ``BindDataMissing``, ``CageMissing``, ``CageNotClosedTriangleMesh``,
+    ``CageTopologyChanged``, ``PointCountChanged``, ``ArrayShape``, ``ParameterOutOfRange``
+    (``InvalidBinding`` for anything else).
+``usdSomigliana:CageAnimationValidator`` (time dependent)
+    Errors ``PointCountChanged`` and ``NonFinitePoints`` for a cage time sample (in the
+    validated time range) whose point count differs from the binding's or that holds NaN or
+    infinity; a warning ``CageTopologyAnimated`` when the cage's faceVertexCounts or
+    faceVertexIndices are time sampled (a binding assumes one topology).
+``usdSomigliana:RestPoseValidator`` (warnings)
+    ``RestPointsEdited`` / ``CageRestPointsEdited``: the bound prim or the cage no longer has,
+    at bind time, the points stored in the binding. The deformation uses the stored rest
+    points, so an edit made after the bind is silently ignored until the prim is rebound.
+``usdSomigliana:SchemaNotAppliedValidator`` (warnings)
+    ``SchemaNotApplied``: a prim has ``somigliana:*`` properties but not the API schema (an
+    ``apiSchemas`` edit lost in composition, for instance), so nothing evaluates it.
+
+Registration happens on import and is idempotent; :func:`validate` runs all four on a stage.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+from pxr import Gf, Usd, UsdGeom, UsdValidation
+
+from .. import tolerances as tol
+from . import binding as _b
+from ._registration import SCHEMA_NAME
+
+__all__ = [
+    "KEYWORD",
+    "VALIDATOR_NAMES",
+    "register_validators",
+    "validate",
+    "validators",
+]
+
+#: Keyword shared by every validator of this module (``ValidationRegistry`` metadata).
+KEYWORD = "usdSomigliana"
+
+_BINDING = f"{KEYWORD}:BindingValidator"
+_CAGE_ANIMATION = f"{KEYWORD}:CageAnimationValidator"
+_REST_POSE = f"{KEYWORD}:RestPoseValidator"
+_NOT_APPLIED = f"{KEYWORD}:SchemaNotAppliedValidator"
+
+#: The registered validator names, in the order :func:`validate` runs them.
+VALIDATOR_NAMES = (_BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED)
+
+_ERROR = UsdValidation.ValidationErrorType.Error
+_WARN = UsdValidation.ValidationErrorType.Warn
+
+# Kinds of binding_status messages, first match wins (the messages name the attribute or
+# the cage; see usd_somigliana/usd/binding.py).
+_KINDS = (
+    ("CageTopologyChanged", re.compile(r"topology changed")),
+    ("PointCountChanged", re.compile(r"has \d+ points at .*the binding \d+")),
+    ("ArrayShape", re.compile(r"CoordinatesShape|numbers per entry")),
+    ("CageMissing", re.compile(r"somigliana:cage has \d+ targets|cage \S+ does not exist")),
+    ("CageNotClosedTriangleMesh", re.compile(r"somigliana:cage: |^cage \S+ (with|triangles)")),
+    ("BindDataMissing", re.compile(r"not authored|, expected |reads version"
+                                   r"|somigliana:coordinates is")),
+    ("ParameterOutOfRange", re.compile(r" at (the default time|time \S+) is"
+                                       r"|somigliana:weightPrimvar")),
+)
+
+
+def _kind(message: str) -> str:
+    for name, pattern in _KINDS:
+        if pattern.search(message):
+            return name
+    return "InvalidBinding"
+
+
+def _count(n: int, noun: str) -> str:
+    if n == 1:
+        return f"1 {noun}"
+    return f"{n} {noun[:-1] + 'ies' if noun.endswith('y') else noun + 's'}"
+
+
+def _error(name: str, kind, prim: Usd.Prim, message: str):
+    site = UsdValidation.ValidationErrorSite(prim.GetStage(), prim.GetPath())
+    return UsdValidation.ValidationError(name, kind, [site], message)
+
+
+def _is_bound(prim: Usd.Prim) -> bool:
+    return SCHEMA_NAME in prim.GetPrimTypeInfo().GetAppliedAPISchemas()
+
+
+def _cage_of(prim: Usd.Prim) -> Usd.Prim | None:
+    rel = prim.GetRelationship(_b.CAGE)
+    targets = rel.GetTargets() if rel else []
+    if len(targets) != 1:
+        return None
+    cage = prim.GetStage().GetPrimAtPath(targets[0])
+    return cage if cage and cage.IsA(UsdGeom.Mesh) else None
+
+
+# --- the validators' tasks ---------------------------------------------------------------
+
+def _check_binding(prim: Usd.Prim, _time_range=None):
+    if not _is_bound(prim):
+        return []
+    return [_error(_kind(p), _ERROR, prim, p) for p in _b.binding_status(prim)]
+
+
+def _sample_times(attr: Usd.Attribute, time_range) -> list[float]:
+    interval = time_range.GetInterval() if time_range is not None else Gf.Interval.GetFullInterval()
+    return list(attr.GetTimeSamplesInInterval(interval))
+
+
+def _check_cage_animation(prim: Usd.Prim, time_range=None):
+    if not _is_bound(prim):
+        return []
+    cage = _cage_of(prim)
+    stored = prim.GetAttribute(_b.CAGE_REST_POINTS)
+    stored = stored.Get() if stored else None
+    if cage is None or stored is None:
+        return []  # the BindingValidator reports it
+    errors = []
+    mesh = UsdGeom.Mesh(cage)
+    points = mesh.GetPointsAttr()
+    count_errors = []
+    bad_values = []
+    for t in _sample_times(points, time_range):
+        value = points.Get(t)
+        n = 0 if value is None else len(value)
+        if n != len(stored):
+            count_errors.append((t, n))
+        elif not np.all(np.isfinite(np.asarray(value))):
+            bad_values.append(t)
+    if count_errors:
+        t, n = count_errors[0]
+        errors.append(_error(
+            "PointCountChanged", _ERROR, prim,
+            f"cage {cage.GetPath()} has {n} points at time {t:g}, the binding "
+            f"{len(stored)} ({_count(len(count_errors), 'time sample')} differ); the "
+            f"deformation fails at those frames"))
+    if bad_values:
+        errors.append(_error(
+            "NonFinitePoints", _ERROR, prim,
+            f"cage {cage.GetPath()} has NaN or infinite points at time {bad_values[0]:g} "
+            f"({_count(len(bad_values), 'time sample')})"))
+    animated = [a.GetName() for a in (mesh.GetFaceVertexCountsAttr(),
+                                      mesh.GetFaceVertexIndicesAttr())
+                if a.GetNumTimeSamples() > 0]
+    if animated:
+        errors.append(_error(
+            "CageTopologyAnimated", _WARN, prim,
+            f"cage {cage.GetPath()} has time samples on {' and '.join(animated)}: the binding "
+            f"of {prim.GetPath()} holds one topology, read at bind time; frames with another "
+            f"topology fail"))
+    return errors
+
+
+def _drift(stored, current: np.ndarray) -> tuple[float, float]:
+    """Largest distance between stored and current points, and the scale it is judged by."""
+    stored = np.asarray(stored, dtype=np.float64).reshape(-1, 3)
+    scale = max(float(np.linalg.norm(stored.max(0) - stored.min(0))),
+                float(np.abs(stored).max()), np.finfo(np.float32).tiny)
+    return float(np.abs(current - stored).max()), scale
+
+
+def _check_rest_pose(prim: Usd.Prim, _time_range=None):
+    if not _is_bound(prim):
+        return []
+    bind_time = prim.GetAttribute(_b.BIND_TIME)
+    bind_time = bind_time.Get() if bind_time else None
+    if bind_time is None:
+        return []
+    time = Usd.TimeCode(bind_time)   # NaN is the default time
+    errors = []
+    checks = [("RestPointsEdited", prim, _b.REST_POINTS, f"{prim.GetPath()}")]
+    cage = _cage_of(prim)
+    if cage is not None:
+        checks.append(("CageRestPointsEdited", cage, _b.CAGE_REST_POINTS,
+                       f"cage {cage.GetPath()}"))
+    for name, source, attr_name, what in checks:
+        attr = prim.GetAttribute(attr_name)
+        stored = attr.Get() if attr else None
+        try:
+            current = _b.world_points(source, time)
+        except ValueError:
+            continue  # the BindingValidator reports missing points
+        if stored is None or len(stored) != len(current):
+            continue  # ditto for changed counts
+        drift, scale = _drift(stored, current)
+        if drift > tol.REST_POSE_EDITED * scale:
+            when = "the default time" if time.IsDefault() else f"time {time.GetValue():g}"
+            errors.append(_error(
+                name, _WARN, prim,
+                f"{what} points at bind time ({when}) moved by up to {drift:.3g} from "
+                f"{prim.GetPath().AppendProperty(attr_name)} since the bind; the deformation "
+                f"ignores the edit until {prim.GetPath()} is rebound"))
+    return errors
+
+
+def _check_schema_applied(prim: Usd.Prim, _time_range=None):
+    if _is_bound(prim):
+        return []
+    names = [n for n in prim.GetPropertyNames() if n.startswith("somigliana:")]
+    if not names:
+        return []
+    return [_error("SchemaNotApplied", _WARN, prim,
+                   f"{prim.GetPath()} has {_count(len(names), 'somigliana:* property')} "
+                   f"({', '.join(names[:3])}) but not {SCHEMA_NAME} in its apiSchemas; it is not "
+                   f"evaluated")]
+
+
+_TASKS = {
+    _BINDING: (_check_binding, False,
+               "Bound prims: the SomiglianaBindingAPI bind data is complete, its cage exists "
+               "and is a closed triangle Mesh whose topology and point count, and the prim's "
+               "point count, match the binding; shapes and parameters are valid."),
+    _CAGE_ANIMATION: (_check_cage_animation, True,
+                      "Bound prims: every cage time sample has the binding's point count and "
+                      "finite points; the cage topology is not time sampled."),
+    _REST_POSE: (_check_rest_pose, False,
+                 "Bound prims: the prim and its cage still have, at bind time, the rest "
+                 "points stored in the binding (else an edit is ignored until a rebind)."),
+    _NOT_APPLIED: (_check_schema_applied, False,
+                   "Prims with somigliana:* properties have SomiglianaBindingAPI applied."),
+}
+
+
+def register_validators() -> None:
+    """Register this module's validators with ``UsdValidation.ValidationRegistry()``.
+
+    Idempotent (already registered names are skipped); called when the module is imported.
+    """
+    registry = UsdValidation.ValidationRegistry()
+    for name, (task, time_dependent, doc) in _TASKS.items():
+        if registry.HasValidator(name):
+            continue
+        metadata = UsdValidation.ValidatorMetadata(
+            name=name, doc=doc, keywords=[KEYWORD], isTimeDependent=time_dependent)
+        registry.RegisterPrimValidator(metadata, task)
+
+
+def validators() -> list:
+    """The registered ``UsdValidation.Validator`` objects, in :data:`VALIDATOR_NAMES` order."""
+    register_validators()
+    registry = UsdValidation.ValidationRegistry()
+    return [registry.GetOrLoadValidatorByName(name) for name in VALIDATOR_NAMES]
+
+
+def validate(stage: Usd.Stage, *, extra_validators=()) -> list:
+    """Run the binding validators (and optionally others) on every prim of a stage.
+
+    Parameters
+    ----------
+    stage : Usd.Stage
+        The composed stage to check.
+    extra_validators : iterable of UsdValidation.Validator, optional
+        Further validators to run in the same context (for example every validator of the
+        registry, as ``usdchecker`` does).
+
+    Returns
+    -------
+    list of UsdValidation.ValidationError
+        Sorted by site path, then validator and error name (validators run in parallel, so
+        USD returns them in no fixed order). Time-dependent validators see every time sample.
+
+    Raises
+    ------
+    ValueError
+        If ``stage`` is not a ``Usd.Stage``.
+
+    Examples
+    --------
+    >>> from pxr import Usd
+    >>> validate(Usd.Stage.CreateInMemory())
+    []
+    """
+    if not isinstance(stage, Usd.Stage):
+        raise ValueError(f"stage must be a Usd.Stage; got {type(stage).__name__}")
+    chosen = validators()
+    names = set(VALIDATOR_NAMES)
+    chosen += [v for v in extra_validators if v.GetMetadata().name not in names]
+    errors = list(UsdValidation.ValidationContext(chosen).Validate(stage))
+
+    def key(error):
+        sites = error.GetSites()
+        path = str(sites[0].GetPrim().GetPath()) if sites and sites[0].GetPrim() else ""
+        return path, error.GetIdentifier(), error.GetMessage()
+
+    return sorted(errors, key=key)
+
+
+register_validators()
