@@ -1,0 +1,470 @@
+"""``usdsomigliana``: bind, deform, inspect and check cage bindings in USD files.
+
+Each subcommand is a thin wrapper over one library call (:mod:`usd_somigliana.usd`), in the
+manner of OpenUSD's own tools (usdchecker, usdrecord): positional inputs, ``-o/--out``, frame
+specs such as ``1001:1100x2``, ``--mask PRIM[,PRIM...]``, ``--strict``.
+
+Exit codes: 0 success, 1 a data error (a missing or unreadable file, a prim that is not
+there or not usable, a failed check; one line ``error: ...`` on stderr), 2 a usage error
+(argparse). Outputs are written to a temporary file and moved into place, so a failure never
+leaves a partial file behind. Progress bars appear on long work only when stderr is a
+terminal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["build_parser", "main"]
+
+_PROG = "usdsomigliana"
+
+_EPILOG = f"""\
+examples:
+  {_PROG} bind   shot.usda --cage /World/Cage --meshes /World/Body -o bind.usdc
+  {_PROG} deform bind.usdc --frames 1001:1100 -o deformed.usdc
+  {_PROG} info   bind.usdc
+  {_PROG} check  shot.usda --strict
+  {_PROG} demo   ./somigliana_demo
+
+To view the results in usdview, register the schema first:
+  PXR_PLUGINPATH_NAME=$(python -c "import usd_somigliana; print(usd_somigliana.schema_plugin_path())") usdview deformed.usdc
+"""
+
+
+# --- argument types (usage errors exit 2) -----------------------------------------------
+
+def _float_in(name: str, lo: float, hi: float, lo_open: bool, hi_open: bool):
+    interval = ("(" if lo_open else "[") + f"{lo:g}, {hi:g}" + (")" if hi_open else "]")
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number; got {text!r}") from None
+        ok = (math.isfinite(value) and (value > lo if lo_open else value >= lo)
+              and (value < hi if hi_open else value <= hi))
+        if not ok:
+            raise argparse.ArgumentTypeError(f"{name} must be in {interval}; got {text}")
+        return value
+
+    return parse
+
+
+def _time_code(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"--time must be a finite number; got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--saveEvery must be an integer >= 1; got {text!r}")
+    return value
+
+
+def _prim_path(text: str) -> str:
+    from pxr import Sdf
+
+    if not Sdf.Path.IsValidPathString(text) or not Sdf.Path(text).IsAbsolutePath() \
+            or not Sdf.Path(text).IsPrimPath():
+        raise argparse.ArgumentTypeError(f"{text!r} is not an absolute prim path "
+                                         f"(like /World/Body)")
+    return text
+
+
+def _prim_paths(text: str) -> list[str]:
+    paths = [p.strip() for p in text.split(",") if p.strip()]
+    if not paths:
+        raise argparse.ArgumentTypeError("expected PRIM[,PRIM...]; got an empty list")
+    return [_prim_path(p) for p in paths]
+
+
+def _frames(text: str) -> list[float]:
+    from .usd import parse_frames
+
+    try:
+        return parse_frames(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+_POISSON = _float_in("--poissonRatio", -1.0, 0.5, True, True)
+_BULGE = _float_in("--bulge", 0.0, math.inf, False, True)
+_BLEND = _float_in("--blend", 0.0, 1.0, False, False)
+
+
+# --- the parser --------------------------------------------------------------------------
+
+def _add_parameters(parser: argparse.ArgumentParser, what: str) -> None:
+    group = parser.add_argument_group(f"evaluation parameters ({what})")
+    group.add_argument("--poissonRatio", type=_POISSON, metavar="NU",
+                       help="Poisson ratio nu in (-1, 0.5); 0.3 by default")
+    group.add_argument("--bulge", type=_BULGE, metavar="G",
+                       help="bulge factor gamma >= 0 (0: no bulge); 0 by default")
+    group.add_argument("--blend", type=_BLEND, metavar="B",
+                       help="0 global (similarity), 1 local (corotational); 1 by default")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of ``usdsomigliana`` (subcommands bind, deform, info, check, demo)."""
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog=_PROG, formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_EPILOG,
+        description="Somigliana, Green and mean value cage deformation of USD meshes.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    verbose = {"action": "store_true", "help": "say what was done, with timings, on stderr"}
+    parser.add_argument("-v", "--verbose", **verbose)
+    common = argparse.ArgumentParser(add_help=False)
+    # SUPPRESS: a subcommand without -v keeps the value of a -v given before it.
+    common.add_argument("-v", "--verbose", default=argparse.SUPPRESS, **verbose)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser(
+        "bind", parents=[common], help="bind meshes to a cage, writing a binding layer",
+        description="Compute cage coordinates of the meshes' points and write them, with "
+                    "the SomiglianaBindingAPI schema, into OUTPUT: a layer that sublayers "
+                    "INPUT and holds only overrides.")
+    p.add_argument("input", metavar="INPUT", help="the scene (.usd, .usda, .usdc)")
+    p.add_argument("--cage", required=True, type=_prim_path, metavar="PRIM",
+                   help="the cage: a closed Mesh of triangles around the meshes")
+    p.add_argument("--meshes", required=True, type=_prim_paths, metavar="PRIM[,PRIM...]",
+                   help="the point-based prims to bind")
+    p.add_argument("--time", type=_time_code, metavar="T",
+                   help="time code of the rest pose (default: the default time)")
+    p.add_argument("--coordinates", choices=("somigliana", "green", "meanValue"),
+                   default="somigliana", help="kind of coordinates (default: somigliana)")
+    _add_parameters(p, "stored on the binding")
+    p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
+                   help="the binding layer to write")
+    p.set_defaults(func=_cmd_bind, usage_error=p.error)
+
+    p = sub.add_parser(
+        "deform", parents=[common], help="bake deformed points for a frame range",
+        description="Evaluate the bindings of INPUT at every frame and write the points "
+                    "(and extent) as time samples into OUTPUT, a layer that sublayers INPUT.")
+    p.add_argument("input", metavar="INPUT", help="a scene with bound prims")
+    p.add_argument("--frames", required=True, type=_frames, metavar="FRAMESPEC",
+                   help="frames to write, e.g. 1001:1100, 1001:1100x2 or 1,5,10")
+    p.add_argument("--mask", type=_prim_paths, metavar="PRIM[,PRIM...]",
+                   help="deform only the bound prims at or under these paths")
+    p.add_argument("--saveEvery", type=_positive_int, default=50, metavar="N",
+                   help="save the output every N frames to bound memory (default: 50)")
+    _add_parameters(p, "override the stored ones")
+    p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
+                   help="the layer of deformed points to write")
+    p.set_defaults(func=_cmd_deform, usage_error=p.error)
+
+    p = sub.add_parser(
+        "info", parents=[common], help="list the bound prims of a file",
+        description="List the bound prims of FILE: their cage, coordinates, parameters and "
+                    "binding sizes (N points, V cage points, F cage triangles, MB stored).")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser(
+        "check", parents=[common], help="validate the bindings of a file",
+        description="Run the usdSomigliana validators (and USD's composition check) on "
+                    "FILE, as usdchecker does: exit 1 on errors, and with --strict on "
+                    "warnings too.")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--strict", action="store_true", help="warnings fail the check too")
+    p.add_argument("--allValidators", action="store_true",
+                   help="also run every other validator registered with USD")
+    p.set_defaults(func=_cmd_check)
+
+    p = sub.add_parser(
+        "demo", parents=[common], help="write, bind and deform the built-in demo scene",
+        description="Write the built-in demo scene (a limb in a cage that bends and twists "
+                    "over 48 frames) to OUTDIR/scene.usda, bind it (bind.usdc) and deform "
+                    "it (deformed.usdc).")
+    p.add_argument("outdir", metavar="OUTDIR", nargs="?", default="somigliana_demo",
+                   help="folder to write into (default: ./somigliana_demo)")
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+# --- helpers -----------------------------------------------------------------------------
+
+class _DataError(Exception):
+    """A data error found by the command itself (exit 1)."""
+
+
+def _progress():
+    return True if sys.stderr.isatty() else None
+
+
+def _say(args, message: str) -> None:
+    if args.verbose:
+        print(message, file=sys.stderr)
+
+
+def _existing_file(path: str) -> str:
+    if not os.path.isfile(path):
+        raise _DataError(f"{path}: no such file")
+    return path
+
+
+def _check_output(args) -> None:
+    if Path(args.out).resolve() == Path(args.input).resolve():
+        args.usage_error(f"the output {args.out} is the input; write to another file (the "
+                         f"output sublayers the input)")
+
+
+def _open_stage(path: str):
+    from pxr import Usd
+
+    _existing_file(path)
+    stage = Usd.Stage.Open(path)
+    if stage is None:
+        raise _DataError(f"{path}: USD could not open it")
+    return stage
+
+
+def _parameters(args) -> dict:
+    return {"poisson_ratio": args.poissonRatio, "bulge": args.bulge, "blend": args.blend}
+
+
+def _plural(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
+# --- subcommands -------------------------------------------------------------------------
+
+def _cmd_bind(args) -> int:
+    from .usd import bind_file
+
+    _existing_file(args.input)
+    start = time.perf_counter()
+    bound = bind_file(args.input, args.out, args.cage, args.meshes, time=args.time,
+                      coordinates=args.coordinates, progress=_progress(), **_parameters(args))
+    _say(args, f"bound {', '.join(str(p) for p in bound)} to {args.cage} "
+               f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
+    return 0
+
+
+def _cmd_deform(args) -> int:
+    from .usd import deform_file
+
+    _existing_file(args.input)
+    start = time.perf_counter()
+    report = deform_file(args.input, args.out, args.frames, prims=args.mask,
+                         save_every=args.saveEvery, progress=_progress(), **_parameters(args))
+    _say(args, f"deformed {_describe_report(report)} in {time.perf_counter() - start:.2f} s; "
+               f"wrote {args.out}")
+    for note in getattr(report, "notes", ()) or ():
+        _say(args, f"note: {note}")
+    return 0
+
+
+def _describe_report(report) -> str:
+    prims = list(getattr(report, "prims", ()) or ())
+    frames = list(getattr(report, "frames", ()) or ())
+    n_points = getattr(report, "n_points", None)
+    text = f"{_plural(len(prims), 'prim')}"
+    if n_points is not None:
+        text += f" ({_plural(int(n_points), 'point')})"
+    return text + f" over {_plural(len(frames), 'frame')}"
+
+
+def _binding_summary(prim) -> dict:
+    """What ``info`` says about one bound prim (read from the attributes, so that a broken
+    binding is still described)."""
+    from .usd import PARAMETER_FALLBACKS, binding_status
+    from .usd import binding as b
+
+    def get(name):
+        attr = prim.GetAttribute(name)
+        return attr.Get() if attr else None
+
+    rel = prim.GetRelationship(b.CAGE)
+    targets = [str(t) for t in rel.GetTargets()] if rel else []
+    vshape = list(get(b.VERTEX_COORDINATES_SHAPE) or [])
+    fshape = list(get(b.FACE_COORDINATES_SHAPE) or [])
+    n_values = (math.prod(vshape) if len(vshape) == 3 else 0) + \
+        (math.prod(fshape) if len(fshape) == 3 else 0)
+    bind_time = get(b.BIND_TIME)
+    parameters = {}
+    for name, fallback in PARAMETER_FALLBACKS.items():
+        attr = prim.GetAttribute(name)
+        value = attr.Get() if attr and attr.HasAuthoredValue() else None
+        entry = {"value": fallback if value is None else _plain(value),
+                 "authored": value is not None}
+        if attr and attr.GetNumTimeSamples():
+            entry["timeSamples"] = attr.GetNumTimeSamples()
+        parameters[name.split(":", 1)[1]] = entry
+    problems = binding_status(prim)
+    return {
+        "prim": str(prim.GetPath()),
+        "cage": targets[0] if len(targets) == 1 else targets,
+        "coordinates": get(b.COORDINATES),
+        "bindTime": None if bind_time is None or math.isnan(bind_time) else bind_time,
+        "N": vshape[0] if vshape else None,
+        "V": vshape[1] if len(vshape) > 1 else None,
+        "F": fshape[1] if len(fshape) > 1 else None,
+        "MB": round(4 * n_values / 1e6, 3),
+        "parameters": parameters,
+        "problems": problems,
+    }
+
+
+def _plain(value):
+    if isinstance(value, (bool, int, float, str)):
+        return value
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def _cmd_info(args) -> int:
+    from .usd import bound_prims
+
+    stage = _open_stage(args.file)
+    summaries = [_binding_summary(p) for p in bound_prims(stage)]
+    if args.json:
+        print(json.dumps({"file": args.file, "boundPrims": summaries}, indent=2))
+        return 0
+    start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    times = f", time codes {start:g}-{end:g}" if stage.HasAuthoredTimeCodeRange() else ""
+    print(f"{args.file}: {_plural(len(summaries), 'bound prim')}{times}")
+    for s in summaries:
+        when = "the default time" if s["bindTime"] is None else f"time {s['bindTime']:g}"
+        params = " ".join(f"{k}={_fmt(v['value'])}" + ("*" if v.get("timeSamples") else "")
+                          for k, v in s["parameters"].items())
+        status = "ok" if not s["problems"] else (
+            f"{_plural(len(s['problems']), 'problem')} (first: {s['problems'][0]}); run "
+            f"'{_PROG} check {args.file}'")
+        print(f"{s['prim']}\n"
+              f"  cage         {s['cage'] or '(none)'}\n"
+              f"  coordinates  {s['coordinates']}, bound at {when}\n"
+              f"  binding      N={s['N']} points, V={s['V']} cage points, F={s['F']} cage "
+              f"triangles, {s['MB']:.3g} MB\n"
+              f"  parameters   {params}\n"
+              f"  status       {status}")
+    if any(v.get("timeSamples") for s in summaries for v in s["parameters"].values()):
+        print("(* animated: the default value is shown)")
+    return 0
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    if value == "":
+        return '""'
+    return str(value)
+
+
+def _cmd_check(args) -> int:
+    from pxr import UsdValidation
+
+    from .usd.validation import validate
+
+    stage = _open_stage(args.file)
+    registry = UsdValidation.ValidationRegistry()
+    extra = []
+    if args.allValidators:
+        extra = list(registry.GetOrLoadAllValidators())
+    elif registry.HasValidator("usdValidation:CompositionErrorTest"):
+        extra = [registry.GetOrLoadValidatorByName("usdValidation:CompositionErrorTest")]
+    errors = validate(stage, extra_validators=extra)
+    kinds = UsdValidation.ValidationErrorType
+    n_errors = sum(e.GetType() == kinds.Error for e in errors)
+    n_warnings = sum(e.GetType() == kinds.Warn for e in errors)
+    for e in errors:
+        label = {kinds.Error: "Error", kinds.Warn: "Warning"}.get(e.GetType(), "Info")
+        print(f"{label}: ({e.GetIdentifier()}) {e.GetMessage()}")
+    failed = n_errors > 0 or (args.strict and n_warnings > 0)
+    summary = f"{_plural(n_errors, 'error')}, {_plural(n_warnings, 'warning')}"
+    print(f"{'Failed' if failed else 'Success'}! {args.file}: {summary}")
+    return 1 if failed else 0
+
+
+def _cmd_demo(args) -> int:
+    from . import schema_plugin_path
+    from .demo import run_demo
+
+    result = run_demo(args.outdir, progress=_progress())
+    rel = os.path.relpath
+    print(f"wrote the usd_somigliana demo in {args.outdir}:")
+    for path, what in ((result.scene, "the input: a limb and its cage, animated over "
+                                      f"{result.n_frames} frames"),
+                       (result.bind, "the binding (sublayers scene.usda)"),
+                       (result.deformed, "the deformed points (sublayers bind.usdc)")):
+        size = os.path.getsize(path) / 1e6
+        print(f"  {rel(path)}  {size:.2f} MB  {what}")
+    _say(args, "timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.seconds.items()))
+    for note in result.notes:
+        _say(args, f"note: {note}")
+    print(f"\nlook at it:\n"
+          f"  PXR_PLUGINPATH_NAME={schema_plugin_path()} usdview {rel(result.deformed)}\n"
+          f"  (play frames 1-{result.n_frames}; View > Display Purposes > Guide shows the cage)\n"
+          f"  {_PROG} info {rel(result.bind)}\n"
+          f"  {_PROG} check {rel(result.deformed)}")
+    return 0
+
+
+# --- entry point -------------------------------------------------------------------------
+
+def _one_line(exc: BaseException) -> str:
+    """An exception's message on one line (USD's errors span several)."""
+    text = " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+    # pxr.Tf.ErrorException: keep the message after "Error in '...' at line ... : ".
+    if "Error in '" in text and " : " in text:
+        text = text.split(" : ", 1)[1].strip().strip("'")
+    return text or type(exc).__name__
+
+
+def main(argv=None) -> int:
+    """Run ``usdsomigliana``; return the exit code (0 ok, 1 data error, 2 usage error)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command in ("bind", "deform"):
+            _check_output(args)
+    except SystemExit as exc:  # --help, --version and usage errors (argparse exits 2)
+        return exc.code if isinstance(exc.code, int) else 2
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 -- data errors exit 1, anything else is a bug
+        if isinstance(exc, _DataError) or _is_data_error(exc):
+            print(f"error: {_one_line(exc)}", file=sys.stderr)
+            return 1
+        raise
+
+
+def _is_data_error(exc: BaseException) -> bool:
+    if isinstance(exc, (ValueError, OSError)):
+        return True
+    from .usd import SchemaRegistrationError
+
+    if isinstance(exc, SchemaRegistrationError):
+        return True
+    try:
+        from pxr import Tf
+    except ImportError:
+        return False
+    return isinstance(exc, Tf.ErrorException)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
