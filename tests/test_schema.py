@@ -11,10 +11,10 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from pxr import Sdf, Usd, UsdGeom
 
 import usd_somigliana
 import usd_somigliana.usd as su
-from pxr import Sdf, Usd, UsdGeom
 
 REPO = Path(__file__).resolve().parents[1]
 SCHEMAS = REPO / "schemas"
@@ -63,8 +63,8 @@ def _run(code: str, env_extra: dict | None = None, python: str = sys.executable,
     if pythonpath:
         env["PYTHONPATH"] = pythonpath
     env.update(env_extra or {})
-    return subprocess.run([python, "-c", textwrap.dedent(code)], capture_output=True, text=True,
-                          env=env, cwd=cwd, timeout=600)
+    return subprocess.run([python, "-c", textwrap.dedent(code)], check=False,
+                          capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
 
 
 # --- the files --------------------------------------------------------------------------
@@ -73,7 +73,7 @@ def test_generated_files_are_in_sync_with_schema_usda():
     pytest.importorskip("jinja2")
     out = subprocess.run([sys.executable, "-m", "pxr.Usd.usdGenSchema", "--validate", "-q",
                           str(SCHEMAS / "schema.usda"), str(SCHEMAS)],
-                         capture_output=True, text=True, timeout=300)
+                         check=False, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
 
 
@@ -263,7 +263,7 @@ def test_wheel_installs_and_registers_the_schema(tmp_path):
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
     python = str(venv / "bin" / "python")
     install = subprocess.run([python, "-m", "pip", "install", "-q", str(src)],
-                             capture_output=True, text=True, timeout=1800)
+                             check=False, capture_output=True, text=True, timeout=1800)
     assert install.returncode == 0, install.stdout + install.stderr
 
     out = _run("""

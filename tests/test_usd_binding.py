@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cages import cube
 from numpy.testing import assert_allclose
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana
 import usd_somigliana.usd as su
-from cages import cube
-from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 from usd_somigliana import green_coordinates, mean_value_coordinates, somigliana_coordinates
 from usd_somigliana import tolerances as tol
 
@@ -161,7 +161,8 @@ def test_default_time_is_stored_as_nan_and_read_back_as_default():
     assert info.bind_time.IsDefault()
 
 
-def test_several_meshes_and_progress_over_all_points(rng=np.random.default_rng(0)):
+def test_several_meshes_and_progress_over_all_points():
+    rng = np.random.default_rng(0)
     stage = cube_scene(animate=False)
     pts = rng.uniform(-0.9, 0.9, size=(50, 3))
     UsdGeom.Points.Define(stage, "/World/Spray").GetPointsAttr().Set(
@@ -184,7 +185,7 @@ def test_several_meshes_and_progress_over_all_points(rng=np.random.default_rng(0
 
 def test_left_handed_cage_is_read_with_reversed_winding():
     stage = cube_scene(animate=False)
-    v, f = cube(2.0)
+    _, f = cube(2.0)
     cage = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Cage"))
     cage.GetFaceVertexIndicesAttr().Set(f[:, ::-1].ravel().tolist())
     # Inward as a right-handed mesh, so refused ...
@@ -193,7 +194,7 @@ def test_left_handed_cage_is_read_with_reversed_winding():
     # ... and outward once declared left-handed.
     cage.GetOrientationAttr().Set(UsdGeom.Tokens.leftHanded)
     su.bind(stage, "/World/Cage", "/World/Rig/Body", coordinates="meanValue")
-    binding, info = su.read_binding(stage.GetPrimAtPath("/World/Rig/Body"))
+    _, info = su.read_binding(stage.GetPrimAtPath("/World/Rig/Body"))
     np.testing.assert_array_equal(info.cage_faces, f)
     assert info.cage_topology_hash == su.topology_hash(f)
 
@@ -455,7 +456,7 @@ def test_status_of_an_unbound_prim():
 
 
 def test_newer_format_version_is_refused():
-    stage, body, _ = _bound()
+    _stage, body, _cage = _bound()   # keep the stage alive
     body.GetAttribute("somigliana:formatVersion").Set(2)
     assert "reads version 1" in su.binding_status(body)[0]
 
@@ -490,8 +491,8 @@ def test_file_reads_and_evaluates_without_the_plugin(tmp_path):
     """
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PXR_PLUGINPATH_NAME")}
     env["PYTHONPATH"] = IMPORT_ROOT + os.pathsep + str(Path(__file__).parent)
-    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
-                         text=True, env=env, timeout=600)
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], check=False,
+                         capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr
     nu, blend, mode, status = out.stdout.split(maxsplit=3)
     assert float(nu) == pytest.approx(0.4, rel=1e-7)

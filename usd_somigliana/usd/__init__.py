@@ -24,7 +24,7 @@ try:
 except SchemaRegistrationError as _exc:
     warnings.warn(str(_exc), SchemaRegistrationWarning, stacklevel=2)
 
-from .binding import (  # noqa: E402  (after registration, on purpose)
+from .binding import (
     COORDINATE_KINDS,
     FORMAT_VERSION,
     PARAMETER_FALLBACKS,
@@ -42,13 +42,13 @@ from .binding import (  # noqa: E402  (after registration, on purpose)
 )
 
 __all__ = [
-    "BindingInfo",
-    "BindingParameters",
     "COORDINATE_KINDS",
     "FORMAT_VERSION",
     "PARAMETER_FALLBACKS",
     "PLUGIN_NAME",
     "SCHEMA_NAME",
+    "BindingInfo",
+    "BindingParameters",
     "SchemaRegistrationError",
     "SchemaRegistrationWarning",
     "bind",

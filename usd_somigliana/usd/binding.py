@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
@@ -38,11 +38,11 @@ from ..coordinates import GreenBinding, MeanValueBinding, SomiglianaBinding
 from ._registration import SCHEMA_NAME, require_schema
 
 __all__ = [
-    "BindingInfo",
-    "BindingParameters",
     "COORDINATE_KINDS",
     "FORMAT_VERSION",
     "PARAMETER_FALLBACKS",
+    "BindingInfo",
+    "BindingParameters",
     "bind",
     "binding_status",
     "bound_prims",
@@ -53,6 +53,9 @@ __all__ = [
     "world_points",
     "world_transform",
 ]
+
+#: The default time code (a module constant, so that signatures show it without a call).
+DEFAULT_TIME = Usd.TimeCode.Default()
 
 #: Layout version written to ``somigliana:formatVersion``; readers refuse others.
 FORMAT_VERSION = 1
@@ -159,7 +162,7 @@ def _time_str(time: Usd.TimeCode) -> str:
     return "the default time" if time.IsDefault() else f"time {time.GetValue():g}"
 
 
-def world_transform(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> np.ndarray:
+def world_transform(prim: Usd.Prim, time=DEFAULT_TIME) -> np.ndarray:
     """Local-to-world transform of a prim at a time code.
 
     Parameters
@@ -189,7 +192,7 @@ def _transform_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return points @ matrix[:3, :3] + matrix[3, :3]
 
 
-def world_points(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> np.ndarray:
+def world_points(prim: Usd.Prim, time=DEFAULT_TIME) -> np.ndarray:
     """World-space points of a point-based prim (Mesh, BasisCurves, Points, ...).
 
     Parameters
@@ -221,7 +224,7 @@ def world_points(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> np.ndarray:
     return _transform_points(local, world_transform(prim, time))
 
 
-def cage_triangles(cage: Usd.Prim, time=Usd.TimeCode.Default(), *,
+def cage_triangles(cage: Usd.Prim, time=DEFAULT_TIME, *,
                    mirrored: bool = False) -> np.ndarray:
     """The triangles of a cage Mesh, counter-clockwise seen from outside in world space.
 
@@ -314,9 +317,10 @@ class _Prepared:
     matrix: np.ndarray
     rest: np.ndarray
     binding: object
+    authored: frozenset  # evaluation parameters that already have a value on the stage
 
 
-def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=Usd.TimeCode.Default(),
+def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          coordinates: str = "somigliana", layer: Sdf.Layer | None = None,
          poisson_ratio: float | None = None, bulge: float | None = None,
          blend: float | None = None,
@@ -383,11 +387,22 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=Usd.TimeCode.Default()
 
     Examples
     --------
+    Bind a point in a tetrahedron cage; its mean value coordinates give it back:
+
+    >>> import numpy as np
     >>> from pxr import Usd, UsdGeom
     >>> from usd_somigliana.usd import bind, read_binding
     >>> stage = Usd.Stage.CreateInMemory()
-    >>> cube = UsdGeom.Mesh.Define(stage, "/Cage")  # doctest: +SKIP
-    >>> bind(stage, "/Cage", ["/Body"], coordinates="green")  # doctest: +SKIP
+    >>> cage = UsdGeom.Mesh.Define(stage, "/Cage")
+    >>> _ = cage.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)])
+    >>> _ = cage.CreateFaceVertexCountsAttr([3, 3, 3, 3])
+    >>> _ = cage.CreateFaceVertexIndicesAttr([0, 2, 1, 0, 1, 3, 0, 3, 2, 1, 2, 3])
+    >>> _ = UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr([(0.2, 0.2, 0.2)])
+    >>> _ = bind(stage, "/Cage", "/Body", coordinates="meanValue")
+    >>> binding, info = read_binding(stage.GetPrimAtPath("/Body"))
+    >>> x = binding.vertex_weights @ info.cage_rest_points
+    >>> bool(np.allclose(x, [[0.2, 0.2, 0.2]], atol=1e-6))
+    True
     """
     require_schema()
     if not isinstance(stage, Usd.Stage):
@@ -480,8 +495,11 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=Usd.TimeCode.Default()
         except ValueError as exc:
             raise ValueError(f"{prim.GetPath()}: {exc}") from exc
         done += len(x)
+        authored = frozenset(name for name in _PARAMETERS
+                             if prim.GetAttribute(name)
+                             and prim.GetAttribute(name).HasAuthoredValue())
         prepared.append(_Prepared(prim=prim, spec_path=map_path(prim.GetPath()),
-                                  matrix=matrix, rest=x, binding=binding))
+                                  matrix=matrix, rest=x, binding=binding, authored=authored))
 
     common = {
         FORMAT_VERSION_ATTR: FORMAT_VERSION,
@@ -495,6 +513,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=Usd.TimeCode.Default()
     }
     explicit = {POISSON_RATIO: poisson_ratio, BULGE: bulge, BLEND: blend}
     cage_target = map_path(cage_path)
+    # Sdf only from here on: the Usd API must not be called inside an Sdf.ChangeBlock.
     with Sdf.ChangeBlock():
         for item in prepared:
             _author(layer, item, cage_target, common, explicit)
@@ -586,8 +605,7 @@ def _author(layer: Sdf.Layer, item: _Prepared, cage_target: Sdf.Path, common: di
         if value is not None:
             _set_value(prim_spec, name, type_name, uniform, value)
             continue
-        attr = item.prim.GetAttribute(name)
-        if attr and attr.HasAuthoredValue():
+        if name in item.authored:
             continue  # keep the artist's (possibly animated) value
         _set_value(prim_spec, name, type_name, uniform, fallback)
 
@@ -676,7 +694,7 @@ def _parameter_problem(name: str, value) -> str | None:
     return None
 
 
-def read_parameters(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> BindingParameters:
+def read_parameters(prim: Usd.Prim, time=DEFAULT_TIME) -> BindingParameters:
     """The evaluation parameters of a bound prim at a time code.
 
     Unauthored parameters take the schema fallbacks (:data:`PARAMETER_FALLBACKS`), also
@@ -766,19 +784,19 @@ class BindingInfo:
     def cage_path(self) -> Sdf.Path:
         return self.cage.GetPath()
 
-    def parameters(self, time=Usd.TimeCode.Default()) -> BindingParameters:
+    def parameters(self, time=DEFAULT_TIME) -> BindingParameters:
         """The evaluation parameters at ``time`` (see :func:`read_parameters`)."""
         return read_parameters(self.prim, time)
 
-    def cage_points(self, time=Usd.TimeCode.Default()) -> np.ndarray:
+    def cage_points(self, time=DEFAULT_TIME) -> np.ndarray:
         """(V, 3) float64 world-space cage points at ``time`` (same order as the rest)."""
         return world_points(self.cage, time)
 
-    def points(self, time=Usd.TimeCode.Default()) -> np.ndarray:
+    def points(self, time=DEFAULT_TIME) -> np.ndarray:
         """(N, 3) float64 world-space points of the bound prim at ``time`` (additive mode)."""
         return world_points(self.prim, time)
 
-    def weights(self, time=Usd.TimeCode.Default()) -> np.ndarray | None:
+    def weights(self, time=DEFAULT_TIME) -> np.ndarray | None:
         """(N,) float64 per-point weight mask at ``time``, or None if weightPrimvar is empty.
 
         Raises
@@ -851,8 +869,8 @@ def _inspect(prim: Usd.Prim) -> tuple[_Raw | None, list[str]]:
         else:
             values[name] = value
     if FORMAT_VERSION_ATTR in values and values[FORMAT_VERSION_ATTR] != FORMAT_VERSION:
-        return None, [f"{attr_path(FORMAT_VERSION_ATTR)} is {values[FORMAT_VERSION_ATTR]}; "
-                      f"this usd_somigliana reads version {FORMAT_VERSION}"]
+        return None, [(f"{attr_path(FORMAT_VERSION_ATTR)} is {values[FORMAT_VERSION_ATTR]}; "
+                       f"this usd_somigliana reads version {FORMAT_VERSION}")]
     kind = values.get(COORDINATES)
     if kind is not None and kind not in COORDINATE_KINDS:
         problems.append(f"{attr_path(COORDINATES)} is {kind!r}; allowed: "
