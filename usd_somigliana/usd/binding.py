@@ -522,7 +522,6 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
 
 def _coordinate_arrays(binding, kind: str):
     """(vertex (N, V, nv), face (N, F, nf)) float32 arrays of a numpy binding."""
-    n, v, f = binding.n_points, binding.cage.n_vertices, binding.cage.n_faces
     if kind == "somigliana":
         vertex, face = binding.vertex_data, binding.face_data
     elif kind == "green":
@@ -530,10 +529,9 @@ def _coordinate_arrays(binding, kind: str):
         face = binding.face_weights[:, :, None]
     else:
         vertex = binding.vertex_weights[:, :, None]
-        face = np.empty((n, f, 0))
-    vertex = np.ascontiguousarray(vertex, dtype=np.float32).reshape(n, v, -1)
-    face = np.ascontiguousarray(face, dtype=np.float32).reshape(n, f, -1)
-    return vertex, face
+        face = np.empty((binding.n_points, binding.cage.n_faces, 0))
+    return (np.ascontiguousarray(vertex, dtype=np.float32),
+            np.ascontiguousarray(face, dtype=np.float32))
 
 
 def _attribute_spec(prim_spec: Sdf.PrimSpec, name: str, type_name, uniform: bool):
@@ -684,7 +682,10 @@ def _parameter_problem(name: str, value) -> str | None:
         return None if isinstance(value, (bool, np.bool_)) else f"is {value!r}, not a bool"
     if name == WEIGHT_PRIMVAR:
         return None if isinstance(value, str) else f"is {value!r}, not a token"
-    v = float(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return f"is {value!r}, not a number"
     if name == POISSON_RATIO and not (-1.0 < v < 0.5):
         return f"is {v:g}; must be in (-1, 0.5)"
     if name == BULGE and not (math.isfinite(v) and v >= 0.0):
@@ -841,6 +842,7 @@ class _Raw:
     values: dict
     cage: Usd.Prim | None = None
     faces: np.ndarray | None = None
+    rest_cage: object = None          # the validated Cage, when the topology is usable
     bind_time: Usd.TimeCode | None = None
 
 
@@ -948,7 +950,8 @@ def _inspect(prim: Usd.Prim) -> tuple[_Raw | None, list[str]]:
         raw.faces = None
     elif raw.faces is not None and v is not None:
         try:
-            validate_cage(np.asarray(values[CAGE_REST_POINTS], dtype=np.float64), raw.faces)
+            raw.rest_cage = validate_cage(np.asarray(values[CAGE_REST_POINTS], dtype=np.float64),
+                                          raw.faces)
         except ValueError as exc:
             problems.append(f"cage {cage.GetPath()} with {CAGE_REST_POINTS}: {exc}")
             raw.faces = None
@@ -1045,7 +1048,7 @@ def read_binding(prim: Usd.Prim):
     values = raw.values
     kind = values[COORDINATES]
     rest = np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3)
-    cage = validate_cage(np.asarray(values[CAGE_REST_POINTS], dtype=np.float64), raw.faces)
+    cage = raw.rest_cage
     vshape = tuple(values[VERTEX_COORDINATES_SHAPE])
     fshape = tuple(values[FACE_COORDINATES_SHAPE])
     vertex = np.asarray(values[VERTEX_COORDINATES], dtype=np.float64).reshape(vshape)
