@@ -41,6 +41,27 @@ FLOAT32_EVAL = 1e-5
 #: Float64 evaluation of deformations (similarity invariance, rest pose).
 FLOAT64_EVAL = 1e-10
 
+# --- mean value coordinates (usd_somigliana/_mvc.py) ------------------------------------
+
+#: A query point closer than this fraction of the cage size to a cage vertex gets that
+#: vertex's indicator as its mean value coordinates. Closer than that, u = (p - x)/|p - x|
+#: is made of round-off; the exact coordinates differ from the indicator by O(distance).
+MVC_VERTEX = 1e-14
+
+#: A point that sees a face under a solid angle within 2 * MVC_ON_CAGE of 2 pi (it is in the
+#: face, inside it) gets the face's barycentric coordinates; one that sees an edge under an
+#: angle within MVC_ON_CAGE of pi (it is on the edge) gets the linear interpolation along
+#: the edge. Both angles are ~distance / size, so this is a distance of ~1e-14 of the face
+#: size, where the limit values are exact to O(1e-14).
+MVC_ON_CAGE = 1e-14
+
+#: A face seen under a solid angle below this is skipped: the point is in the face's plane
+#: outside it, or on the line of one of its edges, where the triple product of the formula
+#: vanishes (0/0). The face's exact weights are O(solid angle), so skipping costs ~1e-15
+#: relative; above it the cancellation-free formulation of _mvc.py stays at round-off
+#: (measured against 40-digit arithmetic down to 1e-14 of the size from such planes/lines).
+MVC_SKIP_SOLID_ANGLE = 1e-15
+
 # --- 2D coordinates (usd_somigliana/coordinates2d.py) ----------------------------------
 
 #: 2D closed form against the composite Gauss-Legendre reference (usd_somigliana.reference2d,
