@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cages import cube
+from cages import clothing_asset, cube
 from numpy.testing import assert_allclose
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
@@ -538,3 +538,27 @@ def test_golden_baseline_of_a_tiny_bound_scene():
     binding, info = su.read_binding(reopened.GetPrimAtPath("/World/Body"))
     ref = mean_value_coordinates(v - 1.0 + [0, 1, 0], f, info.rest_points)
     _float32_close(binding.vertex_weights, ref.vertex_weights)
+
+
+def test_clothing_asset_round_trip_through_a_crate_file(tmp_path):
+    cage_points, cage_faces, _, garment, garment_faces = clothing_asset()
+    stage = Usd.Stage.CreateInMemory()
+    _mesh(stage, "/Cage", cage_points, cage_faces)
+    body = _mesh(stage, "/Garment", garment, np.concatenate(garment_faces),
+                 counts=[len(face) for face in garment_faces])
+    body.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 0.0))
+    su.bind(stage, "/Cage", "/Garment", coordinates="somigliana")
+    path = tmp_path / "garment.usdc"
+    stage.GetRootLayer().Export(str(path))
+    reopened = Usd.Stage.Open(str(path))
+    prim = reopened.GetPrimAtPath("/Garment")
+    assert su.binding_status(prim) == []
+    binding, info = su.read_binding(prim)
+    # The points the bind saw are the float32 points of the file.
+    world = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(), dtype=np.float64)
+    cage_world = np.asarray(UsdGeom.Mesh(reopened.GetPrimAtPath("/Cage")).GetPointsAttr().Get(),
+                            dtype=np.float64)
+    ref = somigliana_coordinates(cage_world, cage_faces, world)
+    assert binding.data.shape == (len(garment), 10 * len(cage_points) + 7 * len(cage_faces))
+    _float32_close(binding.data, ref.data)
+    assert_allclose(info.rest_points, world, rtol=0, atol=0)

@@ -887,6 +887,9 @@ def _inspect(prim: Usd.Prim) -> tuple[_Raw | None, list[str]]:
     n = len(values[REST_POINTS]) if REST_POINTS in values else None
     v = len(values[CAGE_REST_POINTS]) if CAGE_REST_POINTS in values else None
     f = values.get(CAGE_FACE_COUNT)
+    for name, size in ((REST_POINTS, n), (CAGE_REST_POINTS, v)):
+        if size == 0:
+            problems.append(f"{attr_path(name)} is empty; rebind")
     counts = _FIELD_COUNTS.get(kind)
     for array, shape_name, axis, width in (
             (VERTEX_COORDINATES, VERTEX_COORDINATES_SHAPE, ("V", v), counts and counts[0]),
@@ -1049,21 +1052,21 @@ def read_binding(prim: Usd.Prim):
     kind = values[COORDINATES]
     rest = np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3)
     cage = raw.rest_cage
-    vshape = tuple(values[VERTEX_COORDINATES_SHAPE])
-    fshape = tuple(values[FACE_COORDINATES_SHAPE])
-    vertex = np.asarray(values[VERTEX_COORDINATES], dtype=np.float64).reshape(vshape)
-    face = np.asarray(values[FACE_COORDINATES], dtype=np.float64).reshape(fshape)
     n = rest.shape[0]
+    # float32 views of the stored arrays (no copy), widened once into the final arrays.
+    vertex = np.asarray(values[VERTEX_COORDINATES]).reshape(n, -1)
+    face = np.asarray(values[FACE_COORDINATES]).reshape(n, -1)
     if kind == "somigliana":
-        data = np.concatenate([vertex.reshape(n, -1), face.reshape(n, -1)], axis=1)
+        data = np.empty((n, vertex.shape[1] + face.shape[1]))
+        data[:, :vertex.shape[1]] = vertex
+        data[:, vertex.shape[1]:] = face
         binding = SomiglianaBinding(cage=cage, points=rest, data=data)
     elif kind == "green":
-        binding = GreenBinding(cage=cage, points=rest,
-                               vertex_weights=np.ascontiguousarray(vertex[:, :, 0]),
-                               face_weights=np.ascontiguousarray(face[:, :, 0]))
+        binding = GreenBinding(cage=cage, points=rest, vertex_weights=vertex.astype(np.float64),
+                               face_weights=face.astype(np.float64))
     else:
         binding = MeanValueBinding(cage=cage, points=rest,
-                                   vertex_weights=np.ascontiguousarray(vertex[:, :, 0]))
+                                   vertex_weights=vertex.astype(np.float64))
     info = BindingInfo(
         prim=prim, cage=raw.cage, coordinates=kind,
         format_version=int(values[FORMAT_VERSION_ATTR]), bind_time=raw.bind_time,
