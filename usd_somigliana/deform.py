@@ -251,6 +251,8 @@ def _evaluate(binding, frames: np.ndarray, *, poisson_ratio: float = 0.3, bulge:
     Skips every check of :func:`deform`, so that tests can probe limits the public API
     refuses (e.g. poisson_ratio -> infinity in 2D). Returns (frames, N, d) float64.
     """
+    from . import _deform_kernels as dk
+
     dtype = np.dtype(dtype)
     n_frames = frames.shape[0]
     out = np.empty((n_frames, binding.n_points, binding.dim))
@@ -269,13 +271,13 @@ def _evaluate(binding, frames: np.ndarray, *, poisson_ratio: float = 0.3, bulge:
                                   force_balance=force_balance, face_rotation=face_rotation,
                                   rotation_blend=rotation_blend)
             C = coefficient_matrix(binding.cage, frames[a:b], fq, poisson_ratio)
-            P = data @ C.astype(dtype, copy=False)
-            P = P.reshape(binding.n_points, b - a, ncol).astype(np.float64)
-            if local:
-                x = _solve_small(P[..., : d * d].reshape(P.shape[:2] + (d, d)), P[..., d * d:])
+            P = data @ C.astype(dtype)                    # the one product of this batch
+            if not local:
+                dk.rotate_frames(P, np.ascontiguousarray(fq.Rg), fq.center, out[a:b])
+            elif d == 3:
+                dk.solve_frames_3d(P, fq.center, out[a:b])
             else:
-                x = np.einsum("nfj,fij->nfi", P, fq.Rg)
-            out[a:b] = x.transpose(1, 0, 2) + fq.center[:, None, :]
+                dk.solve_frames_2d(P, fq.center, out[a:b])
         return out
     if isinstance(binding, GreenBinding):
         return _evaluate_green(binding, frames, dtype, product_bytes)
@@ -319,19 +321,24 @@ def _evaluate_mean_value(binding: MeanValueBinding, frames: np.ndarray, dtype: n
 
 def _linear_products(weights, coefs, center, dtype, product_bytes) -> np.ndarray:
     """center + sum_j weights[j] @ coefs[j], batched over frames: (frames, N, d)."""
+    from . import _deform_kernels as dk
+
     n_frames, d = center.shape
     n = weights[0].shape[0]
     out = np.empty((n_frames, n, d))
     step = _frames_per_product(n, d, dtype, product_bytes)
+    eye = np.broadcast_to(np.eye(d), (n_frames, d, d))
     for a in range(0, n_frames, step):
         b = min(n_frames, a + step)
         acc = None
         for w, c in zip(weights, coefs):
             cols = np.ascontiguousarray(c[a:b].transpose(1, 0, 2).reshape(c.shape[1], -1),
                                         dtype=dtype)
-            term = w @ cols
-            acc = term.astype(np.float64) if acc is None else acc + term
-        out[a:b] = acc.reshape(n, b - a, d).transpose(1, 0, 2) + center[a:b, None, :]
+            if acc is None:
+                acc = w @ cols
+            else:
+                acc += w @ cols
+        dk.rotate_frames(acc, np.ascontiguousarray(eye[a:b]), center[a:b], out[a:b])
     return out
 
 
@@ -757,20 +764,6 @@ def coefficient_matrix(cage, frames: np.ndarray, fq: FrameQuantities,
     ncol = cv.shape[-1]
     C = np.concatenate([cv.reshape(n_frames, -1, ncol), cf.reshape(n_frames, -1, ncol)], axis=1)
     return np.ascontiguousarray(C.transpose(1, 0, 2).reshape(C.shape[1], n_frames * ncol))
-
-
-def _solve_small(M: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Batched solve of (..., d, d) x = (..., d) for d = 2 or 3 by the adjugate (float64)."""
-    if M.shape[-1] == 2:
-        det = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] * M[..., 1, 0]
-        x0 = M[..., 1, 1] * b[..., 0] - M[..., 0, 1] * b[..., 1]
-        x1 = M[..., 0, 0] * b[..., 1] - M[..., 1, 0] * b[..., 0]
-        return np.stack([x0, x1], axis=-1) / det[..., None]
-    r0, r1, r2 = M[..., 0, :], M[..., 1, :], M[..., 2, :]
-    c12 = np.cross(r1, r2)
-    det = _dot(r0, c12)
-    x = b[..., 0:1] * c12 + b[..., 1:2] * np.cross(r2, r0) + b[..., 2:3] * np.cross(r0, r1)
-    return x / det[..., None]
 
 
 # ----------------------------------------------------------------------------------------

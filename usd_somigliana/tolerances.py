@@ -88,6 +88,17 @@ CAYLEY_SINGULAR = 1e-12
 #: exactly 180 degrees agree instead of averaging +pi k and -pi k to zero.
 LOG_MAP_PI = 1e-12
 
+#: 2D deformation at nu = 1e9 (through deform's private _evaluate) against the 2D Green
+#: deformation it tends to: the gap is O(1/nu) times the cage motion, measured 3e-11 of the
+#: polygon size for vertices moved by up to 15% of it; 1e-8 leaves margin for round-off in the
+#: 1/(1 - 2 nu) traction factors, and the test checks the 1/nu rate separately.
+DEFORM_NU_LIMIT_2D = 1e-8
+
+#: A physical effect in a deformation test (bulge, Poisson ratio) must move a point by more
+#: than this fraction of the cage size: 1e6 times float64 round-off, and a tenth of the
+#: smallest effect measured in those tests (1.2e-3 of the size), so "visible" means visible.
+VISIBLE_EFFECT = 1e-4
+
 # --- USD bindings (usd_somigliana/usd/binding.py) ----------------------------------------
 
 #: Unit round-off of float32: the coordinate arrays and rest points are stored as float32,

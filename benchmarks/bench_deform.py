@@ -1,0 +1,150 @@
+"""Per-frame cost of the Somigliana deformer at the paper's scene size (prints, never asserts).
+
+Scene: 39,000 points inside a closed 94-vertex, 184-face cage (the convex hull of 94 points
+spread over an ellipsoid), as in Chen et al. 2023. Measured, in one run:
+
+- the floor: one float32 (N x B) @ (B x 12) product with B = 10 V + 7 F, i.e. one read of
+  the float32 binding (SCIENCE.md section 6, "Per-frame cost");
+- ``deform`` for one frame, local variant with bulge (the paper's 156 ms case), float32
+  and float64, and the global variant;
+- frames per second over a 100-frame batch (one call, frames batched into wide products).
+
+Run: ``python benchmarks/bench_deform.py [--points N] [--random-binding]``. Binding the real
+coordinates takes a few seconds; ``--random-binding`` fills the binding with random numbers
+instead (the timing does not depend on the values) and says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from usd_somigliana import deform, somigliana_coordinates, validate_cage  # noqa: E402
+from usd_somigliana.coordinates import SomiglianaBinding  # noqa: E402
+from usd_somigliana.deform import (  # noqa: E402
+    coefficient_matrix,
+    exp_rotation,
+    frame_quantities,
+)
+
+
+def paper_cage(n_vertices: int = 94):
+    """Convex hull of a Fibonacci point set on an ellipsoid: V = 94 gives F = 2V - 4 = 184."""
+    from scipy.spatial import ConvexHull
+
+    k = np.arange(n_vertices) + 0.5
+    z = 1.0 - 2.0 * k / n_vertices
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * k
+    v = np.c_[r * np.cos(phi), r * np.sin(phi), z] * [1.0, 0.6, 1.6]
+    hull = ConvexHull(v)
+    faces = hull.simplices.copy()
+    centroid = v.mean(axis=0)
+    p0, p1, p2 = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    flip = np.einsum("ij,ij->i", np.cross(p1 - p0, p2 - p0), p0 - centroid) < 0
+    faces[flip] = faces[flip][:, ::-1]
+    return v, faces, hull
+
+
+def inside_points(hull, n: int, rng) -> np.ndarray:
+    """n points inside the convex hull, at least 1% of its size from every face plane."""
+    lo, hi = hull.points.min(axis=0), hull.points.max(axis=0)
+    margin = 0.01 * np.linalg.norm(hi - lo)
+    out = []
+    while sum(len(o) for o in out) < n:
+        cand = rng.uniform(lo, hi, size=(4 * n, 3))
+        ok = (cand @ hull.equations[:, :3].T + hull.equations[:, 3] < -margin).all(axis=1)
+        out.append(cand[ok])
+    return np.vstack(out)[:n]
+
+
+def animated_cage(v: np.ndarray, n_frames: int) -> np.ndarray:
+    """A bend plus twist that grows over the frames (up to 90 and 60 degrees)."""
+    frames = np.empty((n_frames,) + v.shape)
+    z = (v[:, 2] - v[:, 2].min()) / np.ptp(v[:, 2])
+    for j in range(n_frames):
+        t = (j + 1) / n_frames
+        bend = exp_rotation(np.outer(z, [0.5 * np.pi * t, 0.0, 0.0]))
+        twist = exp_rotation(np.outer(z, [0.0, 0.0, np.pi / 3 * t]))
+        frames[j] = np.einsum("vab,vbc,vc->va", bend, twist, v)
+    return frames
+
+
+def best_of(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=39_000)
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--random-binding", action="store_true",
+                    help="fill the binding with random numbers instead of binding")
+    args = ap.parse_args(argv)
+
+    rng = np.random.default_rng(0)
+    v, f, hull = paper_cage()
+    cage = validate_cage(v, f)
+    pts = inside_points(hull, args.points, rng)
+    V, F, N = cage.n_vertices, cage.n_faces, len(pts)
+    B = 10 * V + 7 * F
+    print(f"scene: {N} points, cage {V} vertices / {F} faces, B = 10V + 7F = {B}, "
+          f"float32 binding {N * B * 4 / 2**20:.0f} MB")
+
+    if args.random_binding:
+        binding = SomiglianaBinding(cage=cage, points=pts, data=rng.standard_normal((N, B)))
+        print("binding: RANDOM numbers (--random-binding); timings only, results meaningless")
+    else:
+        somigliana_coordinates(v, f, pts[:100])           # compile / load the kernels
+        t0 = time.perf_counter()
+        binding = somigliana_coordinates(v, f, pts)
+        print(f"binding: somigliana_coordinates {time.perf_counter() - t0:.2f} s")
+
+    frames = animated_cage(v, args.frames)
+    one = frames[-1]
+    data32 = binding.stacked(np.float32)                 # cached float32 copy (one-off)
+    C = np.ascontiguousarray(rng.standard_normal((B, 12)), dtype=np.float32)
+    floor = best_of(lambda: data32 @ C, args.repeat)
+    print(f"floor: float32 ({N} x {B}) @ ({B} x 12) product       {floor * 1e3:8.2f} ms")
+
+    kw = dict(poisson_ratio=0.3, bulge=1.0, blend=1.0)
+    deform(binding, one, **kw)
+    t_local = best_of(lambda: deform(binding, one, **kw), args.repeat)
+    print(f"deform, 1 frame, local + bulge, float32           {t_local * 1e3:8.2f} ms "
+          f"({t_local / floor:.2f} x floor)")
+    fq_time = best_of(lambda: coefficient_matrix(
+        cage, one[None], frame_quantities(cage, one[None], **kw), 0.3), args.repeat)
+    print(f"  of which frame quantities + coefficient matrix  {fq_time * 1e3:8.2f} ms")
+    t_glob = best_of(lambda: deform(binding, one, poisson_ratio=0.3, bulge=1.0, blend=0.0),
+                     args.repeat)
+    print(f"deform, 1 frame, global + bulge, float32          {t_glob * 1e3:8.2f} ms")
+    t64 = best_of(lambda: deform(binding, one, dtype=np.float64, **kw), max(1, args.repeat // 2))
+    print(f"deform, 1 frame, local + bulge, float64           {t64 * 1e3:8.2f} ms")
+
+    t_batch = best_of(lambda: deform(binding, frames, **kw), 1)
+    print(f"deform, {args.frames}-frame batch, local + bulge, float32  {t_batch:8.2f} s = "
+          f"{t_batch / args.frames * 1e3:.2f} ms/frame, {args.frames / t_batch:.1f} frames/s "
+          f"({t_batch / args.frames / floor:.2f} x floor per frame)")
+    t_gbatch = best_of(lambda: deform(binding, frames, poisson_ratio=0.3, bulge=1.0,
+                                      blend=0.0), 1)
+    print(f"deform, {args.frames}-frame batch, global + bulge, float32 {t_gbatch:8.2f} s = "
+          f"{args.frames / t_gbatch:.1f} frames/s")
+    print("reference (SCIENCE.md 5): the authors' CPU code, 57 ms/frame global, 156 ms local "
+          "with bulge, on a comparable 2-core machine")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
