@@ -25,9 +25,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from usd_somigliana import deform, somigliana_coordinates, validate_cage  # noqa: E402
-from usd_somigliana.coordinates import SomiglianaBinding  # noqa: E402
-from usd_somigliana.deform import (  # noqa: E402
+from usd_somigliana import deform, somigliana_coordinates, validate_cage
+from usd_somigliana.coordinates import SomiglianaBinding
+from usd_somigliana.deform import (
     coefficient_matrix,
     exp_rotation,
     frame_quantities,
@@ -119,7 +119,7 @@ def main(argv=None) -> int:
     floor = best_of(lambda: data32 @ C, args.repeat)
     print(f"floor: float32 ({N} x {B}) @ ({B} x 12) product       {floor * 1e3:8.2f} ms")
 
-    kw = dict(poisson_ratio=0.3, bulge=1.0, blend=1.0)
+    kw = {"poisson_ratio": 0.3, "bulge": 1.0, "blend": 1.0}
     deform(binding, one, **kw)
     t_local = best_of(lambda: deform(binding, one, **kw), args.repeat)
     print(f"deform, 1 frame, local + bulge, float32           {t_local * 1e3:8.2f} ms "

@@ -10,10 +10,11 @@ whole scene), and physical effects of nu and gamma.
 from __future__ import annotations
 
 import itertools
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
+from cages import CAGES_3D, POLYGONS_2D, icosphere, inside_points_3d
 from numpy.testing import assert_allclose
 
 import usd_somigliana as us
@@ -34,8 +35,6 @@ from usd_somigliana.deform import (
     umeyama,
 )
 
-from cages import CAGES_3D, POLYGONS_2D, icosphere, inside_points_3d
-
 OPTIONS = list(itertools.product(
     (0.0, 0.5, 1.0),                       # blend
     (0.0, 1.5),                            # bulge
@@ -47,13 +46,14 @@ OPTIONS = list(itertools.product(
 
 
 def _opts(blend, bulge, bulge_type, face_rotation, rotation_blend, force_balance):
-    return dict(blend=blend, bulge=bulge, bulge_type=bulge_type, face_rotation=face_rotation,
-                rotation_blend=rotation_blend, force_balance=force_balance)
+    return {"blend": blend, "bulge": bulge, "bulge_type": bulge_type,
+            "face_rotation": face_rotation, "rotation_blend": rotation_blend,
+            "force_balance": force_balance}
 
 
 # --- scenes ---------------------------------------------------------------------------------
 
-@lru_cache(maxsize=None)
+@cache
 def bound_3d(name: str):
     v, f = CAGES_3D[name]()
     pts = inside_points_3d(v, f, 20, np.random.default_rng(0), near=False)
@@ -70,7 +70,7 @@ def inside_points_2d(poly: np.ndarray, n: int, rng) -> np.ndarray:
     return cand[(np.abs(w - 1.0) < 1e-6) & (dist > 1e-3 * p.size)][:n]
 
 
-@lru_cache(maxsize=None)
+@cache
 def bound_2d(name: str):
     v = POLYGONS_2D[name]()
     return v, us.somigliana_coordinates_2d(v, inside_points_2d(v, 30, np.random.default_rng(2)))
@@ -180,7 +180,7 @@ def test_deform_solves_the_local_system(dim):
     data = 0.01 * rng.standard_normal((n, nv * cage.n_vertices + nf * cage.n_faces))
     b = SomiglianaBinding(cage=cage, points=np.zeros((n, dim)), data=data)
     X = deformed_cage(v, rng)[None]
-    kw = dict(poisson_ratio=0.2, bulge=0.0, blend=1.0)
+    kw = {"poisson_ratio": 0.2, "bulge": 0.0, "blend": 1.0}
     fq = frame_quantities(cage, X, **kw)
     P = (data @ coefficient_matrix(cage, X, fq, 0.2)).reshape(n, dim * dim + dim)
     M = P[:, :dim * dim].reshape(n, dim, dim)
@@ -190,10 +190,10 @@ def test_deform_solves_the_local_system(dim):
 
 
 def test_batches_of_frames_equal_single_frames():
-    v, f, b = bound_3d("icosphere")
+    v, _f, b = bound_3d("icosphere")
     rng = np.random.default_rng(5)
     X = np.stack([deformed_cage(v, rng) for _ in range(5)])
-    kw = dict(poisson_ratio=0.3, bulge=1.0, blend=0.7, dtype=np.float64)
+    kw = {"poisson_ratio": 0.3, "bulge": 1.0, "blend": 0.7, "dtype": np.float64}
     one_by_one = np.stack([deform(b, x, **kw) for x in X])
     assert deform(b, X, **kw).shape == (5, b.n_points, 3)
     assert_allclose(deform(b, X, **kw), one_by_one, rtol=0, atol=tol.FLOAT64_EVAL)
@@ -204,7 +204,7 @@ def test_batches_of_frames_equal_single_frames():
 
 
 def test_output_is_float64_and_empty_batches_work():
-    v, f, b = bound_3d("cube")
+    v, _f, b = bound_3d("cube")
     out = deform(b, v.astype(np.float32))
     assert out.dtype == np.float64 and out.shape == (b.n_points, 3)
     assert deform(b, np.empty((0,) + v.shape)).shape == (0, b.n_points, 3)
@@ -259,7 +259,7 @@ def test_polar_rotation_is_vertex_order_independent_and_first_edge_is_not():
     rng = np.random.default_rng(8)
     X = deformed_cage(v, rng, 0.1)[None]
     rolled = f[:, [1, 2, 0]]
-    kw = dict(poisson_ratio=0.3, bulge=0.0, blend=1.0)
+    kw = {"poisson_ratio": 0.3, "bulge": 0.0, "blend": 1.0}
     a = frame_quantities(us.validate_cage(v, f), X, **kw)
     b = frame_quantities(us.validate_cage(v, rolled), X, **kw)
     assert_allclose(a.Rf, b.Rf, atol=tol.IDENTITY_RTOL)
@@ -467,7 +467,7 @@ def test_rest_frame_quantities_are_the_identity():
 
 @pytest.mark.parametrize("name", list(CAGES_3D))
 def test_rest_pose_returns_the_points_3d(name):
-    v, f, b = bound_3d(name)
+    v, _f, b = bound_3d(name)
     size = b.cage.size
     for nu in (-0.5, 0.0, 0.3, 0.49):
         for opts in OPTIONS:
@@ -491,7 +491,7 @@ def test_rest_pose_returns_the_points_2d(name):
 
 @pytest.mark.parametrize("name", list(CAGES_3D))
 def test_similarity_of_the_cage_moves_points_by_the_same_similarity_3d(name):
-    v, f, b = bound_3d(name)
+    v, _f, b = bound_3d(name)
     rng = np.random.default_rng(12)
     for i, opts in enumerate(OPTIONS):
         s, R, t = random_similarity(rng, 3)
@@ -665,10 +665,10 @@ def test_half_turn_of_an_edge_gives_no_nan_2d():
 
 
 def test_float32_agrees_with_float64():
-    v, f, b = bound_3d("l_prism")
+    v, _f, b = bound_3d("l_prism")
     X = deformed_cage(v, np.random.default_rng(17), 0.1)
     for blend in (0.0, 1.0):
-        kw = dict(poisson_ratio=0.3, bulge=1.0, blend=blend)
+        kw = {"poisson_ratio": 0.3, "bulge": 1.0, "blend": blend}
         assert_allclose(deform(b, X, **kw), deform(b, X, dtype=np.float64, **kw), rtol=0,
                         atol=tol.FLOAT32_EVAL * b.cage.size)
 
@@ -723,40 +723,40 @@ def test_green_stretch_factor_of_lipman():
     _, s = _green_face_terms(cage, v[None])
     assert_allclose(s, 1.0, rtol=tol.IDENTITY_RTOL)
     _, s = _green_face_terms(cage, (v @ np.diag([2.0, 3.0, 1.0]))[None])
-    k = int(np.flatnonzero((np.abs(cage.normals[:, 2]) > 0.99))[0])   # the face in z = 0
+    k = int(np.flatnonzero(np.abs(cage.normals[:, 2]) > 0.99)[0])   # the face in z = 0
     assert_allclose(s[0, k], np.sqrt((4.0 + 9.0) / 2.0), rtol=tol.IDENTITY_RTOL)
 
 
 # --- validation -------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(poisson_ratio=0.5), "poisson_ratio"),
-    (dict(poisson_ratio=0.7), "poisson_ratio"),
-    (dict(poisson_ratio=-1.0), "poisson_ratio"),
-    (dict(poisson_ratio=float("nan")), "poisson_ratio"),
-    (dict(poisson_ratio="soft"), "poisson_ratio"),
-    (dict(bulge=-0.1), "bulge"),
-    (dict(bulge=float("inf")), "bulge"),
-    (dict(bulge=float("nan")), "bulge"),
-    (dict(bulge=None), "bulge"),
-    (dict(blend=-0.01), "blend"),
-    (dict(blend=1.01), "blend"),
-    (dict(blend=float("nan")), "blend"),
-    (dict(bulge_type="volume"), "bulge_type"),
-    (dict(face_rotation="svd"), "face_rotation"),
-    (dict(rotation_blend="slerp"), "rotation_blend"),
-    (dict(force_balance="yes"), "force_balance"),
-    (dict(dtype=np.int32), "dtype"),
-    (dict(dtype="half"), "dtype"),
+    ({"poisson_ratio": 0.5}, "poisson_ratio"),
+    ({"poisson_ratio": 0.7}, "poisson_ratio"),
+    ({"poisson_ratio": -1.0}, "poisson_ratio"),
+    ({"poisson_ratio": float("nan")}, "poisson_ratio"),
+    ({"poisson_ratio": "soft"}, "poisson_ratio"),
+    ({"bulge": -0.1}, "bulge"),
+    ({"bulge": float("inf")}, "bulge"),
+    ({"bulge": float("nan")}, "bulge"),
+    ({"bulge": None}, "bulge"),
+    ({"blend": -0.01}, "blend"),
+    ({"blend": 1.01}, "blend"),
+    ({"blend": float("nan")}, "blend"),
+    ({"bulge_type": "volume"}, "bulge_type"),
+    ({"face_rotation": "svd"}, "face_rotation"),
+    ({"rotation_blend": "slerp"}, "rotation_blend"),
+    ({"force_balance": "yes"}, "force_balance"),
+    ({"dtype": np.int32}, "dtype"),
+    ({"dtype": "half"}, "dtype"),
 ])
 def test_rejects_bad_parameters(kwargs, match):
-    v, f, b = bound_3d("tetrahedron")
+    v, _f, b = bound_3d("tetrahedron")
     with pytest.raises(ValueError, match=match):
         deform(b, v, **kwargs)
 
 
 def test_rejects_bad_cage_points_and_bindings():
-    v, f, b = bound_3d("tetrahedron")
+    v, _f, b = bound_3d("tetrahedron")
     for bad in (v[:-1], v[:, :2], v[None, None], np.zeros((3, 5, 3)), v.astype(str)):
         with pytest.raises(ValueError, match="deformed_cage_points"):
             deform(b, bad)
@@ -768,3 +768,19 @@ def test_rejects_bad_cage_points_and_bindings():
         deform(b, np.stack([v, nan]))
     with pytest.raises(ValueError, match="binding"):
         deform(b.data, v)
+
+
+def test_garment_asset_deforms_in_float32_like_float64():
+    """The real garment in its hand-made cage (points down to 0.4% of the cage size from it),
+    posed: finite, and the float32 product within FLOAT32_EVAL of float64."""
+    from cages import clothing_asset
+
+    cv, cf, dv, mv, _ = clothing_asset()
+    b = us.somigliana_coordinates(cv, cf, mv[::4])
+    assert_allclose(deform(b, cv, bulge=1.0, dtype=np.float64), b.points, rtol=0,
+                    atol=tol.FLOAT64_EVAL * b.cage.size)
+    for blend in (0.0, 1.0):
+        kw = {"blend": blend, "bulge": 1.0}
+        exact = deform(b, dv, dtype=np.float64, **kw)
+        assert np.isfinite(exact).all()
+        assert_allclose(deform(b, dv, **kw), exact, rtol=0, atol=tol.FLOAT32_EVAL * b.cage.size)

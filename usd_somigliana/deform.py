@@ -40,7 +40,7 @@ PRODUCT_BYTES = 64 * 2 ** 20
 
 # Float copies of Green and mean value weights, per binding and dtype (the Somigliana binding
 # caches its own in ``stacked``). Keyed weakly: a binding that goes away takes its copies.
-_WEIGHT_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_WEIGHT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 # ----------------------------------------------------------------------------------------
@@ -130,6 +130,19 @@ def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.3, bulge: 
     size rather than to its distance from the origin. At rest the points come back, and a
     similarity of the cage moves them by the same similarity.
 
+    How nu acts: the displacement part sum_i T_i v~_i tends to a divergence-free (Stokes)
+    field as nu -> 0.5, so in the global variant a larger nu makes non-similar cage motions
+    change the enclosed volume less. In the local variant the per-face stretches lambda_k
+    enter the tractions with the factor 1/(1 - 2 nu): where the cage stretches non-uniformly
+    (bends, squeezes) that factor amplifies the differences between faces as nu -> 0.5, and
+    results at nu >= 0.4 can be far from volume preserving. That is the method's behaviour
+    (the reference options show it too), not a numerical failure; prefer small blend values
+    with large nu.
+
+    The 3D solid angle uses |det| of the three vertex normals, as the authors' code does, so a
+    saddle or concave patch counts like a convex one; in 2D the angle between the endpoint
+    normals is signed.
+
     Green bindings deform as x~ = sum_i phi_i v~_i + sum_t psi_t s_t n~_t (Lipman, Levin and
     Cohen-Or 2008), n~_t the deformed unit normals and s_t the face stretch: in 3D
     s = sqrt(|u~|^2 |v|^2 - 2 (u~.v~)(u.v) + |v~|^2 |u|^2) / (sqrt(8) A) with u, v the rest and
@@ -162,7 +175,8 @@ def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.3, bulge: 
     _check_choice(face_rotation, "face_rotation", FACE_ROTATIONS)
     _check_choice(rotation_blend, "rotation_blend", ROTATION_BLENDS)
     if not isinstance(force_balance, (bool, np.bool_)):
-        raise ValueError(f"force_balance must be a bool; got {force_balance!r}")
+        raise ValueError(  # noqa: TRY004 (every input failure is a ValueError)
+            f"force_balance must be a bool; got {force_balance!r}")
     dt = _check_dtype(dtype)
     out = _evaluate(binding, frames, poisson_ratio=nu, bulge=gamma, blend=alpha,
                     bulge_type=bulge_type, force_balance=bool(force_balance),
@@ -176,8 +190,10 @@ def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.3, bulge: 
 
 def _check_binding(binding) -> None:
     if not isinstance(binding, (SomiglianaBinding, GreenBinding, MeanValueBinding)):
-        raise ValueError("binding must be a SomiglianaBinding, GreenBinding or "
-                         f"MeanValueBinding; got {type(binding).__name__}")
+        # ValueError, not TypeError: every input failure of deform is a ValueError (API rule)
+        raise ValueError(  # noqa: TRY004
+            "binding must be a SomiglianaBinding, GreenBinding or MeanValueBinding; "
+            f"got {type(binding).__name__}")
     if binding.dim not in (2, 3):
         raise ValueError(f"binding must be 2D or 3D; got points of dimension {binding.dim}")
 
@@ -262,8 +278,11 @@ def _evaluate(binding, frames: np.ndarray, *, poisson_ratio: float = 0.3, bulge:
         local = blend > 0.0
         d = binding.dim
         ncol = d * d + d if local else d
-        step = _frames_per_product(binding.n_points, ncol, dtype, product_bytes)
         data = binding.stacked(dtype)
+        # per frame: the product's columns, and ~32 doubles per binding column of scratch
+        # for the coefficient matrix (R_i G_j R_i^T for every vertex field)
+        step = _frames_per_product(binding.n_points * ncol * dtype.itemsize,
+                                   32 * 8 * data.shape[1], product_bytes)
         for a in range(0, n_frames, step):
             b = min(n_frames, a + step)
             fq = frame_quantities(binding.cage, frames[a:b], poisson_ratio=poisson_ratio,
@@ -284,8 +303,10 @@ def _evaluate(binding, frames: np.ndarray, *, poisson_ratio: float = 0.3, bulge:
     return _evaluate_mean_value(binding, frames, dtype, product_bytes)
 
 
-def _frames_per_product(n_points: int, ncol: int, dtype: np.dtype, product_bytes: int) -> int:
-    return max(1, int(product_bytes) // max(1, n_points * ncol * dtype.itemsize))
+def _frames_per_product(result_bytes: int, scratch_bytes: int, product_bytes: int) -> int:
+    """Frames per product so that neither its result nor the per-frame scratch of the batch
+    exceeds ``product_bytes`` (at least one frame)."""
+    return max(1, int(product_bytes) // max(1, result_bytes, scratch_bytes))
 
 
 def _weights(binding, name: str, dtype: np.dtype) -> np.ndarray:
@@ -302,9 +323,8 @@ def _weights(binding, name: str, dtype: np.dtype) -> np.ndarray:
 
 def _evaluate_green(binding: GreenBinding, frames: np.ndarray, dtype: np.dtype,
                     product_bytes: int) -> np.ndarray:
-    cage, d = binding.cage, binding.dim
     center = frames.mean(axis=1)
-    normals, stretch = _green_face_terms(cage, frames)
+    normals, stretch = _green_face_terms(binding.cage, frames)
     cv = frames - center[:, None, :]                       # (f, V, d)
     cf = stretch[..., None] * normals                      # (f, F, d)
     phi = _weights(binding, "vertex_weights", dtype)
@@ -326,7 +346,8 @@ def _linear_products(weights, coefs, center, dtype, product_bytes) -> np.ndarray
     n_frames, d = center.shape
     n = weights[0].shape[0]
     out = np.empty((n_frames, n, d))
-    step = _frames_per_product(n, d, dtype, product_bytes)
+    rows = sum(c.shape[1] for c in coefs)
+    step = _frames_per_product(n * d * dtype.itemsize, 4 * 8 * rows * d, product_bytes)
     eye = np.broadcast_to(np.eye(d), (n_frames, d, d))
     for a in range(0, n_frames, step):
         b = min(n_frames, a + step)
@@ -744,7 +765,7 @@ def coefficient_matrix(cage, frames: np.ndarray, fq: FrameQuantities,
         Global: ncol = d, the entries of sum_i T_i R_g^T (v~_i - c) + sum_k K_k s_k n0_k.
     """
     d = frames.shape[-1]
-    n_frames, V = frames.shape[:2]
+    n_frames = frames.shape[0]
     Gv, Gf = field_bases(d, poisson_ratio)
     n0 = cage.normals
     u = frames - fq.center[:, None, :]
