@@ -23,12 +23,12 @@ from pathlib import Path
 if "--warm-cache" not in sys.argv:
     os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="somigliana-bench-cache-")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from scene import N_POINTS, paper_cage, paper_points  # noqa: E402
+from scene import N_POINTS, paper_cage, paper_points
 
-import usd_somigliana as us  # noqa: E402
+import usd_somigliana as us
 
 
 def rss_mb() -> float:
@@ -100,7 +100,7 @@ def main() -> int:
     sub = x[np.linspace(0, n - 1, args.subset).astype(int)]
     reference_somigliana(v, f, sub[:2], 0.3, n=4)          # compile outside the timing
     t = time.perf_counter()
-    Tq, Kq = reference_somigliana(v, f, sub, 0.3, n=args.order)
+    Tq, _ = reference_somigliana(v, f, sub, 0.3, n=args.order)
     tq = time.perf_counter() - t
     scaled = tq * n / len(sub)
     bs = us.somigliana_coordinates(v, f, sub)

@@ -61,20 +61,19 @@ def icosphere(subdivisions: int = 1):
          [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
          [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
     v = [np.array(p, float) / np.linalg.norm(p) for p in v]
+    def midpoint(mid, a, b):
+        key = (min(a, b), max(a, b))
+        if key not in mid:
+            p = v[a] + v[b]
+            v.append(p / np.linalg.norm(p))
+            mid[key] = len(v) - 1
+        return mid[key]
+
     for _ in range(subdivisions):
         mid = {}
         nf = []
-
-        def m(a, b):
-            key = (min(a, b), max(a, b))
-            if key not in mid:
-                p = v[a] + v[b]
-                v.append(p / np.linalg.norm(p))
-                mid[key] = len(v) - 1
-            return mid[key]
-
         for a, b, c in f:
-            ab, bc, ca = m(a, b), m(b, c), m(c, a)
+            ab, bc, ca = midpoint(mid, a, b), midpoint(mid, b, c), midpoint(mid, c, a)
             nf += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
         f = nf
     return np.array(v), np.array(f)

@@ -1,11 +1,11 @@
 """3D Somigliana and Green coordinates: identities of SCIENCE.md section 3, agreement with the
 reference quadrature, the trace identities, and refusal of bad cages and points."""
 
+import cages
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-import cages
 from usd_somigliana import (
     green_coordinates,
     somigliana_coordinates,
@@ -94,7 +94,7 @@ def test_face_matrices_are_symmetric(bound):
 
 
 def test_green_coordinates_reproduce_linear_functions(bound):
-    v, f, x, b = bound
+    v, f, x, _ = bound
     g = green_coordinates(v, f, x)
     assert_allclose(g.vertex_weights.sum(axis=1), 1.0, rtol=0, atol=tol.IDENTITY_RTOL)
     y = g.vertex_weights @ v + g.face_weights @ g.cage.normals

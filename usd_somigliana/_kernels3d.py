@@ -217,7 +217,7 @@ def _edge_integrals(d, R, edges, edge_dir, edge_len, full, eq):
 
 @njit(cache=True, parallel=True, fastmath=FM)
 def _somigliana_kernel(pts, x_all, faces, edges, face_edges, face_sign, frame, loc, grad, etau,
-                       em, edge_dir, edge_len, out):  # noqa: C901 (one fused loop on purpose)
+                       em, edge_dir, edge_len, out):
     V = pts.shape[0]
     F = faces.shape[0]
     E = edges.shape[0]
@@ -234,8 +234,6 @@ def _somigliana_kernel(pts, x_all, faces, edges, face_edges, face_sign, frame, l
             row[k] = 0.0
         for f in range(F):
             i0 = faces[f, 0]
-            i1 = faces[f, 1]
-            i2 = faces[f, 2]
             omega = _face_solid_angle(f, faces, face_edges, d, R, eq)
             # local coordinates of x: p = ((x - t0).u1, (x - t0).u2), h = (x - t0).n
             js = -1
@@ -441,8 +439,6 @@ def _green_kernel(pts, x_all, faces, edges, face_edges, frame, loc, grad, em, ed
             phi[q, v] = 0.0
         for f in range(F):
             i0 = faces[f, 0]
-            i1 = faces[f, 1]
-            i2 = faces[f, 2]
             omega = _face_solid_angle(f, faces, face_edges, d, R, eq)
             px = -(d[i0, 0] * frame[f, 0, 0] + d[i0, 1] * frame[f, 0, 1] + d[i0, 2] * frame[f, 0, 2])
             py = -(d[i0, 0] * frame[f, 1, 0] + d[i0, 1] * frame[f, 1, 1] + d[i0, 2] * frame[f, 1, 2])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 
 class _Null:
@@ -42,7 +42,7 @@ class _Bar:
         self.last = now
         frac = min(done / self.total, 1.0)
         width = 30
-        fill = int(round(width * frac))
+        fill = round(width * frac)
         elapsed = now - self.start
         eta = elapsed * (1 - frac) / frac if frac > 0 else 0.0
         self.stream.write(f"\r{self.label} [{'#' * fill}{'.' * (width - fill)}] "

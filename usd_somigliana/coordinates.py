@@ -29,8 +29,8 @@ K_k = (3 - 4 nu)/(4 (1 - nu)) psi I + H / (2 (1 - nu)).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -39,16 +39,16 @@ from ._progress import make_progress
 from .cage import Cage, Polygon, as_query_points, validate_cage
 
 __all__ = [
-    "SomiglianaBinding",
-    "GreenBinding",
-    "MeanValueBinding",
-    "somigliana_coordinates",
-    "green_coordinates",
-    "mean_value_coordinates",
-    "VERTEX_FIELDS_3D",
+    "FACE_FIELDS_2D",
     "FACE_FIELDS_3D",
     "VERTEX_FIELDS_2D",
-    "FACE_FIELDS_2D",
+    "VERTEX_FIELDS_3D",
+    "GreenBinding",
+    "MeanValueBinding",
+    "SomiglianaBinding",
+    "green_coordinates",
+    "mean_value_coordinates",
+    "somigliana_coordinates",
 ]
 
 VERTEX_FIELDS_3D = ("phi", "w_x", "w_y", "w_z", "S_xx", "S_yy", "S_zz", "S_xy", "S_xz", "S_yz")
@@ -232,7 +232,7 @@ class SomiglianaBinding:
             out[..., 1, 1] += a * fd[..., 0]
         return out
 
-    def green(self) -> "GreenBinding":
+    def green(self) -> GreenBinding:
         """The Green coordinates of the same points (phi and psi are part of the binding)."""
         return GreenBinding(cage=self.cage, points=self.points,
                             vertex_weights=np.ascontiguousarray(self.vertex_data[..., 0]),
@@ -322,9 +322,8 @@ class MeanValueBinding:
 
 
 def _chunks(n: int, chunk_size: int | None):
+    """(start, stop) ranges of at most ``chunk_size`` points (validated by check_chunk_size)."""
     step = DEFAULT_CHUNK if chunk_size is None else int(chunk_size)
-    if step <= 0:
-        raise ValueError(f"chunk_size must be a positive integer; got {chunk_size!r}")
     for start in range(0, n, step):
         yield start, min(n, start + step)
 
@@ -343,6 +342,27 @@ def refuse_outside(winding: np.ndarray, on_cage: np.ndarray) -> None:
         raise ValueError(
             f"{bad.size} of {winding.size} points are not strictly inside the cage "
             f"({n_on} on it, {bad.size - n_on} outside); first indices: {bad[:10].tolist()}")
+
+
+def _prepare_3d(cage_points, cage_faces, points, chunk_size):
+    """Validate the inputs, refuse points not strictly inside; (cage, face geometry, points)."""
+    from . import _kernels3d as k3
+
+    cage = validate_cage(cage_points, cage_faces)
+    pts = as_query_points(points, 3)
+    check_chunk_size(chunk_size)
+    geo = k3.face_geometry(cage)
+    refuse_outside(*k3.classify(cage, geo, pts))
+    return cage, geo, pts
+
+
+def run_chunks(n: int, chunk_size, progress, label: str, work) -> None:
+    """Call ``work(start, stop)`` over point chunks, reporting progress after each."""
+    report = make_progress(progress, n, label)
+    for a, b in _chunks(n, chunk_size):
+        work(a, b)
+        report(b)
+    report.close()
 
 
 def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
@@ -398,20 +418,11 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     """
     from . import _kernels3d as k3
 
-    cage = validate_cage(cage_points, cage_faces)
-    pts = as_query_points(points, 3)
-    check_chunk_size(chunk_size)
-    geo = k3.face_geometry(cage)
-    winding, on_cage = k3.classify(cage, geo, pts)
-    refuse_outside(winding, on_cage)
+    cage, geo, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
     n = pts.shape[0]
-    V, F = cage.n_vertices, cage.n_faces
-    data = np.empty((n, 10 * V + 7 * F))
-    report = make_progress(progress, n, "somigliana bind")
-    for a, b in _chunks(n, chunk_size):
-        k3.somigliana_chunk(cage, geo, pts[a:b], data[a:b])
-        report(b)
-    report.close()
+    data = np.empty((n, 10 * cage.n_vertices + 7 * cage.n_faces))
+    run_chunks(n, chunk_size, progress, "somigliana bind",
+               lambda a, b: k3.somigliana_chunk(cage, geo, pts[a:b], data[a:b]))
     return SomiglianaBinding(cage=cage, points=pts, data=data)
 
 
@@ -454,20 +465,12 @@ def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None
     """
     from . import _kernels3d as k3
 
-    cage = validate_cage(cage_points, cage_faces)
-    pts = as_query_points(points, 3)
-    check_chunk_size(chunk_size)
-    geo = k3.face_geometry(cage)
-    winding, on_cage = k3.classify(cage, geo, pts)
-    refuse_outside(winding, on_cage)
+    cage, geo, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
     n = pts.shape[0]
     phi = np.empty((n, cage.n_vertices))
     psi = np.empty((n, cage.n_faces))
-    report = make_progress(progress, n, "green bind")
-    for a, b in _chunks(n, chunk_size):
-        k3.green_chunk(cage, geo, pts[a:b], phi[a:b], psi[a:b])
-        report(b)
-    report.close()
+    run_chunks(n, chunk_size, progress, "green bind",
+               lambda a, b: k3.green_chunk(cage, geo, pts[a:b], phi[a:b], psi[a:b]))
     return GreenBinding(cage=cage, points=pts, vertex_weights=phi, face_weights=psi)
 
 
@@ -502,20 +505,10 @@ def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     Uses the per-triangle half-angle formulation of Ju, Schaefer and Warren (2005), which
     stays accurate for points close to a face or a vertex.
     """
-    from . import _kernels3d as k3
     from . import _mvc
 
-    cage = validate_cage(cage_points, cage_faces)
-    pts = as_query_points(points, 3)
-    check_chunk_size(chunk_size)
-    geo = k3.face_geometry(cage)
-    winding, on_cage = k3.classify(cage, geo, pts)
-    refuse_outside(winding, on_cage)
-    n = pts.shape[0]
-    w = np.empty((n, cage.n_vertices))
-    report = make_progress(progress, n, "mean value bind")
-    for a, b in _chunks(n, chunk_size):
-        _mvc.mean_value_chunk_3d(cage.points, cage.faces, pts[a:b], w[a:b])
-        report(b)
-    report.close()
+    cage, _, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
+    w = np.empty((pts.shape[0], cage.n_vertices))
+    run_chunks(pts.shape[0], chunk_size, progress, "mean value bind",
+               lambda a, b: _mvc.mean_value_chunk_3d(cage.points, cage.faces, pts[a:b], w[a:b]))
     return MeanValueBinding(cage=cage, points=pts, vertex_weights=w)

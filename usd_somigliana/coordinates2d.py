@@ -12,23 +12,22 @@ float64 round-off for points arbitrarily close to the cage.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
 from . import tolerances as tol
-from ._progress import make_progress
 from .cage import Polygon, as_query_points, validate_polygon
 from .coordinates import (
     GreenBinding,
     MeanValueBinding,
     SomiglianaBinding,
-    _chunks,
     check_chunk_size,
     refuse_outside,
+    run_chunks,
 )
 
-__all__ = ["somigliana_coordinates_2d", "green_coordinates_2d", "mean_value_coordinates_2d"]
+__all__ = ["green_coordinates_2d", "mean_value_coordinates_2d", "somigliana_coordinates_2d"]
 
 Progress = bool | Callable[[int, int], None] | None
 
@@ -104,11 +103,8 @@ def somigliana_coordinates_2d(cage_points, points, *, chunk_size: int | None = N
     poly, pts = _prepare(cage_points, points, chunk_size)
     n, V = pts.shape[0], poly.n_vertices
     data = np.empty((n, 9 * V))
-    report = make_progress(progress, n, "somigliana 2d bind")
-    for a, b in _chunks(n, chunk_size):
-        k2.somigliana_chunk(poly, pts[a:b], data[a:b])
-        report(b)
-    report.close()
+    run_chunks(n, chunk_size, progress, "somigliana 2d bind",
+               lambda a, b: k2.somigliana_chunk(poly, pts[a:b], data[a:b]))
     return SomiglianaBinding(cage=poly, points=pts, data=data)
 
 
@@ -158,11 +154,8 @@ def green_coordinates_2d(cage_points, points, *, chunk_size: int | None = None,
     n, V = pts.shape[0], poly.n_vertices
     phi = np.empty((n, V))
     psi = np.empty((n, V))
-    report = make_progress(progress, n, "green 2d bind")
-    for a, b in _chunks(n, chunk_size):
-        k2.green_chunk(poly, pts[a:b], phi[a:b], psi[a:b])
-        report(b)
-    report.close()
+    run_chunks(n, chunk_size, progress, "green 2d bind",
+               lambda a, b: k2.green_chunk(poly, pts[a:b], phi[a:b], psi[a:b]))
     return GreenBinding(cage=poly, points=pts, vertex_weights=phi, face_weights=psi)
 
 
@@ -212,9 +205,6 @@ def mean_value_coordinates_2d(cage_points, points, *, chunk_size: int | None = N
     poly, pts = _prepare(cage_points, points, chunk_size)
     n, V = pts.shape[0], poly.n_vertices
     w = np.empty((n, V))
-    report = make_progress(progress, n, "mean value 2d bind")
-    for a, b in _chunks(n, chunk_size):
-        k2.mean_value_chunk(poly, pts[a:b], w[a:b])
-        report(b)
-    report.close()
+    run_chunks(n, chunk_size, progress, "mean value 2d bind",
+               lambda a, b: k2.mean_value_chunk(poly, pts[a:b], w[a:b]))
     return MeanValueBinding(cage=poly, points=pts, vertex_weights=w)
