@@ -318,7 +318,7 @@ def _binding_summary(prim) -> dict:
         "N": vshape[0] if vshape else None,
         "V": vshape[1] if len(vshape) > 1 else None,
         "F": fshape[1] if len(fshape) > 1 else None,
-        "MB": round(4 * n_values / 1e6, 3),
+        "MB": 4 * n_values / 1e6,
         "parameters": parameters,
         "problems": problems,
     }

@@ -1,0 +1,383 @@
+"""usdsomigliana end to end: each subcommand in a subprocess on files in tmp_path.
+
+Exit codes (0 ok, 1 data error, 2 usage), one-line errors naming the prim, no output left
+after a failure, check's usdchecker behaviour (--strict), and the demo.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+import usd_somigliana
+import usd_somigliana.usd as su
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdUtils
+from usd_somigliana import demo
+from usd_somigliana import tolerances as tol
+from usd_somigliana.usd import validation
+
+IMPORT_ROOT = str(Path(usd_somigliana.__file__).resolve().parents[1])
+LIMB, CAGE = demo.LIMB_PATH, demo.CAGE_PATH
+FRAMES = 6
+
+
+def run(*args, cwd=None):
+    """Run ``usdsomigliana ARGS`` in a fresh interpreter (stderr is not a terminal)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [IMPORT_ROOT] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+    env.pop("PXR_PLUGINPATH_NAME", None)
+    return subprocess.run([sys.executable, "-m", "usd_somigliana.cli", *map(str, args)],
+                          cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+
+
+def _one_error_line(result, *patterns):
+    """stderr is exactly one line 'error: ...' matching every pattern."""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("error: "), result.stderr
+    for pattern in patterns:
+        assert re.search(pattern, lines[0]), lines[0]
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory) -> Path:
+    """A small demo scene: 86-point limb, 24-point cage, FRAMES frames."""
+    path = tmp_path_factory.mktemp("scene") / "scene.usda"
+    return demo.write_demo_scene(path, n_around=12, n_rows=8, n_rings=4, frames=FRAMES)
+
+
+def _bind_in_process(scene: Path, out: Path, **kwargs) -> Path:
+    """A binding layer over ``scene`` written with the library (no CLI)."""
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    UsdUtils.CopyLayerMetadata(Sdf.Layer.FindOrOpen(str(scene)), layer, skipSublayers=True)
+    layer.subLayerPaths.append(str(scene))
+    stage = Usd.Stage.Open(layer)
+    su.bind(stage, CAGE, [LIMB], **kwargs)
+    layer.Export(str(out))
+    return out
+
+
+@pytest.fixture(scope="module")
+def bound(scene, tmp_path_factory) -> Path:
+    return _bind_in_process(scene, tmp_path_factory.mktemp("bound") / "bind.usda",
+                            coordinates="green")
+
+
+def _override(base: Path, out: Path, edit) -> Path:
+    """A layer over ``base`` with one edit made on its stage (to damage a binding)."""
+    layer = Sdf.Layer.CreateNew(str(out))
+    layer.subLayerPaths.append(str(base))
+    stage = Usd.Stage.Open(layer)
+    edit(stage)
+    layer.Save()
+    return out
+
+
+# --- usage errors (exit 2) ---------------------------------------------------------------
+
+@pytest.mark.parametrize("args, message", [
+    ([], "required: COMMAND"),
+    (["bind", "x.usda", "--meshes", "/A", "-o", "o.usdc"], "--cage"),
+    (["bind", "x.usda", "--cage", "World", "--meshes", "/A", "-o", "o.usdc"],
+     "'World' is not an absolute prim path"),
+    (["bind", "x.usda", "--cage", "/C", "--meshes", "/A", "--coordinates", "harmonic",
+      "-o", "o.usdc"], "invalid choice: 'harmonic'"),
+    (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--poissonRatio", "0.5"],
+     r"--poissonRatio must be in \(-1, 0.5\); got 0.5"),
+    (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--blend", "2"],
+     r"--blend must be in \[0, 1\]"),
+    (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--saveEvery", "0"],
+     "--saveEvery must be an integer >= 1"),
+    (["deform", "x.usda", "--frames", "10:1x", "-o", "o.usdc"], "--frames"),
+    (["deform", "x.usda", "--frames", "1:3", "-o", "x.usda"], "is the input"),
+    (["check"], "required: FILE"),
+])
+def test_usage_errors_exit_2(tmp_path, args, message):
+    result = run(*args, cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert re.search(message, result.stderr), result.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_help_and_version_exit_0():
+    result = run("--help")
+    assert result.returncode == 0
+    for command in ("bind", "deform", "info", "check", "demo"):
+        assert command in result.stdout
+    assert "PXR_PLUGINPATH_NAME" in result.stdout
+    result = run("--version")
+    assert result.returncode == 0 and usd_somigliana.__version__ in result.stdout
+
+
+# --- data errors (exit 1) ----------------------------------------------------------------
+
+@pytest.mark.parametrize("command", [
+    ["info"], ["check"], ["deform", "--frames", "1:3", "-o", "out.usdc"],
+    ["bind", "--cage", CAGE, "--meshes", LIMB, "-o", "out.usdc"]])
+def test_missing_input_file_is_a_data_error(tmp_path, command):
+    result = run(command[0], "missing.usda", *command[1:], cwd=tmp_path)
+    assert result.returncode == 1
+    _one_error_line(result, "missing.usda: no such file")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unreadable_file_is_a_data_error(tmp_path):
+    bad = tmp_path / "bad.usda"
+    bad.write_text("#usda 1.0\nthis is not usd {\n")
+    result = run("info", bad)
+    assert result.returncode == 1
+    _one_error_line(result)
+
+
+@pytest.mark.parametrize("cage, meshes, named", [
+    ("/World/Nope", LIMB, "/World/Nope"),
+    (CAGE, "/World/Missing", "/World/Missing"),
+    (LIMB, CAGE, LIMB),                      # the limb is not a closed cage
+])
+def test_bind_failure_names_the_prim_and_leaves_no_output(tmp_path, scene, cage, meshes, named):
+    out = tmp_path / "bind.usdc"
+    result = run("bind", scene, "--cage", cage, "--meshes", meshes, "-o", out, cwd=tmp_path)
+    assert result.returncode == 1, result.stderr
+    _one_error_line(result, re.escape(named))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_deform_of_a_damaged_binding_fails_without_output(tmp_path, bound):
+    broken = _override(bound, tmp_path / "broken.usda",
+                       lambda stage: stage.GetPrimAtPath(LIMB).GetRelationship(
+                           "somigliana:cage").SetTargets(["/World/Gone"]))
+    result = run("deform", broken, "--frames", "1:3", "-o", tmp_path / "out.usdc")
+    assert result.returncode == 1
+    _one_error_line(result, "/World/Gone")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usda"]
+
+
+# --- bind and deform ---------------------------------------------------------------------
+
+def test_bind_then_deform_bakes_every_frame(tmp_path, scene):
+    bind_out, deformed = tmp_path / "bind.usdc", tmp_path / "deformed.usdc"
+    result = run("bind", scene, "--cage", CAGE, "--meshes", LIMB, "--coordinates", "green",
+                 "--time", "1", "-o", bind_out)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == "" and result.stderr == ""       # quiet without -v
+    stage = Usd.Stage.Open(str(bind_out))
+    prim = stage.GetPrimAtPath(LIMB)
+    assert su.binding_status(prim) == []
+    assert prim.GetAttribute("somigliana:coordinates").Get() == "green"
+    assert prim.GetAttribute("somigliana:bindTime").Get() == 1.0
+
+    result = run("-v", "deform", bind_out, "--frames", f"1:{FRAMES}", "-o", deformed)
+    assert result.returncode == 0, result.stderr
+    assert "deformed" in result.stderr and str(deformed) in result.stderr
+    stage = Usd.Stage.Open(str(deformed))
+    points = UsdGeom.Mesh(stage.GetPrimAtPath(LIMB)).GetPointsAttr()
+    assert points.GetTimeSamples() == [float(t) for t in range(1, FRAMES + 1)]
+    # Frame 1 is the rest pose, the others follow the cage (Green coordinates reproduce
+    # the bind pose exactly; float32 evaluation and storage round off).
+    rest = np.asarray(UsdGeom.Mesh(Usd.Stage.Open(str(scene)).GetPrimAtPath(LIMB))
+                      .GetPointsAttr().Get())
+    size = np.linalg.norm(np.ptp(demo.limb_cage(4)[0], axis=0))
+    assert_allclose(np.asarray(points.Get(1)), rest, atol=tol.FLOAT32_EVAL * size)
+    assert np.abs(np.asarray(points.Get(3)) - rest).max() > 0.1
+
+
+def test_deform_overrides_and_mask(tmp_path, scene):
+    bind_out = _bind_in_process(scene, tmp_path / "bind.usda", bulge=0.0)
+    plain, bulged = tmp_path / "plain.usdc", tmp_path / "bulged.usdc"
+    assert run("deform", bind_out, "--frames", "2,4", "-o", plain).returncode == 0
+    result = run("deform", bind_out, "--frames", "2,4", "--bulge", "4", "--poissonRatio",
+                 "0.1", "--blend", "0.5", "--saveEvery", "1", "-o", bulged)
+    assert result.returncode == 0, result.stderr
+    a = UsdGeom.Mesh(Usd.Stage.Open(str(plain)).GetPrimAtPath(LIMB)).GetPointsAttr()
+    b = UsdGeom.Mesh(Usd.Stage.Open(str(bulged)).GetPrimAtPath(LIMB)).GetPointsAttr()
+    assert a.GetTimeSamples() == b.GetTimeSamples() == [2.0, 4.0]
+    assert np.abs(np.asarray(a.Get(4)) - np.asarray(b.Get(4))).max() > tol.VISIBLE_EFFECT
+
+    # A mask that selects no bound prim is refused.
+    masked = tmp_path / "masked.usdc"
+    result = run("deform", bind_out, "--frames", "2", "--mask", "/World/Cage", "-o", masked)
+    assert result.returncode == 1
+    _one_error_line(result, "/World/Cage")
+    assert not masked.exists()
+
+
+# --- info --------------------------------------------------------------------------------
+
+def test_info_lists_the_binding(bound, scene):
+    result = run("info", bound)
+    assert result.returncode == 0, result.stderr
+    out = result.stdout
+    assert f"{bound}: 1 bound prim, time codes 1-{FRAMES}" in out
+    assert LIMB in out and f"cage         {CAGE}" in out
+    n = len(demo.limb_mesh(12, 8).points)
+    v, f = (len(a) for a in demo.limb_cage(4))
+    mb = 4 * (n * v + n * f) / 1e6                            # green: 1 + 1 numbers
+    assert f"N={n} points, V={v} cage points, F={f} cage triangles, {mb:.3g} MB" in out
+    assert "coordinates  green, bound at the default time" in out
+    assert "poissonRatio=0.3" in out and "status       ok" in out
+
+    data = json.loads(run("info", "--json", bound).stdout)
+    (entry,) = data["boundPrims"]
+    assert (entry["prim"], entry["cage"], entry["N"], entry["V"], entry["F"]) == (
+        LIMB, CAGE, n, v, f)
+    assert entry["problems"] == []
+
+    result = run("info", scene)
+    assert result.returncode == 0 and "0 bound prims" in result.stdout
+
+
+# --- check -------------------------------------------------------------------------------
+
+def _move_limb_points(stage):
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath(LIMB)).GetPointsAttr()
+    points = np.asarray(attr.Get()) * 1.01
+    attr.Set(points.astype(np.float32).tolist())
+
+
+def _drop_cage_face(stage):
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(CAGE))
+    mesh.GetFaceVertexCountsAttr().Set(list(mesh.GetFaceVertexCountsAttr().Get())[:-1])
+    mesh.GetFaceVertexIndicesAttr().Set(list(mesh.GetFaceVertexIndicesAttr().Get())[:-3])
+
+
+def _retarget_cage(stage):
+    stage.GetPrimAtPath(LIMB).GetRelationship("somigliana:cage").SetTargets(["/World/Gone"])
+
+
+def _cage_not_a_mesh(stage):
+    stage.GetPrimAtPath(CAGE).SetTypeName("Xform")
+
+
+def test_check_passes_a_good_binding(bound):
+    for args in ([bound], ["--strict", bound]):
+        result = run("check", *args)
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert result.stdout.strip() == f"Success! {bound}: 0 errors, 0 warnings"
+
+
+@pytest.mark.parametrize("damage, error", [
+    (_drop_cage_face, r"BindingValidator\.(CageTopologyChanged|CageNotClosedTriangleMesh)"
+                      r".*/World/Cage"),
+    (_retarget_cage, r"BindingValidator\.CageMissing.*/World/Gone"),
+    (_cage_not_a_mesh, r"BindingValidator\.CageNotClosedTriangleMesh.*/World/Cage is not a "
+                       r"Mesh"),
+])
+def test_check_errors_fail(tmp_path, bound, damage, error):
+    broken = _override(bound, tmp_path / "broken.usda", damage)
+    result = run("check", broken)
+    assert result.returncode == 1
+    assert re.search(r"^Error: \(usdSomigliana:" + error, result.stdout, re.M), result.stdout
+    assert result.stdout.strip().splitlines()[-1].startswith(f"Failed! {broken}: ")
+
+
+def test_check_strict_fails_on_warnings(tmp_path, bound):
+    edited = _override(bound, tmp_path / "edited.usda", _move_limb_points)
+    result = run("check", edited)
+    assert result.returncode == 0, result.stdout
+    assert re.search(r"^Warning: \(usdSomigliana:RestPoseValidator\.RestPointsEdited\) "
+                     r"/World/Limb points at bind time", result.stdout, re.M)
+    assert "Success!" in result.stdout and "1 warning" in result.stdout
+    result = run("check", "--strict", edited)
+    assert result.returncode == 1
+    assert "Failed!" in result.stdout
+
+
+def test_check_reports_composition_errors(tmp_path, bound):
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "shot.usda"))
+    layer.subLayerPaths[:] = ["missing_cage_anim.usda", str(bound)]
+    layer.Save()
+    result = run("check", tmp_path / "shot.usda")
+    assert result.returncode == 1
+    assert "missing_cage_anim.usda" in result.stdout
+
+
+# --- validators (in process) -------------------------------------------------------------
+
+def test_validators_are_registered_once_with_their_keyword():
+    validation.register_validators()               # idempotent
+    from pxr import UsdValidation
+
+    registry = UsdValidation.ValidationRegistry()
+    for name in validation.VALIDATOR_NAMES:
+        assert registry.HasValidator(name)
+        assert validation.KEYWORD in registry.GetValidatorMetadata(name).GetKeywords()
+    assert [v.GetMetadata().name for v in validation.validators()] == list(
+        validation.VALIDATOR_NAMES)
+
+
+def test_cage_animation_validator_checks_every_time_sample(bound):
+    stage = Usd.Stage.Open(str(bound))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(CAGE))
+    points = mesh.GetPointsAttr()
+    # The session layer's samples replace all of the cage's (samples do not merge).
+    rest = list(points.Get(1))
+    points.Set(rest, 1.0)
+    points.Set(rest[:-1], 2.0)                                # one point fewer at frame 2
+    points.Set([Gf.Vec3f(float("nan"))] * len(rest), 3.0)
+    mesh.GetFaceVertexIndicesAttr().Set(mesh.GetFaceVertexIndicesAttr().Get(), 5.0)
+    found = {(e.GetName(), str(e.GetType()).rsplit(".", 1)[-1]): e.GetMessage()
+             for e in validation.validate(stage)}
+    assert "at time 2" in found[("PointCountChanged", "Error")]
+    assert "NaN" in found[("NonFinitePoints", "Error")]
+    assert CAGE in found[("CageTopologyAnimated", "Warn")]
+
+
+def test_schema_not_applied_validator(bound):
+    stage = Usd.Stage.Open(str(bound))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    stage.GetPrimAtPath(LIMB).RemoveAPI(su.SCHEMA_NAME)
+    names = {e.GetName() for e in validation.validate(stage)}
+    assert names == {"SchemaNotApplied"}
+
+
+# --- demo --------------------------------------------------------------------------------
+
+def test_demo_then_info_check_and_deform_again(tmp_path):
+    outdir = tmp_path / "demo"
+    result = run("demo", outdir)
+    assert result.returncode == 0, result.stderr
+    files = {p.name for p in outdir.iterdir()}
+    assert files == {"scene.usda", "bind.usdc", "deformed.usdc"}
+    assert "usdview" in result.stdout and "PXR_PLUGINPATH_NAME=" in result.stdout
+
+    deformed = outdir / "deformed.usdc"
+    stage = Usd.Stage.Open(str(deformed))
+    assert [l.identifier for l in stage.GetLayerStack(includeSessionLayers=False)][1:] == [
+        str(outdir / "bind.usdc"), str(outdir / "scene.usda")]
+    limb = UsdGeom.Mesh(stage.GetPrimAtPath(LIMB))
+    assert limb.GetPointsAttr().GetTimeSamples() == [float(t) for t in range(1, 49)]
+    assert len(limb.GetPointsAttr().Get(1)) > 2000
+    assert len(UsdGeom.Mesh(stage.GetPrimAtPath(CAGE)).GetFaceVertexCountsAttr().Get()) <= 100
+
+    info = run("info", outdir / "bind.usdc")
+    assert info.returncode == 0 and "coordinates  somigliana" in info.stdout
+    assert "bulge=0.5" in info.stdout
+    check = run("check", "--strict", deformed)
+    assert check.returncode == 0, check.stdout
+
+    again = outdir / "again.usdc"
+    result = run("deform", outdir / "bind.usdc", "--frames", "1:48x4", "--poissonRatio", "0",
+                 "--bulge", "0", "-o", again)
+    assert result.returncode == 0, result.stderr
+    samples = UsdGeom.Mesh(Usd.Stage.Open(str(again)).GetPrimAtPath(LIMB)).GetPointsAttr()
+    assert samples.GetTimeSamples() == [float(t) for t in range(1, 49, 4)]
+    baked = np.asarray(limb.GetPointsAttr().Get(25))
+    assert np.abs(np.asarray(samples.Get(25)) - baked).max() > tol.VISIBLE_EFFECT
+
+
+def test_demo_into_a_file_path_fails_cleanly(tmp_path):
+    target = tmp_path / "somefile"
+    target.write_text("x")
+    result = run("demo", target)
+    assert result.returncode == 1
+    _one_error_line(result, "somefile")
+    assert target.read_text() == "x" and sorted(tmp_path.iterdir()) == [target]
