@@ -102,6 +102,7 @@ def _mvc_kernel(cage_points, cage_faces, edges, face_edges, points, out, vertex_
 
         # Per edge (shared by two faces): the angle it subtends and its sine.
         eth = np.empty(ne)
+        eph = np.empty(ne)  # pi - theta, accurate also when theta ~ pi
         est = np.empty(ne)
         for e in range(ne):
             ia, ib = edges[e, 0], edges[e, 1]
@@ -118,6 +119,7 @@ def _mvc_kernel(cage_points, cage_faces, edges, face_edges, points, out, vertex_
                 hit = e
                 break
             eth[e] = 2.0 * math.atan2(lm, lp)
+            eph[e] = 2.0 * math.atan2(lp, lm)
             est[e] = 0.5 * lm * lp
         if hit >= 0:
             ia, ib = edges[hit, 0], edges[hit, 1]
@@ -150,19 +152,42 @@ def _mvc_kernel(cage_points, cage_faces, edges, face_edges, points, out, vertex_
             excess = 2.0 * abs(math.atan2(det, den))
             if excess < skip_eps:
                 continue
+            # tan(E/4), from the complement 2 pi - E when E > pi (near a face)
+            if den >= 0.0:
+                te = math.tan(0.25 * excess)
+            else:
+                te = 1.0 / math.tan(0.5 * math.atan2(abs(det), -den))
             h = 0.5 * (th[0] + th[1] + th[2])
+            pmh = math.pi - h
             m = 0
+            big = 0
             for k in range(3):
                 sk[k] = h - th[k]
                 if sk[k] < sk[m]:
                     m = k
-            if sk[m] < 0.25 * h and sk[m] < math.pi - h:
-                # h - theta_m cancels: L'Huilier's theorem gives it from the excess.
-                te = math.tan(0.25 * excess)
+                if th[k] > th[big]:
+                    big = k
+            b1 = (big + 1) % 3
+            b2 = (big + 2) % 3
+            phi_big = eph[face_edges[f, big]]
+            if phi_big < 0.5 * min(sk[b1], sk[b2]):
+                # x near the edge opposite corner `big` (theta ~ pi): h - theta_big and
+                # pi - h are both small and sum to pi - theta_big. L'Huilier's theorem
+                # with tan(h/2) = 1/tan((pi - h)/2) gives their ratio tan((h - theta)/2) /
+                # tan((pi - h)/2) = rho; solve for both without cancellation.
+                rho = te * te / (math.tan(0.5 * sk[b1]) * math.tan(0.5 * sk[b2]))
+                tt = math.tan(0.5 * phi_big)
+                q = (1.0 + rho) + math.sqrt((1.0 + rho) * (1.0 + rho) + 4.0 * rho * tt * tt)
+                sk[big] = 2.0 * math.atan(2.0 * rho * tt / q)
+                pmh = 2.0 * math.atan(2.0 * tt / q)
+                h = math.pi - pmh
+            elif sk[m] < 0.25 * h and sk[m] < pmh:
+                # h - theta_m cancels (x near the plane of the face, outside it):
+                # L'Huilier's theorem tan(E/4)^2 = tan(h/2) prod tan((h - theta_j)/2).
                 tm = te * te / (math.tan(0.5 * h) * math.tan(0.5 * sk[(m + 1) % 3])
                                 * math.tan(0.5 * sk[(m + 2) % 3]))
                 sk[m] = 2.0 * math.atan(tm)
-            sh = math.sin(h)
+            sh = math.sin(pmh)
             for k in range(3):
                 ss[k] = math.sin(sk[k])
             # c_k from 1 + c_k (plus: lo = a) or from 1 - c_k (lo = -b), whichever is

@@ -25,7 +25,7 @@ import numpy as np
 from .cage import as_query_points, validate_cage
 from .coordinates import check_poisson_ratio
 
-__all__ = ["triangle_rule", "reference_somigliana", "reference_green"]
+__all__ = ["reference_green", "reference_somigliana", "triangle_rule"]
 
 #: Query points per kernel call: bounds the per-chunk moment arrays to
 #: _CHUNK * F * 31 float64 (2.9 MB for the paper's 184-face cage).

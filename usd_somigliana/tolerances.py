@@ -122,3 +122,22 @@ GOLDEN_ATOL = 1e-6
 #: coordinate and the world transform adds a few float64 ulps, so 1e-5 ignores round-off and
 #: still catches an edit of 0.001% of the size (well below anything visible).
 REST_POSE_EDITED = 1e-5
+
+#: Mean value coordinates (tests): partition of unity, linear and affine precision, and
+#: agreement with the textbook formula evaluated in 40-digit arithmetic. Measured at most
+#: 1.3e-15 over about 3000 points within 1e-14 to 1e-1 of the cage size from faces, edges,
+#: vertices, extended face planes and extended edge lines of the test cages; 1e-13 leaves
+#: 100x margin while the textbook float64 formula (errors up to 2e-5 there) would fail.
+MVC_ROUNDOFF = 1e-13
+
+#: The 3 n^2 reference quadrature (usd_somigliana.reference) at n = 32 and points at least
+#: a quarter of an edge (0.14 of the cage diagonal) from the cage: partition of unity, linear
+#: and affine precision of its Somigliana and Green coordinates, and the sphere-integral mean
+#: value weights, measured at most 1.5e-14 (at nu = 0.49, where c = 2(1 + nu)/(1 - 2 nu) ~ 150
+#: amplifies round-off); n = 16 leaves 1e-12 to 1e-10 there, so 1e-12 tells a converged rule
+#: from one that is not.
+REFERENCE_CONVERGED = 1e-12
+
+#: Exactness of the reference rule on polynomials of degree <= 2n - 2 (n <= 8): a sum of
+#: 3 n^2 positive terms, measured at most 4e-15 relative.
+REFERENCE_RULE_EXACT = 1e-13
