@@ -17,6 +17,7 @@ instead (the timing does not depend on the values) and says so.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -85,6 +86,14 @@ def best_of(fn, repeat: int) -> float:
     return min(times)
 
 
+def best_of_pair(fn_a, fn_b, repeat: int) -> tuple[float, float]:
+    best_a = best_b = np.inf
+    for _ in range(repeat):
+        best_a = min(best_a, best_of(fn_a, 1))
+        best_b = min(best_b, best_of(fn_b, 1))
+    return best_a, best_b
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=39_000)
@@ -100,6 +109,8 @@ def main(argv=None) -> int:
     pts = inside_points(hull, args.points, rng)
     V, F, N = cage.n_vertices, cage.n_faces, len(pts)
     B = 10 * V + 7 * F
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+          "(timings of a shared machine vary; the floor is measured alongside)")
     print(f"scene: {N} points, cage {V} vertices / {F} faces, B = 10V + 7F = {B}, "
           f"float32 binding {N * B * 4 / 2**20:.0f} MB")
 
@@ -116,12 +127,12 @@ def main(argv=None) -> int:
     one = frames[-1]
     data32 = binding.stacked(np.float32)                 # cached float32 copy (one-off)
     C = np.ascontiguousarray(rng.standard_normal((B, 12)), dtype=np.float32)
-    floor = best_of(lambda: data32 @ C, args.repeat)
-    print(f"floor: float32 ({N} x {B}) @ ({B} x 12) product       {floor * 1e3:8.2f} ms")
-
     kw = {"poisson_ratio": 0.3, "bulge": 1.0, "blend": 1.0}
-    deform(binding, one, **kw)
-    t_local = best_of(lambda: deform(binding, one, **kw), args.repeat)
+    deform(binding, one, **kw)                           # compile / load the solve kernel
+    # Interleaved, best of each: the machine may be shared, and load hits both alike.
+    floor, t_local = best_of_pair(lambda: data32 @ C, lambda: deform(binding, one, **kw),
+                                  args.repeat)
+    print(f"floor: float32 ({N} x {B}) @ ({B} x 12) product       {floor * 1e3:8.2f} ms")
     print(f"deform, 1 frame, local + bulge, float32           {t_local * 1e3:8.2f} ms "
           f"({t_local / floor:.2f} x floor)")
     fq_time = best_of(lambda: coefficient_matrix(
@@ -141,6 +152,10 @@ def main(argv=None) -> int:
                                       blend=0.0), 1)
     print(f"deform, {args.frames}-frame batch, global + bulge, float32 {t_gbatch:8.2f} s = "
           f"{args.frames / t_gbatch:.1f} frames/s")
+    wide = np.ascontiguousarray(rng.standard_normal((B, 12 * 34)), dtype=np.float32)
+    t_floor_wide = best_of(lambda: data32 @ wide, 2)
+    print(f"for comparison: one float32 product with 34 frames' columns   "
+          f"{t_floor_wide / 34 * 1e3:.2f} ms/frame")
     print("reference (SCIENCE.md 5): the authors' CPU code, 57 ms/frame global, 156 ms local "
           "with bulge, on a comparable 2-core machine")
     return 0

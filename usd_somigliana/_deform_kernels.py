@@ -6,8 +6,8 @@ rotation for the global one, plus the evaluation origin. In numpy those steps co
 the product itself (temporaries of size N x frames x 12 in float64); here they read the product
 once, in its own dtype, and write the (frames, N, d) float64 result directly.
 
-The kernels are serial: at about 15 ns per point and frame they cost ~1% of the product they
-follow, and on a machine shared with other work a parallel region's thread start-up and
+The kernels are serial: at 10-25 ns per point and frame (measured) they cost a few percent of
+the product they follow, and on a machine shared with other work a parallel region's thread start-up and
 synchronisation cost more than that (measured: 14 ms parallel against 0.5 ms serial for
 39,000 points under load).
 

@@ -139,6 +139,9 @@ def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.3, bulge: 
     (the reference options show it too), not a numerical failure; prefer small blend values
     with large nu.
 
+    Frames are evaluated in batches, one product per batch, with at most ``PRODUCT_BYTES``
+    (64 MB) of product result per batch: 34 frames of a 39,000-point binding in float32.
+
     The 3D solid angle uses |det| of the three vertex normals, as the authors' code does, so a
     saddle or concave patch counts like a convex one; in 2D the angle between the endpoint
     normals is signed.
