@@ -516,30 +516,22 @@ def test_similarity_of_the_cage_moves_points_by_the_same_similarity_2d(name):
                         atol=tol.FLOAT64_EVAL * s * b.cage.size)
 
 
-@pytest.mark.parametrize("name", ["cube", "l_prism"])
-def test_binding_and_deforming_in_a_similar_frame_gives_the_similar_result_3d(name):
+@pytest.mark.parametrize("name", ["cube", "l_prism", "l_shape"])
+def test_binding_and_deforming_in_a_similar_frame_gives_the_similar_result(name):
     """The paper's invariance: x~(sR x + t) = s R x~(x) + t for any deformed cage, when the
     cage, the points and the deformed cage are all moved by the same similarity."""
-    v, f, b = bound_3d(name)
     rng = np.random.default_rng(14)
-    s, R, t = random_similarity(rng, 3)
-    b2 = us.somigliana_coordinates(s * v @ R.T + t, f, s * b.points @ R.T + t)
+    if name in CAGES_3D:
+        v, f, b = bound_3d(name)
+        s, R, t = random_similarity(rng, 3)
+        b2 = us.somigliana_coordinates(s * v @ R.T + t, f, s * b.points @ R.T + t)
+    else:
+        v, b = bound_2d(name)
+        s, R, t = random_similarity(rng, 2)
+        b2 = us.somigliana_coordinates_2d(s * v @ R.T + t, s * b.points @ R.T + t)
     X = deformed_cage(v, rng, 0.1)
     for opts in OPTIONS[::2]:
-        kw = dict(poisson_ratio=0.3, dtype=np.float64, **_opts(*opts))
-        expect = s * deform(b, X, **kw) @ R.T + t
-        assert_allclose(deform(b2, s * X @ R.T + t, **kw), expect, rtol=0,
-                        atol=tol.FLOAT64_EVAL * s * b.cage.size)
-
-
-def test_binding_and_deforming_in_a_similar_frame_gives_the_similar_result_2d():
-    v, b = bound_2d("l_shape")
-    rng = np.random.default_rng(15)
-    s, R, t = random_similarity(rng, 2)
-    b2 = us.somigliana_coordinates_2d(s * v @ R.T + t, s * b.points @ R.T + t)
-    X = deformed_cage(v, rng, 0.1)
-    for opts in OPTIONS[::2]:
-        kw = dict(poisson_ratio=0.3, dtype=np.float64, **_opts(*opts))
+        kw = {"poisson_ratio": 0.3, "dtype": np.float64, **_opts(*opts)}
         expect = s * deform(b, X, **kw) @ R.T + t
         assert_allclose(deform(b2, s * X @ R.T + t, **kw), expect, rtol=0,
                         atol=tol.FLOAT64_EVAL * s * b.cage.size)

@@ -461,13 +461,15 @@ def frame_quantities(cage, frames: np.ndarray, *, poisson_ratio: float, bulge: f
     faces = cage.faces
     nf = faces.shape[0]
     n_frames = frames.shape[0]
-    if dim == 3:
-        rest_measure = cage.areas
-        Rf, Rv, lam = _rotations_3d(cage, frames, Rg, sg, blend, face_rotation,
-                                    rotation_blend, local)
+    rest_measure = cage.areas if dim == 3 else cage.lengths
+    if not local:                                         # every rotation is R_g, lambda s_g
+        Rf = np.broadcast_to(Rg[:, None], (n_frames, nf, dim, dim))
+        Rv = np.broadcast_to(Rg[:, None], (n_frames, cage.n_vertices, dim, dim))
+        lam = np.repeat(sg[:, None], nf, axis=1)
+    elif dim == 3:
+        Rf, Rv, lam = _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend)
     else:
-        rest_measure = cage.lengths
-        Rf, Rv, lam = _rotations_2d(cage, frames, Rg, sg, blend, rotation_blend, local)
+        Rf, Rv, lam = _rotations_2d(cage, frames, Rg, sg, blend, rotation_blend)
     if bulge > 0.0:
         if bulge_type == "swept_volume":
             beta = _swept(cage, frames, Rg, sg, tg)
@@ -522,14 +524,9 @@ def umeyama(rest: np.ndarray, frames: np.ndarray):
     return mu, R, s, t
 
 
-def _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend, local):
+def _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend):
     """Face rotations R_k, vertex rotations R_i and tangent stretches lambda_k (3D)."""
-    n_frames = frames.shape[0]
-    F, V = cage.n_faces, cage.n_vertices
-    if not local:
-        Rf = np.broadcast_to(Rg[:, None], (n_frames, F, 3, 3))
-        Rv = np.broadcast_to(Rg[:, None], (n_frames, V, 3, 3))
-        return Rf, Rv, np.repeat(sg[:, None], F, axis=1)
+    V = cage.n_vertices
     faces, rest, n0 = cage.faces, cage.points, cage.normals
     E1 = rest[faces[:, 1]] - rest[faces[:, 0]]
     E2 = rest[faces[:, 2]] - rest[faces[:, 0]]
@@ -574,14 +571,9 @@ def _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend, lo
     return Rf, Rv, lam
 
 
-def _rotations_2d(poly, frames, Rg, sg, blend, rotation_blend, local):
+def _rotations_2d(poly, frames, Rg, sg, blend, rotation_blend):
     """Edge rotations, vertex rotations and tangent stretches (2D); rotations as angles."""
-    n_frames = frames.shape[0]
-    F, V = poly.n_faces, poly.n_vertices
-    if not local:
-        Rf = np.broadcast_to(Rg[:, None], (n_frames, F, 2, 2))
-        Rv = np.broadcast_to(Rg[:, None], (n_frames, V, 2, 2))
-        return Rf, Rv, np.repeat(sg[:, None], F, axis=1)
+    V = poly.n_vertices
     faces, rest = poly.faces, poly.points
     E = rest[faces[:, 1]] - rest[faces[:, 0]]
     e = frames[:, faces[:, 1]] - frames[:, faces[:, 0]]
