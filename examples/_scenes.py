@@ -79,3 +79,35 @@ def garment_scene(folder) -> Scene:
 def load_scene(data=None, small: bool = False) -> Scene:
     """The garment in ``data`` if given, else the built-in demo limb."""
     return garment_scene(data) if data is not None else demo_scene(small)
+
+
+def write_garment_shot(folder, path, frames: int = 24) -> Path:
+    """A shot of the garment asset: /World/Garment and /World/Cage, the cage moving from its
+    rest pose (frame 1) to the posed cage (frame ``frames``), with ease in and out."""
+    from pxr import Usd, UsdGeom, Vt
+
+    scene = garment_scene(folder)
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(frames)
+    stage.SetTimeCodesPerSecond(24)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    _, faces = read_obj(Path(folder) / "clothing.obj")
+    garment = UsdGeom.Mesh.Define(stage, "/World/Garment")
+    garment.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(scene.points.astype(np.float32)))
+    garment.GetFaceVertexCountsAttr().Set([len(f) for f in faces])
+    garment.GetFaceVertexIndicesAttr().Set([int(i) for f in faces for i in f])
+    cage = UsdGeom.Mesh.Define(stage, "/World/Cage")
+    cage.GetFaceVertexCountsAttr().Set([3] * len(scene.cage_faces))
+    cage.GetFaceVertexIndicesAttr().Set(scene.cage_faces.ravel().tolist())
+    cage.GetPurposeAttr().Set(UsdGeom.Tokens.guide)
+    points = cage.GetPointsAttr()
+    points.Set(Vt.Vec3fArray.FromNumpy(scene.cage_points.astype(np.float32)))
+    for frame in range(1, frames + 1):
+        u = (frame - 1) / (frames - 1)
+        w = u * u * (3 - 2 * u)
+        pose = (1 - w) * scene.cage_points + w * scene.posed_cage
+        points.Set(Vt.Vec3fArray.FromNumpy(pose.astype(np.float32)), frame)
+    stage.GetRootLayer().Save()
+    return Path(path)

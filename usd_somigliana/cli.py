@@ -268,19 +268,14 @@ def _cmd_deform(args) -> int:
                          save_every=args.saveEvery, progress=_progress(), **_parameters(args))
     _say(args, f"deformed {_describe_report(report)} in {time.perf_counter() - start:.2f} s; "
                f"wrote {args.out}")
-    for note in getattr(report, "notes", ()) or ():
-        _say(args, f"note: {note}")
+    for line in report.lines():
+        print(f"note: {line}", file=sys.stderr)
     return 0
 
 
 def _describe_report(report) -> str:
-    prims = list(getattr(report, "prims", ()) or ())
-    frames = list(getattr(report, "frames", ()) or ())
-    n_points = getattr(report, "n_points", None)
-    text = f"{_plural(len(prims), 'prim')}"
-    if n_points is not None:
-        text += f" ({_plural(int(n_points), 'point')})"
-    return text + f" over {_plural(len(frames), 'frame')}"
+    return (f"{_plural(len(report.prims), 'prim')} ({_plural(report.n_points, 'point')}) on "
+            f"{_plural(len(report.cages), 'cage')} over {_plural(len(report.frames), 'frame')}")
 
 
 def _binding_summary(prim) -> dict:
@@ -410,8 +405,8 @@ def _cmd_demo(args) -> int:
         size = os.path.getsize(path) / 1e6
         print(f"  {rel(path)}  {size:.2f} MB  {what}")
     _say(args, "timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.seconds.items()))
-    for note in result.notes:
-        _say(args, f"note: {note}")
+    for line in result.notes:
+        print(f"note: {line}", file=sys.stderr)
     print(f"\nlook at it:\n"
           f"  PXR_PLUGINPATH_NAME={schema_plugin_path()} usdview {rel(result.deformed)}\n"
           f"  (play frames 1-{result.n_frames}; View > Display Purposes > Guide shows the cage)\n"

@@ -457,7 +457,7 @@ class DemoResult:
     seconds : dict of str to float
         Wall-clock time of each step ("scene", "bind", "deform").
     notes : list of str
-        Notes of the deformation report.
+        The deformation report's notes, as ``"<prim path>: <note>"``.
     """
 
     scene: Path
@@ -518,13 +518,9 @@ def run_demo(outdir="somigliana_demo", *, n_around: int = 64, n_rows: int = 50,
     seconds["bind"] = _time.perf_counter() - start
 
     start = _time.perf_counter()
-    report = deform_file(out / "bind.usdc", out / "deformed.usdc", list(range(1, frames + 1)),
-                         progress=progress)
+    report = deform_file(out / "bind.usdc", out / "deformed.usdc",
+                         [float(t) for t in range(1, frames + 1)], progress=progress)
     seconds["deform"] = _time.perf_counter() - start
     return DemoResult(scene=scene, bind=out / "bind.usdc", deformed=out / "deformed.usdc",
-                      bound_prims=[str(p) for p in bound], n_points=_report_points(report),
-                      n_frames=frames, seconds=seconds, notes=list(getattr(report, "notes", [])))
-
-
-def _report_points(report) -> int:
-    return int(getattr(report, "n_points", 0) or 0)
+                      bound_prims=[str(p) for p in bound], n_points=report.n_points,
+                      n_frames=len(report.frames), seconds=seconds, notes=report.lines())
