@@ -1,0 +1,128 @@
+"""The scripts in examples/ run, in a subprocess, on small scenes in tmp_path."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import usd_somigliana
+import usd_somigliana.usd  # noqa: F401  (registers the schema before any stage is opened)
+from cages import SHARED_DATA
+from pxr import Sdf, Usd, UsdGeom
+from usd_somigliana import demo
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+IMPORT_ROOT = str(Path(usd_somigliana.__file__).resolve().parents[1])
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def run_example(name, *args, cwd, extra_path=()):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [*map(str, extra_path), IMPORT_ROOT]
+        + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+    env["MPLBACKEND"] = "Agg"
+    return subprocess.run([sys.executable, str(EXAMPLES / name), *map(str, args)], cwd=cwd,
+                          env=env, capture_output=True, text=True, timeout=600)
+
+
+def _has_matplotlib() -> bool:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+@pytest.mark.skipif(not _has_matplotlib(), reason="matplotlib is not installed")
+def test_compare_renders_a_png_of_the_small_demo_limb(tmp_path):
+    out = tmp_path / "compare.png"
+    result = run_example("compare.py", "--small", "-o", out, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    width, height = _png_size(out)
+    assert width > height > 500
+    assert "wrote" in result.stdout and str(out) in result.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["compare.png"]  # no temp file left
+
+
+@pytest.mark.skipif(not _has_matplotlib(), reason="matplotlib is not installed")
+def test_compare_on_the_garment_asset(tmp_path):
+    if not (SHARED_DATA / "clothing" / "cage.obj").exists():
+        pytest.skip("../shared/data/clothing is not available")
+    out = tmp_path / "garment.png"
+    result = run_example("compare.py", "--data", SHARED_DATA / "clothing", "-o", out,
+                         cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "garment: bound 5,021 points" in result.stdout
+    assert _png_size(out)[0] > 0
+
+
+def test_compare_without_matplotlib_says_so_and_writes_nothing(tmp_path):
+    blocker = tmp_path / "blocker" / "matplotlib"
+    blocker.mkdir(parents=True)
+    (blocker / "__init__.py").write_text("raise ImportError('blocked for the test')\n")
+    out = tmp_path / "compare.png"
+    result = run_example("compare.py", "--small", "-o", out, cwd=tmp_path,
+                         extra_path=[blocker.parent])
+    assert result.returncode == 0, result.stderr
+    assert "needs matplotlib" in result.stdout
+    assert not out.exists()
+
+
+def test_compare_with_a_missing_data_folder_fails(tmp_path):
+    result = run_example("compare.py", "--data", tmp_path / "nowhere", "-o",
+                         tmp_path / "x.png", cwd=tmp_path)
+    if "needs matplotlib" in result.stdout:
+        pytest.skip("matplotlib is not installed")
+    assert result.returncode == 1
+    assert "nowhere" in result.stderr and "cage.obj" in result.stderr
+
+
+def test_layer_processing_writes_override_layers(tmp_path):
+    out = tmp_path / "out"
+    result = run_example("layer_processing.py", "--frames", "1:48x8", "--out", out,
+                         cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    shot = out / "shot_deformed.usda"
+    stage = Usd.Stage.Open(str(shot))
+    assert [layer.identifier for layer in stage.GetLayerStack(includeSessionLayers=False)] == [
+        str(shot), str(out / "deformed.usdc"), str(out / "bind.usdc"), str(out / "scene.usda")]
+    # The override layers hold only overs; the scene itself is untouched.
+    for name in ("bind.usdc", "deformed.usdc"):
+        specs = _prim_specs(Sdf.Layer.FindOrOpen(str(out / name)).pseudoRoot)
+        assert specs and {s.specifier for s in specs} == {Sdf.SpecifierOver}, name
+    limb = UsdGeom.Mesh(stage.GetPrimAtPath(demo.LIMB_PATH))
+    assert limb.GetPointsAttr().GetTimeSamples() == [1.0, 9.0, 17.0, 25.0, 33.0, 41.0]
+    scene = Usd.Stage.Open(str(out / "scene.usda"))
+    assert not scene.GetPrimAtPath(demo.LIMB_PATH).HasAPI("SomiglianaBindingAPI")
+    moved = np.abs(np.asarray(limb.GetPointsAttr().Get(25))
+                   - np.asarray(limb.GetPointsAttr().Get(1))).max()
+    assert moved > 0.5                              # the forearm rose at mid-animation
+
+
+def _prim_specs(parent) -> list:
+    out = []
+    for child in parent.nameChildren:
+        out += [child] + _prim_specs(child)
+    return out
+
+
+def test_pipeline_hook_walkthrough(tmp_path):
+    out = tmp_path / "out"
+    result = run_example("pipeline_hook.py", "--frames", "6", "--out", out, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "actions: deformed, skipped, deformed, rebound"
+    log = result.stderr
+    assert "up to date (cage unchanged); skipping" in log
+    assert "WARNING usd_somigliana.pipeline_hook: rebinding /World/Limb to /World/Cage" in log
+    assert (out / "deformed.usdc.somigliana.json").is_file()
