@@ -153,7 +153,7 @@ POLYGONS_2D = {
 def inside_points_3d(v, f, n: int, rng, near: bool = True):
     """Seeded points strictly inside a 3D cage: random ones by rejection, plus (``near``)
     points pushed inward from face centroids, edge midpoints and vertices by 1e-6 to 1e-2 of
-    the cage size, and points on extended edge lines where those lie inside."""
+    the cage size (for points on extended edge lines see dented_cube_edge_line_points)."""
     from usd_somigliana import green_coordinates  # noqa: F401  (winding test below)
     from usd_somigliana._kernels3d import winding_numbers
 
