@@ -1,7 +1,7 @@
 """Per-frame cost of the Somigliana deformer at the paper's scene size (prints, never asserts).
 
-Scene: 39,000 points inside a closed 94-vertex, 184-face cage (the convex hull of 94 points
-spread over an ellipsoid), as in Chen et al. 2023. Measured, in one run:
+Scene: 39,000 points inside a closed 94-vertex, 184-face cage (benchmarks/scene.py, shared with
+bench_bind.py), the size of Chen et al. 2023. Measured, in one run:
 
 - the floor: one float32 (N x B) @ (B x 12) product with B = 10 V + 7 F, i.e. one read of
   the float32 binding (SCIENCE.md section 6, "Per-frame cost");
@@ -25,6 +25,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from scene import N_POINTS, paper_cage, paper_points
 
 from usd_somigliana import deform, somigliana_coordinates, validate_cage
 from usd_somigliana.coordinates import SomiglianaBinding
@@ -33,36 +36,6 @@ from usd_somigliana.deform import (
     exp_rotation,
     frame_quantities,
 )
-
-
-def paper_cage(n_vertices: int = 94):
-    """Convex hull of a Fibonacci point set on an ellipsoid: V = 94 gives F = 2V - 4 = 184."""
-    from scipy.spatial import ConvexHull
-
-    k = np.arange(n_vertices) + 0.5
-    z = 1.0 - 2.0 * k / n_vertices
-    r = np.sqrt(1.0 - z * z)
-    phi = np.pi * (3.0 - np.sqrt(5.0)) * k
-    v = np.c_[r * np.cos(phi), r * np.sin(phi), z] * [1.0, 0.6, 1.6]
-    hull = ConvexHull(v)
-    faces = hull.simplices.copy()
-    centroid = v.mean(axis=0)
-    p0, p1, p2 = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
-    flip = np.einsum("ij,ij->i", np.cross(p1 - p0, p2 - p0), p0 - centroid) < 0
-    faces[flip] = faces[flip][:, ::-1]
-    return v, faces, hull
-
-
-def inside_points(hull, n: int, rng) -> np.ndarray:
-    """n points inside the convex hull, at least 1% of its size from every face plane."""
-    lo, hi = hull.points.min(axis=0), hull.points.max(axis=0)
-    margin = 0.01 * np.linalg.norm(hi - lo)
-    out = []
-    while sum(len(o) for o in out) < n:
-        cand = rng.uniform(lo, hi, size=(4 * n, 3))
-        ok = (cand @ hull.equations[:, :3].T + hull.equations[:, 3] < -margin).all(axis=1)
-        out.append(cand[ok])
-    return np.vstack(out)[:n]
 
 
 def animated_cage(v: np.ndarray, n_frames: int) -> np.ndarray:
@@ -96,7 +69,7 @@ def best_of_pair(fn_a, fn_b, repeat: int) -> tuple[float, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=39_000)
+    ap.add_argument("--points", type=int, default=N_POINTS)
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--random-binding", action="store_true",
@@ -104,9 +77,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     rng = np.random.default_rng(0)
-    v, f, hull = paper_cage()
+    v, f = paper_cage()
     cage = validate_cage(v, f)
-    pts = inside_points(hull, args.points, rng)
+    pts = paper_points(v, f, args.points)
     V, F, N = cage.n_vertices, cage.n_faces, len(pts)
     B = 10 * V + 7 * F
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
