@@ -30,7 +30,7 @@ from usd_somigliana import (
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _scenes import load_scene  # noqa: E402
+from _scenes import load_scene
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "docs" / "compare.png"
 

@@ -25,11 +25,12 @@ import sys
 import time
 from pathlib import Path
 
-import usd_somigliana.usd as su  # registers the schema: import before opening any stage
 from pxr import Sdf, Usd, UsdUtils
 
+import usd_somigliana.usd as su  # registers the schema: import before opening any stage
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _scenes import write_garment_shot  # noqa: E402
+from _scenes import write_garment_shot
 
 
 def process_shot(shot: Path, outdir: Path, cage: str, meshes: list[str], frames=None,

@@ -36,9 +36,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pxr import Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana.usd as su  # registers the schema: import before opening any stage
-from pxr import Sdf, Usd, UsdGeom, Vt
 
 log = logging.getLogger("usd_somigliana.pipeline_hook")
 

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdUtils
 
 import usd_somigliana
 import usd_somigliana.usd as su
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdUtils
 from usd_somigliana import demo
 from usd_somigliana import tolerances as tol
 from usd_somigliana.usd import validation
@@ -35,7 +35,7 @@ def run(*args, cwd=None):
         [IMPORT_ROOT] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
     env.pop("PXR_PLUGINPATH_NAME", None)
     return subprocess.run([sys.executable, "-m", "usd_somigliana.cli", *map(str, args)],
-                          cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+                          cwd=cwd, env=env, capture_output=True, text=True, timeout=600, check=False)
 
 
 def _one_error_line(result, *patterns):
@@ -264,17 +264,16 @@ def test_check_passes_a_good_binding(bound):
 
 
 @pytest.mark.parametrize("damage, error", [
-    (_drop_cage_face, r"BindingValidator\.(CageTopologyChanged|CageNotClosedTriangleMesh)"
-                      r".*/World/Cage"),
+    (_drop_cage_face,
+     r"BindingValidator\.(CageTopologyChanged|CageNotClosedTriangleMesh).*/World/Cage"),
     (_retarget_cage, r"BindingValidator\.CageMissing.*/World/Gone"),
-    (_cage_not_a_mesh, r"BindingValidator\.CageNotClosedTriangleMesh.*/World/Cage is not a "
-                       r"Mesh"),
+    (_cage_not_a_mesh, r"BindingValidator\.CageNotClosedTriangleMesh.*/World/Cage is not a Mesh"),
 ])
 def test_check_errors_fail(tmp_path, bound, damage, error):
     broken = _override(bound, tmp_path / "broken.usda", damage)
     result = run("check", broken)
     assert result.returncode == 1
-    assert re.search(r"^Error: \(usdSomigliana:" + error, result.stdout, re.M), result.stdout
+    assert re.search(r"^Error: \(usdSomigliana:" + error, result.stdout, re.MULTILINE), result.stdout
     assert result.stdout.strip().splitlines()[-1].startswith(f"Failed! {broken}: ")
 
 
@@ -283,7 +282,7 @@ def test_check_strict_fails_on_warnings(tmp_path, bound):
     result = run("check", edited)
     assert result.returncode == 0, result.stdout
     assert re.search(r"^Warning: \(usdSomigliana:RestPoseValidator\.RestPointsEdited\) "
-                     r"/World/Limb points at bind time", result.stdout, re.M)
+                     r"/World/Limb points at bind time", result.stdout, re.MULTILINE)
     assert "Success!" in result.stdout and "1 warning" in result.stdout
     result = run("check", "--strict", edited)
     assert result.returncode == 1

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-import usd_somigliana
-import usd_somigliana.usd  # noqa: F401  (registers the schema before any stage is opened)
 from cages import SHARED_DATA
 from pxr import Sdf, Usd, UsdGeom
+
+import usd_somigliana
+import usd_somigliana.usd
 from usd_somigliana import demo
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -27,7 +27,7 @@ def run_example(name, *args, cwd, extra_path=()):
         + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
     env["MPLBACKEND"] = "Agg"
     return subprocess.run([sys.executable, str(EXAMPLES / name), *map(str, args)], cwd=cwd,
-                          env=env, capture_output=True, text=True, timeout=600)
+                          env=env, capture_output=True, text=True, timeout=600, check=False)
 
 
 def _has_matplotlib() -> bool:

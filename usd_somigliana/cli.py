@@ -398,10 +398,12 @@ def _cmd_demo(args) -> int:
     result = run_demo(args.outdir, progress=_progress())
     rel = os.path.relpath
     print(f"wrote the usd_somigliana demo in {args.outdir}:")
-    for path, what in ((result.scene, "the input: a limb and its cage, animated over "
-                                      f"{result.n_frames} frames"),
-                       (result.bind, "the binding (sublayers scene.usda)"),
-                       (result.deformed, "the deformed points (sublayers bind.usdc)")):
+    described = [
+        (result.scene, f"the input: a limb and its cage, animated over {result.n_frames} frames"),
+        (result.bind, "the binding (sublayers scene.usda)"),
+        (result.deformed, "the deformed points (sublayers bind.usdc)"),
+    ]
+    for path, what in described:
         size = os.path.getsize(path) / 1e6
         print(f"  {rel(path)}  {size:.2f} MB  {what}")
     _say(args, "timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.seconds.items()))
@@ -440,7 +442,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 -- data errors exit 1, anything else is a bug
+    except Exception as exc:
         if isinstance(exc, _DataError) or _is_data_error(exc):
             print(f"error: {_one_line(exc)}", file=sys.stderr)
             return 1

@@ -24,9 +24,9 @@ import math
 import os
 import tempfile
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 

@@ -216,19 +216,23 @@ def _check_schema_applied(prim: Usd.Prim, _time_range=None):
                    f"evaluated")]
 
 
-_TASKS = {
-    _BINDING: (_check_binding, False,
-               "Bound prims: the SomiglianaBindingAPI bind data is complete, its cage exists "
+_DOCS = {
+    _BINDING: ("Bound prims: the SomiglianaBindingAPI bind data is complete, its cage exists "
                "and is a closed triangle Mesh whose topology and point count, and the prim's "
                "point count, match the binding; shapes and parameters are valid."),
-    _CAGE_ANIMATION: (_check_cage_animation, True,
-                      "Bound prims: every cage time sample has the binding's point count and "
+    _CAGE_ANIMATION: ("Bound prims: every cage time sample has the binding's point count and "
                       "finite points; the cage topology is not time sampled."),
-    _REST_POSE: (_check_rest_pose, False,
-                 "Bound prims: the prim and its cage still have, at bind time, the rest "
+    _REST_POSE: ("Bound prims: the prim and its cage still have, at bind time, the rest "
                  "points stored in the binding (else an edit is ignored until a rebind)."),
-    _NOT_APPLIED: (_check_schema_applied, False,
-                   "Prims with somigliana:* properties have SomiglianaBindingAPI applied."),
+    _NOT_APPLIED: "Prims with somigliana:* properties have SomiglianaBindingAPI applied.",
+}
+
+#: name -> (task, time dependent?)
+_TASKS = {
+    _BINDING: (_check_binding, False),
+    _CAGE_ANIMATION: (_check_cage_animation, True),
+    _REST_POSE: (_check_rest_pose, False),
+    _NOT_APPLIED: (_check_schema_applied, False),
 }
 
 
@@ -238,11 +242,11 @@ def register_validators() -> None:
     Idempotent (already registered names are skipped); called when the module is imported.
     """
     registry = UsdValidation.ValidationRegistry()
-    for name, (task, time_dependent, doc) in _TASKS.items():
+    for name, (task, time_dependent) in _TASKS.items():
         if registry.HasValidator(name):
             continue
         metadata = UsdValidation.ValidatorMetadata(
-            name=name, doc=doc, keywords=[KEYWORD], isTimeDependent=time_dependent)
+            name=name, doc=_DOCS[name], keywords=[KEYWORD], isTimeDependent=time_dependent)
         registry.RegisterPrimValidator(metadata, task)
 
 
@@ -282,7 +286,7 @@ def validate(stage: Usd.Stage, *, extra_validators=()) -> list:
     []
     """
     if not isinstance(stage, Usd.Stage):
-        raise ValueError(f"stage must be a Usd.Stage; got {type(stage).__name__}")
+        raise ValueError(f"stage must be a Usd.Stage; got {type(stage).__name__}")  # noqa: TRY004
     chosen = validators()
     names = set(VALIDATOR_NAMES)
     chosen += [v for v in extra_validators if v.GetMetadata().name not in names]
