@@ -141,3 +141,22 @@ REFERENCE_CONVERGED = 1e-12
 #: Exactness of the reference rule on polynomials of degree <= 2n - 2 (n <= 8): a sum of
 #: 3 n^2 positive terms, measured at most 4e-15 relative.
 REFERENCE_RULE_EXACT = 1e-13
+
+# --- USD evaluation (usd_somigliana/usd/evaluate.py) ------------------------------------
+
+#: A world transform whose 3x3 part has |det| below this times the product of its row norms
+#: is refused as singular (a zero scale, often used to hide a prim): mapping deformed points
+#: back to local space would amplify round-off by about 1 / (this ratio), and by infinity at 0.
+SINGULAR_TRANSFORM = 1e-12
+
+#: Two face-vertices of one point belong to the same smooth group when the cosine of the angle
+#: between their input faceVarying normals is at least this (1 degree). Exporters write the
+#: same normal to every face-vertex of a smooth vertex (equal up to float32 round-off, 1e-7),
+#: while hard edges split them by the dihedral angle, far above 1 degree in practice; so the
+#: recomputed normals keep the input's hard edges.
+FACE_VARYING_SMOOTH_COS = 0.9998476951563913
+
+#: Unit vectors (recomputed normals) stored as float32: each component is within half an ulp
+#: of 1 (2^-24) of the float64 value; 2^-23 leaves room for the float64 computation's own
+#: round-off.
+UNIT_VECTOR_FLOAT32 = 2.0 ** -23

@@ -40,6 +40,8 @@ from .binding import (
     world_points,
     world_transform,
 )
+from .evaluate import DeformReport, deform_stage, parse_frames
+from .files import bind_file, deform_file
 
 __all__ = [
     "COORDINATE_KINDS",
@@ -49,12 +51,17 @@ __all__ = [
     "SCHEMA_NAME",
     "BindingInfo",
     "BindingParameters",
+    "DeformReport",
     "SchemaRegistrationError",
     "SchemaRegistrationWarning",
     "bind",
+    "bind_file",
     "binding_status",
     "bound_prims",
     "cage_triangles",
+    "deform_file",
+    "deform_stage",
+    "parse_frames",
     "read_binding",
     "read_parameters",
     "register_schema",

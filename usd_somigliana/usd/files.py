@@ -1,0 +1,236 @@
+"""File-level wrappers: bind or deform a USD file into a new layer that sublayers the input.
+
+This module owns the file handling around :func:`usd_somigliana.usd.bind` and
+:func:`usd_somigliana.usd.deform_stage`, in the manner of OpenUSD's own tools:
+
+- the input file is only opened, never modified;
+- the output is written to a temporary file in the output's folder, with the same
+  extension (so the same file format), and moved into place with ``os.replace`` once it is
+  complete: a failure never leaves a half-written (or any) file at the output path;
+- the output sublayers the input (by a relative path when there is one), so that it opens on
+  its own, and carries the input's layer metadata (time codes, frames and time codes per
+  second, upAxis, metersPerUnit, defaultPrim; ``UsdUtils.CopyLayerMetadata``) and a comment
+  saying what generated it.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from collections.abc import Callable
+from contextlib import contextmanager
+
+from pxr import Sdf, Tf, Usd, UsdUtils
+
+from .binding import bind
+from .evaluate import DeformReport, _as_frames, deform_stage
+
+__all__ = ["bind_file", "deform_file"]
+
+_WRITABLE = ("usda", "usdc", "usd")
+
+
+def _version() -> str:
+    from .. import __version__
+
+    return __version__
+
+
+def _check_paths(input_path, output_path) -> tuple[str, str]:
+    """Absolute input and output paths, after the checks that need no writing."""
+    for name, value in (("input_path", input_path), ("output_path", output_path)):
+        if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
+            raise ValueError(f"{name} must be a file path; got {value!r}")
+    source = os.path.abspath(os.fspath(input_path))
+    target = os.path.abspath(os.fspath(output_path))
+    if not os.path.isfile(source):
+        raise ValueError(f"input {source} does not exist (or is not a file)")
+    ext = os.path.splitext(target)[1].lstrip(".").lower()
+    if ext not in _WRITABLE:
+        raise ValueError(f"output {target} must end in .usda, .usdc or .usd; got "
+                         f"{'.' + ext if ext else 'no extension'} (.usdz packages are not "
+                         f"written here: package the result with UsdUtils afterwards)")
+    if os.path.exists(target) and os.path.samefile(source, target):
+        raise ValueError(f"output {target} is the input file: the input is never modified; "
+                         f"write to another file")
+    folder = os.path.dirname(target)
+    if not os.path.isdir(folder):
+        raise ValueError(f"output folder {folder} does not exist (or is not a folder)")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"output folder {folder} is not writable")
+    if os.path.isdir(target):
+        raise ValueError(f"output {target} is a folder")
+    return source, target
+
+
+def _sublayer_path(source: str, target: str) -> str:
+    """The input as the output layer should name it: relative (./, ../) when possible."""
+    try:
+        rel = os.path.relpath(source, os.path.dirname(target))
+    except ValueError:  # another drive on Windows
+        return source.replace(os.sep, "/")
+    rel = rel.replace(os.sep, "/")
+    return rel if rel.startswith("../") else "./" + rel
+
+
+@contextmanager
+def _new_layer(source_layer: Sdf.Layer, source: str, target: str, *, sublayer: bool,
+               comment: str):
+    """A new layer in a temporary file next to ``target``, moved into place on success.
+
+    Yields the layer (metadata copied, input sublayered, comment stamped); on a clean exit
+    saves it and replaces ``target`` with it; on any exception removes the temporary file.
+    """
+    folder, name = os.path.split(target)
+    stem, ext = os.path.splitext(name)
+    temp = os.path.join(folder, f".{stem}.tmp-{secrets.token_hex(4)}{ext}")
+    layer = None
+    try:
+        try:
+            layer = Sdf.Layer.CreateNew(temp)
+        except Tf.ErrorException as exc:
+            raise OSError(f"cannot create the output layer {temp}: {exc}") from None
+        if layer is None:
+            raise OSError(f"cannot create the output layer {temp}")
+        UsdUtils.CopyLayerMetadata(source_layer, layer, skipSublayers=True)
+        if sublayer:
+            layer.subLayerPaths.append(_sublayer_path(source, target))
+        layer.comment = comment
+        yield layer
+        if not layer.Save():
+            raise OSError(f"could not save the output layer {temp}")
+        os.replace(temp, target)
+    except BaseException:
+        layer = None
+        if os.path.exists(temp):
+            os.remove(temp)
+        raise
+    finally:
+        layer = None
+    stale = Sdf.Layer.Find(target)
+    if stale is not None:
+        stale.Reload(force=True)  # a copy of the old file open in this process
+
+
+def _open_input(source: str) -> Usd.Stage:
+    try:
+        stage = Usd.Stage.Open(source)
+    except Tf.ErrorException as exc:
+        raise ValueError(f"cannot open input {source}: {exc}") from None
+    if stage is None:
+        raise ValueError(f"cannot open input {source}")
+    return stage
+
+
+def deform_file(input_path, output_path, frames, *, sublayer_input: bool = True, prims=None,
+                poisson_ratio: float | None = None, bulge: float | None = None,
+                blend: float | None = None, save_every: int | None = 50,
+                progress: bool | Callable[[int, int], None] | None = None) -> DeformReport:
+    """Deform the bound prims of a USD file at frames into a new override file.
+
+    Parameters
+    ----------
+    input_path : str or os.PathLike
+        The bound scene (for example the output of :func:`bind_file`); never modified.
+    output_path : str or os.PathLike
+        The file to write (.usda, .usdc or .usd); replaced if it exists, and only once
+        complete.
+    frames : str or iterable of float
+        A frame spec (``"1001:1100x2"``, see :func:`usd_somigliana.usd.parse_frames`) or
+        time codes.
+    sublayer_input : bool, default True
+        Sublayer the input, so that the output opens on its own as the deformed scene.
+        False writes only the overrides, for a pipeline that stacks them itself.
+    prims : iterable of str or Sdf.Path, optional
+        The bound prims to deform (default: all).
+    poisson_ratio, bulge, blend : float, optional
+        Override the authored values (see :func:`usd_somigliana.usd.deform_stage`).
+    save_every : int > 0 or None, default 50
+        Save the (crate) output every this many frames, bounding memory on long shots.
+    progress : bool or callable(done, total), optional
+        As in :func:`usd_somigliana.usd.deform_stage`.
+
+    Returns
+    -------
+    DeformReport
+
+    Raises
+    ------
+    ValueError
+        If the input does not exist or cannot be opened, the output is the input, has an
+        unsupported extension, or its folder does not exist; or anything
+        :func:`usd_somigliana.usd.deform_stage` refuses. Nothing is left at
+        ``output_path`` then (an existing file there is left as it was).
+    PermissionError
+        If the output folder is not writable.
+    OSError
+        If the output cannot be created or saved.
+    """
+    frames = _as_frames(frames)
+    source, target = _check_paths(input_path, output_path)
+    stage = _open_input(source)
+    comment = (f"Generated by usd_somigliana {_version()} (deform): {os.path.basename(source)} "
+               f"deformed by its cages at {len(frames)} frames from {frames[0]:g} to "
+               f"{frames[-1]:g}")
+    with _new_layer(stage.GetRootLayer(), source, target, sublayer=sublayer_input,
+                    comment=comment) as layer:
+        report = deform_stage(stage, frames, layer, prims=prims, poisson_ratio=poisson_ratio,
+                              bulge=bulge, blend=blend, save_every=save_every,
+                              progress=progress)
+    return report
+
+
+def bind_file(input_path, output_path, cage, meshes, *, time=None,
+              coordinates: str = "somigliana", poisson_ratio: float | None = None,
+              bulge: float | None = None, blend: float | None = None,
+              progress: bool | Callable[[int, int], None] | None = None) -> list:
+    """Bind prims of a USD file to a cage, into a new file that sublayers the input.
+
+    Parameters
+    ----------
+    input_path : str or os.PathLike
+        The scene; never modified.
+    output_path : str or os.PathLike
+        The binding layer to write (.usda, .usdc or .usd; .usdc is much smaller for dense
+        bindings); replaced if it exists, and only once complete. It sublayers the input,
+        so it opens on its own as the bound scene.
+    cage : str or Sdf.Path
+        The cage Mesh (see :func:`usd_somigliana.usd.bind`).
+    meshes : str, Sdf.Path or iterable of them
+        The point-based prims to bind.
+    time : float or Usd.TimeCode, optional
+        The bind time (default: the default time).
+    coordinates : {"somigliana", "green", "meanValue"}, default "somigliana"
+    poisson_ratio, bulge, blend : float, optional
+        Authored as the evaluation parameters (see :func:`usd_somigliana.usd.bind`).
+    progress : bool or callable(done, total), optional
+        As in :func:`usd_somigliana.usd.bind`.
+
+    Returns
+    -------
+    list of Sdf.Path
+        The bound prims, in the order of ``meshes``.
+
+    Raises
+    ------
+    ValueError
+        As :func:`deform_file` for the paths, and anything :func:`usd_somigliana.usd.bind`
+        refuses. Nothing is left at ``output_path`` then.
+    PermissionError, OSError
+        As :func:`deform_file`.
+    """
+    source, target = _check_paths(input_path, output_path)
+    source_stage = _open_input(source)  # holds the input layer open
+    comment = (f"Generated by usd_somigliana {_version()} (bind): {coordinates} coordinates "
+               f"of {os.path.basename(source)} with respect to cage {cage}")
+    with _new_layer(source_stage.GetRootLayer(), source, target, sublayer=True,
+                    comment=comment) as layer:
+        stage = Usd.Stage.Open(layer)
+        try:
+            result = bind(stage, cage, meshes,
+                          time=Usd.TimeCode.Default() if time is None else time,
+                          coordinates=coordinates, layer=layer, poisson_ratio=poisson_ratio,
+                          bulge=bulge, blend=blend, progress=progress)
+        finally:
+            del stage
+    return list(result)
