@@ -62,7 +62,10 @@ def process_shot(shot: Path, outdir: Path, cage: str, meshes: list[str], frames=
     deform_layer = Sdf.Layer.CreateAnonymous("deformed.usdc")
     start = time.perf_counter()
     report = su.deform_stage(composed, su.parse_frames(frames), deform_layer, progress=True)
-    print(f"deformed frames {frames} in {time.perf_counter() - start:.2f} s: {report}")
+    print(f"deformed {report.n_points:,} points over frames {frames} "
+          f"({len(report.frames)} frames) in {time.perf_counter() - start:.2f} s")
+    for line in report.lines():
+        print(f"note: {line}")
 
     # 3. Write the layers, then the assembly with paths relative to it.
     paths = {"bind": outdir / "bind.usdc", "deformed": outdir / "deformed.usdc",
@@ -71,9 +74,14 @@ def process_shot(shot: Path, outdir: Path, cage: str, meshes: list[str], frames=
         layer.comment = f"usd_somigliana examples/layer_processing.py over {shot.name}"
         if not layer.Export(str(paths[key])):
             raise OSError(f"cannot write {paths[key]}")
-    assembly.subLayerPaths[:] = ["./deformed.usdc", "./bind.usdc",
-                                 Path(os.path.relpath(shot.resolve(), outdir.resolve())).as_posix()]
-    if not assembly.Export(str(paths["shot"])):
+    # A new layer: editing the sublayers of `assembly` would recompose `composed` on paths
+    # that only resolve once the layer is in OUTDIR.
+    final = Sdf.Layer.CreateAnonymous("shot_deformed.usda")
+    UsdUtils.CopyLayerMetadata(shot_layer, final, skipSublayers=True)
+    final.comment = "usd_somigliana examples/layer_processing.py: deformed over bind over shot"
+    final.subLayerPaths[:] = ["./deformed.usdc", "./bind.usdc",
+                              Path(os.path.relpath(shot.resolve(), outdir.resolve())).as_posix()]
+    if not final.Export(str(paths["shot"])):
         raise OSError(f"cannot write {paths['shot']}")
     return paths
 

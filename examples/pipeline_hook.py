@@ -156,7 +156,10 @@ def on_cage_publish(bind_path, deformed_path, frames, *, force: bool = False) ->
     log.info("deforming %s over %d frames into %s", bind_path, len(frames), deformed_path)
     report = su.deform_file(bind_path, deformed_path, frames)
     _write_atomically(state, json.dumps({"fingerprint": new, "frames": list(frames)}))
-    log.info("%s: %s", deformed_path, report)
+    log.info("wrote %s: %d points of %d prim(s) at %d frames", deformed_path, report.n_points,
+             len(report.prims), len(report.frames))
+    for line in report.lines():
+        log.warning("%s", line)
     return HookResult(action, new, report)
 
 

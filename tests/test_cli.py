@@ -38,6 +38,13 @@ def run(*args, cwd=None):
                           cwd=cwd, env=env, capture_output=True, text=True, timeout=600, check=False)
 
 
+def points_samples(path) -> dict:
+    """The limb's points time samples in a file, {time: (N, 3) array}."""
+    stage = Usd.Stage.Open(str(path))
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath(LIMB)).GetPointsAttr()
+    return {t: np.asarray(attr.Get(t)) for t in attr.GetTimeSamples()}
+
+
 def _one_error_line(result, *patterns):
     """stderr is exactly one line 'error: ...' matching every pattern."""
     lines = result.stderr.strip().splitlines()
@@ -182,8 +189,8 @@ def test_bind_then_deform_bakes_every_frame(tmp_path, scene):
     assert points.GetTimeSamples() == [float(t) for t in range(1, FRAMES + 1)]
     # Frame 1 is the rest pose, the others follow the cage (Green coordinates reproduce
     # the bind pose exactly; float32 evaluation and storage round off).
-    rest = np.asarray(UsdGeom.Mesh(Usd.Stage.Open(str(scene)).GetPrimAtPath(LIMB))
-                      .GetPointsAttr().Get())
+    scene_stage = Usd.Stage.Open(str(scene))
+    rest = np.asarray(UsdGeom.Mesh(scene_stage.GetPrimAtPath(LIMB)).GetPointsAttr().Get())
     size = np.linalg.norm(np.ptp(demo.limb_cage(4)[0], axis=0))
     assert_allclose(np.asarray(points.Get(1)), rest, atol=tol.FLOAT32_EVAL * size)
     assert np.abs(np.asarray(points.Get(3)) - rest).max() > 0.1
@@ -196,10 +203,9 @@ def test_deform_overrides_and_mask(tmp_path, scene):
     result = run("deform", bind_out, "--frames", "2,4", "--bulge", "4", "--poissonRatio",
                  "0.1", "--blend", "0.5", "--saveEvery", "1", "-o", bulged)
     assert result.returncode == 0, result.stderr
-    a = UsdGeom.Mesh(Usd.Stage.Open(str(plain)).GetPrimAtPath(LIMB)).GetPointsAttr()
-    b = UsdGeom.Mesh(Usd.Stage.Open(str(bulged)).GetPrimAtPath(LIMB)).GetPointsAttr()
-    assert a.GetTimeSamples() == b.GetTimeSamples() == [2.0, 4.0]
-    assert np.abs(np.asarray(a.Get(4)) - np.asarray(b.Get(4))).max() > tol.VISIBLE_EFFECT
+    a, b = points_samples(plain), points_samples(bulged)
+    assert list(a) == list(b) == [2.0, 4.0]
+    assert np.abs(a[4.0] - b[4.0]).max() > tol.VISIBLE_EFFECT
 
     # A mask that selects no bound prim is refused.
     masked = tmp_path / "masked.usdc"
@@ -367,10 +373,10 @@ def test_demo_then_info_check_and_deform_again(tmp_path):
     result = run("deform", outdir / "bind.usdc", "--frames", "1:48x4", "--poissonRatio", "0",
                  "--bulge", "0", "-o", again)
     assert result.returncode == 0, result.stderr
-    samples = UsdGeom.Mesh(Usd.Stage.Open(str(again)).GetPrimAtPath(LIMB)).GetPointsAttr()
-    assert samples.GetTimeSamples() == [float(t) for t in range(1, 49, 4)]
+    samples = points_samples(again)
+    assert list(samples) == [float(t) for t in range(1, 49, 4)]
     baked = np.asarray(limb.GetPointsAttr().Get(25))
-    assert np.abs(np.asarray(samples.Get(25)) - baked).max() > tol.VISIBLE_EFFECT
+    assert np.abs(samples[25.0] - baked).max() > tol.VISIBLE_EFFECT
 
 
 def test_demo_into_a_file_path_fails_cleanly(tmp_path):
