@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -419,12 +420,21 @@ def _cmd_demo(args) -> int:
 
 # --- entry point -------------------------------------------------------------------------
 
+#: Library parameter names as the options that set them, for data error messages.
+_OPTION_NAMES = {"cage_path": "--cage", "mesh_paths": "--meshes", "prims": "--mask",
+                 "poisson_ratio": "--poissonRatio", "save_every": "--saveEvery"}
+
+#: The location part of a pxr.Tf error ("Error in 'Func' at line 12 in file f.cpp : ").
+_TF_LOCATION = re.compile(r"Error in '[^']*' at line \d+ in file \S+ : ")
+
+
 def _one_line(exc: BaseException) -> str:
-    """An exception's message on one line (USD's errors span several)."""
+    """An exception's message on one line, without USD's source locations, naming options
+    instead of library parameters."""
     text = " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
-    # pxr.Tf.ErrorException: keep the message after "Error in '...' at line ... : ".
-    if "Error in '" in text and " : " in text:
-        text = text.split(" : ", 1)[1].strip().strip("'")
+    text = _TF_LOCATION.sub("", text).replace("''", "'").strip(" '")
+    text = re.sub(r"\b(" + "|".join(_OPTION_NAMES) + r")\b(?=[: ])",
+                  lambda m: _OPTION_NAMES[m.group(1)], text)
     return text or type(exc).__name__
 
 
