@@ -458,6 +458,31 @@ def test_several_prims_on_one_cage_and_progress_over_prims_and_frames():
     assert_allclose(got, [P.min(0) - 0.05, P.max(0) + 0.05], rtol=1e-6)
 
 
+def test_prims_on_two_cages_are_each_deformed_by_their_own():
+    stage = shot()
+    v, f = cube(2.0)
+    second = UsdGeom.Mesh.Define(stage, "/World/Second")
+    second.GetFaceVertexCountsAttr().Set([3] * len(f))
+    second.GetFaceVertexIndicesAttr().Set(f.ravel().tolist())
+    for t, s in ((1, 1.0), (10, 2.0)):
+        _set_points(second.GetPointsAttr(), (v - 1.0) * [s, 1.0, 1.0] + [5.0, 0, 0], t)
+    probe = UsdGeom.Points.Define(stage, "/World/Probe")
+    _set_points(probe.GetPointsAttr(), [[5.2, 0.1, -0.3], [4.7, -0.5, 0.6]])
+    su.bind(stage, CAGE, BODY, time=1)
+    su.bind(stage, "/World/Second", "/World/Probe", time=1, coordinates="meanValue")
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    report = su.deform_stage(stage, FRAMES, layer)
+    assert report.cages == [Sdf.Path(CAGE), Sdf.Path("/World/Second")]
+    out = composed(stage, layer)
+    for path in (BODY, "/World/Probe"):
+        for t in FRAMES:
+            _, local, binding = reference(stage, path, t)
+            assert_allclose(_points(out, path, t), local, rtol=0, atol=_atol(binding))
+    # Mean value coordinates reproduce affine maps: the probe follows the stretch along x.
+    assert_allclose(_points(out, "/World/Probe", 10.0)[:, 0] - 5.0, [0.4, -0.6],
+                    atol=_atol(binding))
+
+
 def test_animated_poisson_ratio_is_read_per_frame():
     stage = shot()
     su.bind(stage, CAGE, BODY, time=1)

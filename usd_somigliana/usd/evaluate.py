@@ -209,11 +209,20 @@ class _Topology:
 
     indices: np.ndarray        # (C,) point of each corner
     face: np.ndarray           # (C,) face of each corner
-    next: np.ndarray           # (C,) the following corner of the same face
+    starts: np.ndarray         # (F,) first corner of each face (corners of a face are a run)
+    following: np.ndarray      # (C,) point of the following corner of the same face
     n_faces: int
     n_points: int
     holes: np.ndarray          # (F,) bool
     left_handed: bool
+    point_faces: object = None  # sparse (n, F): how often face f uses point i
+
+    def __post_init__(self):
+        from scipy.sparse import csr_matrix
+
+        self.point_faces = csr_matrix(
+            (np.ones(self.indices.size), (self.indices, self.face)),
+            shape=(self.n_points, self.n_faces))
 
 
 def _mesh_topology(mesh: UsdGeom.Mesh, time: Usd.TimeCode, n: int):
@@ -237,12 +246,13 @@ def _mesh_topology(mesh: UsdGeom.Mesh, time: Usd.TimeCode, n: int):
     starts = np.cumsum(counts) - counts
     nxt = np.arange(indices.size) + 1
     nxt[starts + counts - 1] = starts
+    following = indices[nxt]
     holes = np.zeros(n_faces, dtype=bool)
     hole_indices = np.asarray(mesh.GetHoleIndicesAttr().Get(time) or [], dtype=np.int64)
     hole_indices = hole_indices[(hole_indices >= 0) & (hole_indices < n_faces)]
     holes[hole_indices] = True
     left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
-    return _Topology(indices, face, nxt, n_faces, n, holes, bool(left)), None
+    return _Topology(indices, face, starts, following, n_faces, n, holes, bool(left)), None
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -259,19 +269,20 @@ def face_area_vectors(points: np.ndarray, topo: _Topology) -> np.ndarray:
     ``leftHanded`` mesh; zero for hole faces.
     """
     p = points - points.mean(axis=0)
-    cross = np.cross(p[topo.indices], p[topo.indices[topo.next]])
-    area = np.stack([0.5 * np.bincount(topo.face, weights=cross[:, k], minlength=topo.n_faces)
-                     for k in range(3)], axis=1)
+    a, b = np.take(p, topo.indices, axis=0), np.take(p, topo.following, axis=0)
+    cross = np.empty_like(a)
+    cross[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    cross[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    cross[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    area = np.add.reduceat(cross, topo.starts, axis=0)
+    area *= -0.5 if topo.left_handed else 0.5
     area[topo.holes] = 0.0
-    return -area if topo.left_handed else area
+    return area
 
 
 def vertex_normals(points: np.ndarray, topo: _Topology) -> np.ndarray:
     """(n, 3) area-weighted unit vertex normals (zero for points no face uses)."""
-    per_corner = face_area_vectors(points, topo)[topo.face]
-    summed = np.stack([np.bincount(topo.indices, weights=per_corner[:, k],
-                                   minlength=topo.n_points) for k in range(3)], axis=1)
-    return _unit(summed)
+    return _unit(np.asarray(topo.point_faces @ face_area_vectors(points, topo)))
 
 
 def corner_groups(topo: _Topology, corner_normals: np.ndarray):
@@ -726,7 +737,8 @@ def _finish_prim(plan: _Plan, world: np.ndarray, rest: np.ndarray, frames: list,
     """
     m = world.shape[0]
     out = np.empty(world.shape, dtype=np.float32)
-    query = Usd.AttributeQuery(plan.points_attr) if plan.needs_input else None
+    needs_input = plan.needs_input
+    query = Usd.AttributeQuery(plan.points_attr) if needs_input else None
     for j in range(m):
         i = a + j
         t = frames[i]
@@ -735,7 +747,7 @@ def _finish_prim(plan: _Plan, world: np.ndarray, rest: np.ndarray, frames: list,
             moved = world[j] @ inv[:3, :3] + inv[3, :3]
         else:
             moved = (world[j] - rest) @ inv[:3, :3]
-        if not plan.needs_input:
+        if not needs_input:
             out[j] = moved
             continue
         own = np.asarray(query.Get(Usd.TimeCode(t)), dtype=np.float64).reshape(-1, 3)
