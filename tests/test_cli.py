@@ -207,12 +207,17 @@ def test_deform_overrides_and_mask(tmp_path, scene):
     assert list(a) == list(b) == [2.0, 4.0]
     assert np.abs(a[4.0] - b[4.0]).max() > tol.VISIBLE_EFFECT
 
-    # A mask that selects no bound prim is refused.
+    # A mask selects the bound prims at or under its paths; one that selects none is refused.
     masked = tmp_path / "masked.usdc"
-    result = run("deform", bind_out, "--frames", "2", "--mask", "/World/Cage", "-o", masked)
-    assert result.returncode == 1
-    _one_error_line(result, "/World/Cage")
-    assert not masked.exists()
+    result = run("deform", bind_out, "--frames", "2", "--mask", "/World", "-o", masked)
+    assert result.returncode == 0, result.stderr
+    assert list(points_samples(masked)) == [2.0]
+    masked.unlink()
+    for mask in ("/World/Cage", "/World/Nope"):
+        result = run("deform", bind_out, "--frames", "2", "--mask", mask, "-o", masked)
+        assert result.returncode == 1
+        _one_error_line(result, f"--mask: .*{mask}")
+        assert not masked.exists()
 
 
 # --- info --------------------------------------------------------------------------------

@@ -265,13 +265,31 @@ def _cmd_deform(args) -> int:
 
     _existing_file(args.input)
     start = time.perf_counter()
-    report = deform_file(args.input, args.out, args.frames, prims=args.mask,
+    prims = _masked_prims(args.input, args.mask) if args.mask else None
+    report = deform_file(args.input, args.out, args.frames, prims=prims,
                          save_every=args.saveEvery, progress=_progress(), **_parameters(args))
     _say(args, f"deformed {_describe_report(report)} in {time.perf_counter() - start:.2f} s; "
                f"wrote {args.out}")
     for line in report.lines():
         print(f"note: {line}", file=sys.stderr)
     return 0
+
+
+def _masked_prims(path: str, mask: list[str]) -> list[str]:
+    """The bound prims at or under the --mask paths (OpenUSD's population-mask sense)."""
+    from .usd import bound_prims
+
+    stage = _open_stage(path)
+    prims = []
+    for root in mask:
+        if not stage.GetPrimAtPath(root):
+            raise _DataError(f"--mask: {root} does not exist in {path}")
+        found = [str(p.GetPath()) for p in bound_prims(stage, root)]
+        if not found:
+            raise _DataError(f"--mask: no prim at or under {root} has SomiglianaBindingAPI "
+                             f"applied")
+        prims += [p for p in found if p not in prims]
+    return prims
 
 
 def _describe_report(report) -> str:
