@@ -317,8 +317,7 @@ class _Normals:
 
     name: str
     type_name: object
-    interpolation: str
-    groups: object = None      # sparse (C, C) for faceVarying
+    groups: object = None      # sparse (C, C) for faceVarying, None for vertex normals
 
 
 @dataclass
@@ -343,7 +342,6 @@ class _Plan:
     weights_animated: bool = False
     points_attr: Usd.Attribute = None
     points_type: object = None
-    matrices: np.ndarray = None             # (f, 4, 4) local to world
     inverses: np.ndarray = None             # (f, 4, 4) world to local
     normals: list = field(default_factory=list)
     topology: _Topology | None = None
@@ -478,7 +476,7 @@ def _plan_outputs(plan: _Plan, frames: list, report: DeformReport) -> None:
             reason = f"they have {interpolation} interpolation"
         if reason is None and element_size != 1:
             reason = f"they have elementSize {element_size}"
-        target = _Normals(name=name, type_name=attr.GetTypeName(), interpolation=interpolation)
+        target = _Normals(name=name, type_name=attr.GetTypeName())
         if reason is None and interpolation == UsdGeom.Tokens.faceVarying:
             corner = pv.ComputeFlattened(t0) if pv else attr.Get(t0)
             corner = np.asarray(corner if corner is not None else [], dtype=np.float64)
@@ -914,8 +912,7 @@ def _deform(stage, frames, layer, targets, overrides, save_every, reporter) -> D
         _read_cage(cage, matrices[cage_path], frames,
                    [p for p in plans if p.info.cage_path == cage_path])
     for plan in plans:
-        plan.matrices = matrices[plan.path]
-        plan.inverses = _check_invertible(plan.path, plan.matrices, frames)
+        plan.inverses = _check_invertible(plan.path, matrices[plan.path], frames)
         _plan_outputs(plan, frames, report)
     for cage in cages.values():
         _cage_samples_note(cage, frames, report)
