@@ -131,7 +131,8 @@ def _check_cage_animation(prim: Usd.Prim, time_range=None):
     points = mesh.GetPointsAttr()
     count_errors = []
     bad_values = []
-    for t in _sample_times(points, time_range):
+    times = _sample_times(points, time_range)
+    for t in times:
         value = points.Get(t)
         n = 0 if value is None else len(value)
         if n != len(stored):
@@ -143,13 +144,13 @@ def _check_cage_animation(prim: Usd.Prim, time_range=None):
         errors.append(_error(
             "PointCountChanged", _ERROR, prim,
             f"cage {cage.GetPath()} has {n} points at time {t:g}, the binding "
-            f"{len(stored)} ({_count(len(count_errors), 'time sample')} differ); the "
-            f"deformation fails at those frames"))
+            f"{len(stored)} ({len(count_errors)} of {_count(len(times), 'time sample')} "
+            f"differ); the deformation fails at those frames"))
     if bad_values:
         errors.append(_error(
             "NonFinitePoints", _ERROR, prim,
             f"cage {cage.GetPath()} has NaN or infinite points at time {bad_values[0]:g} "
-            f"({_count(len(bad_values), 'time sample')})"))
+            f"({len(bad_values)} of {_count(len(times), 'time sample')})"))
     animated = [a.GetName() for a in (mesh.GetFaceVertexCountsAttr(),
                                       mesh.GetFaceVertexIndicesAttr())
                 if a.GetNumTimeSamples() > 0]
