@@ -233,7 +233,7 @@ def test_info_lists_the_binding(bound, scene):
     mb = 4 * (n * v + n * f) / 1e6                            # green: 1 + 1 numbers
     assert f"N={n} points, V={v} cage points, F={f} cage triangles, {mb:.3g} MB" in out
     assert "coordinates  green, bound at the default time" in out
-    assert "poissonRatio=0.3" in out and "status       ok" in out
+    assert "poissonRatio=0 bulge=0 " in out and "status       ok" in out
 
     data = json.loads(run("info", "--json", bound).stdout)
     (entry,) = data["boundPrims"]

@@ -40,7 +40,7 @@ EXPECTED = {
     "somigliana:vertexCoordinatesShape": (T.IntArray, U, None, None),
     "somigliana:faceCoordinates": (T.FloatArray, U, None, None),
     "somigliana:faceCoordinatesShape": (T.IntArray, U, None, None),
-    "somigliana:poissonRatio": (T.Float, V, 0.3, None),
+    "somigliana:poissonRatio": (T.Float, V, 0.0, None),
     "somigliana:bulge": (T.Float, V, 0.0, None),
     "somigliana:blend": (T.Float, V, 1.0, None),
     "somigliana:bulgeType": (T.Token, V, "solidAngle", ["solidAngle", "sweptVolume"]),

@@ -448,7 +448,7 @@ def test_several_prims_on_one_cage_and_progress_over_prims_and_frames():
     assert report.cages == [Sdf.Path(CAGE)] and report.n_points == len(_GRID) + 25
     assert calls[-1] == (15, 15) and [d for d, _ in calls] == sorted(d for d, _ in calls)
     out = composed(stage, layer)
-    for path, nu in ((BODY, 0.3), ("/World/Spray", 0.3), ("/World/Other", 0.1)):
+    for path, nu in ((BODY, 0.0), ("/World/Spray", 0.0), ("/World/Other", 0.1)):
         for t in FRAMES:
             _, local, binding = reference(stage, path, t, poisson_ratio=nu)
             assert_allclose(_points(out, path, t), local, rtol=0, atol=_atol(binding))

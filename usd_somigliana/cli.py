@@ -114,7 +114,7 @@ _BLEND = _float_in("--blend", 0.0, 1.0, False, False)
 def _add_parameters(parser: argparse.ArgumentParser, what: str) -> None:
     group = parser.add_argument_group(f"evaluation parameters ({what})")
     group.add_argument("--poissonRatio", type=_POISSON, metavar="NU",
-                       help="Poisson ratio nu in (-1, 0.5); 0.3 by default")
+                       help="Poisson ratio nu in (-1, 0.5); 0 by default")
     group.add_argument("--bulge", type=_BULGE, metavar="G",
                        help="bulge factor gamma >= 0 (0: no bulge); 0 by default")
     group.add_argument("--blend", type=_BLEND, metavar="B",
@@ -415,7 +415,12 @@ def _cmd_demo(args) -> int:
     from .demo import run_demo
 
     result = run_demo(args.outdir, progress=_progress())
-    rel = os.path.relpath
+    def rel(path) -> str:
+        """The path relative to the working folder when it lies under it, else absolute."""
+        path = os.path.abspath(path)
+        inside = os.path.commonpath([path, os.getcwd()]) == os.getcwd()
+        return os.path.relpath(path) if inside else path
+
     print(f"wrote the usd_somigliana demo in {args.outdir}:")
     described = [
         (result.scene, f"the input: a limb and its cage, animated over {result.n_frames} frames"),

@@ -47,7 +47,7 @@ _WEIGHT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # public entry point
 # ----------------------------------------------------------------------------------------
 
-def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.3, bulge: float = 0.0,
+def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.0, bulge: float = 0.0,
            blend: float = 1.0, bulge_type: str = "solid_angle", force_balance: bool = True,
            face_rotation: str = "polar", rotation_blend: str = "log",
            dtype=np.float32) -> np.ndarray:
@@ -59,9 +59,14 @@ def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.3, bulge: 
         The coordinates of the points (3D or 2D, dispatched on ``binding.dim``).
     deformed_cage_points : (V, d) or (frames, V, d) float array
         The deformed cage vertices, in the order of the bound cage; finite.
-    poisson_ratio : float in (-1, 0.5), default 0.3
-        The Poisson ratio nu. Values near 0.5 preserve volume better; 0.5 itself (incompressible)
-        is singular and refused. It is an evaluation-time parameter: no rebind is needed.
+    poisson_ratio : float in (-1, 0.5), default 0.0
+        The Poisson ratio nu; 0.5 itself (incompressible) is singular and refused. It is an
+        evaluation-time parameter: no rebind is needed. In the global variant values near
+        0.5 preserve volume better under stretching. In the local variant nu multiplies the
+        differences between the faces' tangent stretches (by 2(1 + nu)/(1 - 2 nu)), so on a
+        bent limb a higher nu adds volume and shows the cage faces (measured on the demo
+        limb at a 75 degree bend: volume -2% at nu = 0, +9% at 0.3, +56% at 0.45): hence the
+        default 0 with the default blend 1.
     bulge : float >= 0, default 0.0
         The bulge factor gamma of the paper: the normal stretch is
         eta = lambda exp(gamma beta). 0 disables bulging. (The authors' code takes sigma with
@@ -261,7 +266,7 @@ def _check_dtype(dtype) -> np.dtype:
 # evaluation (no validation: the private entry point used by deform and by tests)
 # ----------------------------------------------------------------------------------------
 
-def _evaluate(binding, frames: np.ndarray, *, poisson_ratio: float = 0.3, bulge: float = 0.0,
+def _evaluate(binding, frames: np.ndarray, *, poisson_ratio: float = 0.0, bulge: float = 0.0,
               blend: float = 1.0, bulge_type: str = "solid_angle", force_balance: bool = True,
               face_rotation: str = "polar", rotation_blend: str = "log", dtype=np.float32,
               product_bytes: int = PRODUCT_BYTES) -> np.ndarray:

@@ -484,7 +484,7 @@ def run_demo(outdir="somigliana_demo", *, n_around: int = 64, n_rows: int = 50,
     n_around, n_rows, n_rings, frames : int, optional
         The resolution and length of the scene (:func:`write_demo_scene`).
     poisson_ratio : float in (-1, 0.5), optional
-        Authored on the binding (default: the schema fallback 0.3).
+        Authored on the binding (default: the schema fallback 0).
     bulge : float >= 0, default 0.5
         Authored on the binding; the elbow bulges a little when it bends.
     progress : bool or callable(done, total), optional

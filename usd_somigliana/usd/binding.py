@@ -122,7 +122,7 @@ _BIND_DATA = {
 #: repeat schema.usda so that files opened without the plugin read the same values
 #: (tests/test_schema.py checks that they agree with the registered schema).
 _PARAMETERS = {
-    POISSON_RATIO: (_T.Float, False, 0.3),
+    POISSON_RATIO: (_T.Float, False, 0.0),
     BULGE: (_T.Float, False, 0.0),
     BLEND: (_T.Float, False, 1.0),
     BULGE_TYPE: (_T.Token, False, "solidAngle"),
@@ -350,7 +350,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         does not see the binding until the layer is composed.
     poisson_ratio : float in (-1, 0.5), optional
         Authored to ``somigliana:poissonRatio`` (time samples of it in ``layer`` are
-        cleared). None keeps an authored value or authors the fallback 0.3.
+        cleared). None keeps an authored value or authors the fallback 0.
     bulge : float >= 0, optional
         ``somigliana:bulge``, as ``poisson_ratio`` (fallback 0).
     blend : float in [0, 1], optional
