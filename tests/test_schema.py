@@ -287,6 +287,7 @@ def test_wheel_installs_and_registers_the_schema(tmp_path):
             "mesh": bool(mesh.CanApplyAPI(su.SCHEMA_NAME)),
             "xform": bool(xform.CanApplyAPI(su.SCHEMA_NAME)),
             "nu": mesh.GetAttribute("somigliana:poissonRatio").Get(),
+            "blend": mesh.GetAttribute("somigliana:blend").Get(),
         }))
     """, python=python, cwd=str(tmp_path), pythonpath=None)
     assert out.returncode == 0, out.stderr
@@ -296,7 +297,8 @@ def test_wheel_installs_and_registers_the_schema(tmp_path):
     assert Path(got["plugin_path"]) == package / "resources"
     assert {"plugInfo.json", "generatedSchema.usda", "schema.usda"} <= set(got["files"])
     assert got["no_pxr"] and got["registered"] and got["mesh"] and not got["xform"]
-    assert got["nu"] == pytest.approx(0.3, rel=1e-7)
+    # fallbacks resolve only when the schema is registered (unregistered: None)
+    assert got["nu"] == 0.0 and got["blend"] == 1.0
     # The package list in pyproject.toml is explicit: every module of the tree that was
     # built (the copy, not the live tree, which others may be editing) must ship.
     modules = [m.relative_to(src) for m in (src / "usd_somigliana").rglob("*.py")]
