@@ -35,6 +35,17 @@ def rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def warm_best(fn, *args, repeat: int = 2):
+    """(result, best wall time) of ``repeat`` calls after one untimed warm-up call."""
+    fn(*args)
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn(*args)
+        best = min(best, time.perf_counter() - t)
+    return out, best
+
+
 def pu_error(T: np.ndarray) -> float:
     return float(np.abs(T.sum(axis=1) - np.eye(3)).max())
 
@@ -77,18 +88,8 @@ def main() -> int:
           f"(10V + 7F = {10 * len(v) + 7 * F} numbers per point)")
     del T
 
-    t = time.perf_counter()
-    g = us.green_coordinates(v, f, x)
-    tg = time.perf_counter() - t
-    t = time.perf_counter()
-    g = us.green_coordinates(v, f, x)
-    tg = min(tg, time.perf_counter() - t)
-    t = time.perf_counter()
-    m = us.mean_value_coordinates(v, f, x)
-    tm = time.perf_counter() - t
-    t = time.perf_counter()
-    m = us.mean_value_coordinates(v, f, x)
-    tm = min(tm, time.perf_counter() - t)
+    g, tg = warm_best(us.green_coordinates, v, f, x)
+    m, tm = warm_best(us.mean_value_coordinates, v, f, x)
     print(f"green        warm {tg:6.3f} s; max |sum phi - 1| = "
           f"{np.abs(g.vertex_weights.sum(1) - 1).max():.2e}")
     print(f"mean value   warm {tm:6.3f} s; max |sum w - 1| = "
