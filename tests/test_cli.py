@@ -98,9 +98,10 @@ def _override(base: Path, out: Path, edit) -> Path:
     (["bind", "x.usda", "--cage", "/C", "--meshes", "/A", "--coordinates", "harmonic",
       "-o", "o.usdc"], "invalid choice: 'harmonic'"),
     (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--poissonRatio", "0.5"],
-     r"--poissonRatio must be in \(-1, 0.5\); got 0.5"),
+     (r"argument --poissonRatio: nu must be in \(-1, 0.5\) \(0.5, incompressible, is "
+      r"singular\); got 0.5")),
     (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--blend", "2"],
-     r"--blend must be in \[0, 1\]"),
+     r"argument --blend: blend must be in \[0, 1\]"),
     (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--saveEvery", "0"],
      "--saveEvery must be an integer >= 1"),
     (["deform", "x.usda", "--frames", "10:1x", "-o", "o.usdc"], "--frames"),
@@ -391,3 +392,30 @@ def test_demo_into_a_file_path_fails_cleanly(tmp_path):
     assert result.returncode == 1
     _one_error_line(result, "somefile")
     assert target.read_text() == "x" and sorted(tmp_path.iterdir()) == [target]
+
+
+def test_error_lines_name_options_only_where_the_library_named_its_parameter():
+    from usd_somigliana.cli import _one_line
+
+    assert _one_line(ValueError("prims: /World/X does not exist on the stage")) == \
+        "--mask: /World/X does not exist on the stage"
+    usd = "API schema 'SomiglianaBindingAPI' can only be applied to prims that are of type"
+    assert _one_line(ValueError(usd)) == usd
+    assert _one_line(ValueError("poisson_ratio must be in (-1, 0.5); got 0.7")) == \
+        "--poissonRatio must be in (-1, 0.5); got 0.7"
+
+
+def test_info_into_a_closed_pipe_is_quiet(tmp_path):
+    """`usdsomigliana info FILE | head -1` must not end with a broken-pipe error."""
+    scene = tmp_path / "demo"
+    assert run("demo", scene).returncode == 0
+    read_end, write_end = os.pipe()
+    os.close(read_end)                       # the reader is gone before anything is written
+    try:
+        cmd = [sys.executable, "-m", "usd_somigliana.cli", "info", str(scene / "bind.usdc")]
+        result = subprocess.run(cmd, stdout=write_end, stderr=subprocess.PIPE, text=True,
+                                timeout=120, check=False)
+    finally:
+        os.close(write_end)
+    assert result.returncode == 0, result.stderr
+    assert "Broken pipe" not in result.stderr and "Traceback" not in result.stderr

@@ -704,6 +704,7 @@ def test_bind_file_and_deform_file_write_layers_that_open_on_their_own(tmp_path)
     layer = Sdf.Layer.OpenAsAnonymous(str(out_path))
     assert list(layer.subLayerPaths) == ["./bind.usda"]
     assert "usd_somigliana" in layer.comment and "4 frames" in layer.comment
+    assert "overriding" not in layer.comment
     assert (layer.timeCodesPerSecond, layer.framesPerSecond) == (48, 48)
     assert (layer.startTimeCode, layer.endTimeCode) == (1, 10)
     assert layer.defaultPrim == "World"
@@ -794,3 +795,17 @@ def test_an_unwritable_output_folder_is_refused(tmp_path):
             su.deform_file(shot_path, locked / "out.usda", FRAMES)
     finally:
         locked.chmod(0o700)
+
+
+def test_overrides_are_recorded_and_noted_where_they_do_not_apply(tmp_path):
+    """A farm wrangler reading a baked layer sees which parameters the run overrode, and a
+    green binding says that it ignores the Somigliana-only overrides."""
+    shot_path = _shot_file(tmp_path)
+    bind_path = tmp_path / "bind.usda"
+    su.bind_file(shot_path, bind_path, CAGE, [BODY], time=1, coordinates="green")
+    out_path = tmp_path / "deformed.usdc"
+    report = su.deform_file(bind_path, out_path, "1:4", poisson_ratio=0.2, blend=0.5)
+    comment = Sdf.Layer.OpenAsAnonymous(str(out_path)).comment
+    assert "overriding poissonRatio=0.2, blend=0.5" in comment
+    assert any("green coordinates ignore the poissonRatio, bulge and blend overrides" in line
+               for line in report.lines())

@@ -52,7 +52,8 @@ def _float_in(name: str, lo: float, hi: float, lo_open: bool, hi_open: bool):
         ok = (math.isfinite(value) and (value > lo if lo_open else value >= lo)
               and (value < hi if hi_open else value <= hi))
         if not ok:
-            raise argparse.ArgumentTypeError(f"{name} must be in {interval}; got {text}")
+            why = " (0.5, incompressible, is singular)" if name == "nu" and value >= 0.5 else ""
+            raise argparse.ArgumentTypeError(f"{name} must be in {interval}{why}; got {text}")
         return value
 
     return parse
@@ -104,21 +105,25 @@ def _frames(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-_POISSON = _float_in("--poissonRatio", -1.0, 0.5, True, True)
-_BULGE = _float_in("--bulge", 0.0, math.inf, False, True)
-_BLEND = _float_in("--blend", 0.0, 1.0, False, False)
+_POISSON = _float_in("nu", -1.0, 0.5, True, True)
+_BULGE = _float_in("gamma", 0.0, math.inf, False, True)
+_BLEND = _float_in("blend", 0.0, 1.0, False, False)
 
 
 # --- the parser --------------------------------------------------------------------------
 
-def _add_parameters(parser: argparse.ArgumentParser, what: str) -> None:
+def _add_parameters(parser: argparse.ArgumentParser, what: str, stored: bool) -> None:
     group = parser.add_argument_group(f"evaluation parameters ({what})")
+
+    def default(value: str) -> str:
+        return "default: the value stored on the binding" if stored else f"{value} by default"
+
     group.add_argument("--poissonRatio", type=_POISSON, metavar="NU",
-                       help="Poisson ratio nu in (-1, 0.5); 0 by default")
+                       help=f"Poisson ratio nu in (-1, 0.5); {default('0')}")
     group.add_argument("--bulge", type=_BULGE, metavar="G",
-                       help="bulge factor gamma >= 0 (0: no bulge); 0 by default")
+                       help=f"bulge factor gamma >= 0 (0: no bulge); {default('0')}")
     group.add_argument("--blend", type=_BLEND, metavar="B",
-                       help="0 global (similarity), 1 local (corotational); 1 by default")
+                       help=f"0 global (similarity), 1 local (corotational); {default('1')}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -150,15 +155,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time code of the rest pose (default: the default time)")
     p.add_argument("--coordinates", choices=("somigliana", "green", "meanValue"),
                    default="somigliana", help="kind of coordinates (default: somigliana)")
-    _add_parameters(p, "stored on the binding")
+    _add_parameters(p, "stored on the binding", stored=False)
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the binding layer to write")
     p.set_defaults(func=_cmd_bind, usage_error=p.error)
 
     p = sub.add_parser(
         "deform", parents=[common], help="bake deformed points for a frame range",
-        description="Evaluate the bindings of INPUT at every frame and write the points "
-                    "(and extent) as time samples into OUTPUT, a layer that sublayers INPUT.")
+        description="Evaluate the bindings of INPUT at every frame and write the points, "
+                    "extent, recomputed normals and velocities as time samples into OUTPUT, "
+                    "a layer that sublayers INPUT.")
     p.add_argument("input", metavar="INPUT", help="a scene with bound prims")
     p.add_argument("--frames", required=True, type=_frames, metavar="FRAMESPEC",
                    help="frames to write, e.g. 1001:1100, 1001:1100x2 or 1,5,10")
@@ -166,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="deform only the bound prims at or under these paths")
     p.add_argument("--saveEvery", type=_positive_int, default=50, metavar="N",
                    help="save the output every N frames to bound memory (default: 50)")
-    _add_parameters(p, "override the stored ones")
+    _add_parameters(p, "override the stored ones; Somigliana bindings only", stored=True)
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the layer of deformed points to write")
     p.set_defaults(func=_cmd_deform, usage_error=p.error)
@@ -444,8 +450,11 @@ def _cmd_demo(args) -> int:
 # --- entry point -------------------------------------------------------------------------
 
 #: Library parameter names as the options that set them, for data error messages.
-_OPTION_NAMES = {"cage_path": "--cage", "mesh_paths": "--meshes", "prims": "--mask",
+_OPTION_NAMES = {"cage_path": "--cage", "mesh_paths": "--meshes",
                  "poisson_ratio": "--poissonRatio", "save_every": "--saveEvery"}
+#: Library parameter names that are also plain English words: replaced only where a message
+#: starts with them ("prims: /X does not exist"), never inside USD's own sentences.
+_LEADING_OPTION_NAMES = {"prims": "--mask"}
 
 #: The location part of a pxr.Tf error ("Error in 'Func' at line 12 in file f.cpp : ").
 _TF_LOCATION = re.compile(r"Error in '[^']*' at line \d+ in file \S+ : ")
@@ -458,6 +467,8 @@ def _one_line(exc: BaseException) -> str:
     text = _TF_LOCATION.sub("", text).replace("''", "'").strip(" '")
     text = re.sub(r"\b(" + "|".join(_OPTION_NAMES) + r")\b(?=[: ])",
                   lambda m: _OPTION_NAMES[m.group(1)], text)
+    text = re.sub(r"^(" + "|".join(_LEADING_OPTION_NAMES) + r")\b(?=[: ])",
+                  lambda m: _LEADING_OPTION_NAMES[m.group(1)], text)
     return text or type(exc).__name__
 
 
@@ -472,6 +483,12 @@ def main(argv=None) -> int:
         return exc.code if isinstance(exc.code, int) else 2
     try:
         return args.func(args)
+    except BrokenPipeError:
+        # The reader of our output went away (`usdsomigliana info x | head -1`): not an error
+        # of ours, and nothing more can be printed; keep Python from complaining at exit.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130

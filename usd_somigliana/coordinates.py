@@ -105,7 +105,9 @@ class SomiglianaBinding:
         The bound (rest) points.
     data : (N, B) float64 array
         Per point, the vertex fields of every vertex followed by the face fields of every
-        face; B = 10 V + 7 F in 3D and 5 V + 4 F in 2D (see the module docstring).
+        face; B = 10 V + 7 F in 3D and 5 V + 4 F in 2D (see the module docstring). Bindings
+        read from USD files with ``dtype=np.float32`` hold the stored float32 rows instead,
+        which halves their memory; the matrices are still assembled in float64.
     """
 
     cage: Cage | Polygon
@@ -153,9 +155,10 @@ class SomiglianaBinding:
         return self.data[:, nv * V:].reshape(self.n_points, F, nf)
 
     def stacked(self, dtype=np.float64) -> np.ndarray:
-        """The (N, B) binding rows in ``dtype``, C-contiguous; non-float64 copies are cached."""
+        """The (N, B) binding rows in ``dtype``, C-contiguous: :attr:`data` itself when it
+        already is, otherwise a copy made once and cached."""
         dtype = np.dtype(dtype)
-        if dtype == np.float64:
+        if self.data.dtype == dtype and self.data.flags.c_contiguous:
             return self.data
         if dtype not in self._cache:
             self._cache[dtype] = np.ascontiguousarray(self.data, dtype=dtype)

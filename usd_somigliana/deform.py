@@ -320,7 +320,7 @@ def _frames_per_product(result_bytes: int, scratch_bytes: int, product_bytes: in
 def _weights(binding, name: str, dtype: np.dtype) -> np.ndarray:
     """A (cached, for float32) C-contiguous copy of ``binding.<name>`` in ``dtype``."""
     arr = getattr(binding, name)
-    if dtype == np.float64:
+    if arr.dtype == dtype and arr.flags.c_contiguous:
         return arr
     per = _WEIGHT_CACHE.setdefault(binding, {})
     key = (name, dtype)

@@ -160,3 +160,15 @@ FACE_VARYING_SMOOTH_COS = 0.9998476951563913
 #: of 1 (2^-24) of the float64 value; 2^-23 leaves room for the float64 computation's own
 #: round-off.
 UNIT_VECTOR_FLOAT32 = 2.0 ** -23
+
+# --- independent check of the deformer (tests/test_deform_independent.py) ----------------
+
+#: deform(..., dtype=float64) against the independent plain-numpy implementation of SCIENCE.md
+#: section 6 in tests/_section6.py, relative to the cage size: the same formulas summed in a
+#: different order (one (N, B) x (B, 12) product about the cage centroid and a compiled 3x3
+#: solve, against per-point einsums about the origin and numpy's solve). Measured at most
+#: 5e-15 over 3 cages x 5 deformed cages x 288 option combinations (points down to 1e-6 of the
+#: size from the cage, nu up to 0.45 where 1/(1 - 2 nu) = 10 amplifies round-off); 1e-10
+#: leaves 10^4 margin while any wrong sign, constant or formula moves points by more than
+#: VISIBLE_EFFECT (1e-4), as the test of the options' visible effects checks.
+DEFORM_INDEPENDENT = 1e-10

@@ -217,9 +217,15 @@ def world_points(prim: Usd.Prim, time=DEFAULT_TIME) -> np.ndarray:
     if not based:
         raise ValueError(f"{prim.GetPath()} is not a point-based prim (type "
                          f"{prim.GetTypeName()!r})")
-    value = based.GetPointsAttr().Get(time)
+    attr = based.GetPointsAttr()
+    value = attr.Get(time)
     if value is None or len(value) == 0:
-        raise ValueError(f"{prim.GetPath()} has no points at {_time_str(time)}")
+        hint = ""
+        if time.IsDefault() and attr.GetNumTimeSamples() > 0:
+            first = attr.GetTimeSamples()[0]
+            hint = (f" (its points are only time sampled, from time {first:g}: bind at a "
+                    f"time code, e.g. time={first:g}, --time {first:g} on the command line)")
+        raise ValueError(f"{prim.GetPath()} has no points at {_time_str(time)}{hint}")
     local = np.asarray(value, dtype=np.float64).reshape(-1, 3)
     return _transform_points(local, world_transform(prim, time))
 
@@ -1020,19 +1026,23 @@ def binding_status(prim: Usd.Prim) -> list[str]:
     return problems
 
 
-def read_binding(prim: Usd.Prim):
+def read_binding(prim: Usd.Prim, *, dtype=np.float64):
     """Rebuild the numpy binding of a bound prim from its stored data.
 
     Parameters
     ----------
     prim : Usd.Prim
         A prim bound by :func:`bind` (the schema plugin need not be loaded).
+    dtype : {numpy.float64, numpy.float32}, default numpy.float64
+        Precision of the coordinate arrays of the returned binding. float32 keeps the stored
+        values as they are (half the memory; what :func:`usd_somigliana.deform` multiplies
+        with by default), float64 widens them once.
 
     Returns
     -------
     binding : SomiglianaBinding, GreenBinding or MeanValueBinding
-        float64 arrays rebuilt from the stored float32 ones, with the cage made of
-        ``cageRestPoints`` and the cage's current triangles, and the points
+        Coordinate arrays in ``dtype`` rebuilt from the stored float32 ones, with the cage
+        made of ``cageRestPoints`` and the cage's current triangles, and the points
         ``restPoints``.
     info : BindingInfo
         The rest of the bind data.
@@ -1056,17 +1066,19 @@ def read_binding(prim: Usd.Prim):
     # float32 views of the stored arrays (no copy), widened once into the final arrays.
     vertex = np.asarray(values[VERTEX_COORDINATES]).reshape(n, -1)
     face = np.asarray(values[FACE_COORDINATES]).reshape(n, -1)
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float32, np.float64):
+        raise ValueError(f"dtype must be float32 or float64; got {dtype}")
     if kind == "somigliana":
-        data = np.empty((n, vertex.shape[1] + face.shape[1]))
+        data = np.empty((n, vertex.shape[1] + face.shape[1]), dtype=dtype)
         data[:, :vertex.shape[1]] = vertex
         data[:, vertex.shape[1]:] = face
         binding = SomiglianaBinding(cage=cage, points=rest, data=data)
     elif kind == "green":
-        binding = GreenBinding(cage=cage, points=rest, vertex_weights=vertex.astype(np.float64),
-                               face_weights=face.astype(np.float64))
+        binding = GreenBinding(cage=cage, points=rest, vertex_weights=vertex.astype(dtype),
+                               face_weights=face.astype(dtype))
     else:
-        binding = MeanValueBinding(cage=cage, points=rest,
-                                   vertex_weights=vertex.astype(np.float64))
+        binding = MeanValueBinding(cage=cage, points=rest, vertex_weights=vertex.astype(dtype))
     info = BindingInfo(
         prim=prim, cage=raw.cage, coordinates=kind,
         format_version=int(values[FORMAT_VERSION_ATTR]), bind_time=raw.bind_time,

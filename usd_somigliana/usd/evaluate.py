@@ -678,7 +678,8 @@ class _Velocities:
 
 def _unit_binding(plans: list):
     """One binding for several prims on one rest cage: their rows stacked."""
-    bindings = [read_binding(plan.prim)[0] for plan in plans]
+    # float32, as stored and as deform multiplies: no widened float64 copy in memory
+    bindings = [read_binding(plan.prim, dtype=np.float32)[0] for plan in plans]
     if len(bindings) == 1:
         return bindings[0]
     first = bindings[0]
@@ -916,6 +917,11 @@ def _deform(stage, frames, layer, targets, overrides, save_every, reporter) -> D
         _plan_outputs(plan, frames, report)
     for cage in cages.values():
         _cage_samples_note(cage, frames, report)
+    if overrides:
+        for plan in plans:
+            if plan.info.coordinates != "somigliana":
+                report.note(plan.path, f"{plan.info.coordinates} coordinates ignore the "
+                                       f"poissonRatio, bulge and blend overrides")
     report.prims = [plan.path for plan in plans]
     report.cages = list(cages)
     report.n_points = sum(plan.n for plan in plans)
