@@ -152,9 +152,13 @@ def main(argv=None) -> int:
                              "garment asset); default: the built-in demo limb")
     parser.add_argument("--small", action="store_true",
                         help="a coarse demo limb (a quick run, for tests)")
-    parser.add_argument("-o", "--out", type=Path, default=DEFAULT_OUT,
-                        help=f"PNG to write (default: {DEFAULT_OUT})")
+    parser.add_argument("-o", "--out", type=Path, default=None,
+                        help=f"PNG to write (default: {DEFAULT_OUT}; with --small or --data, "
+                             f"compare.png in the working folder, so the README picture is "
+                             f"only replaced on purpose)")
     args = parser.parse_args(argv)
+    if args.out is None:
+        args.out = DEFAULT_OUT if not (args.small or args.data) else Path("compare.png")
     try:
         import matplotlib  # noqa: F401
     except ImportError:

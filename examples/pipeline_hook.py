@@ -29,9 +29,7 @@ import hashlib
 import json
 import logging
 import math
-import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +37,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana.usd as su  # registers the schema: import before opening any stage
+from usd_somigliana.demo import replace_atomically
 
 log = logging.getLogger("usd_somigliana.pipeline_hook")
 
@@ -58,10 +57,7 @@ def _state_path(deformed: Path) -> Path:
 
 
 def _write_atomically(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    replace_atomically(lambda tmp: Path(tmp).write_text(text), path)
 
 
 def fingerprint(stage: Usd.Stage, bind_path: Path, frames) -> str:
@@ -191,10 +187,7 @@ def publish_cage_animation(path: Path, *, bend: float, twist: float, frames: int
     if flip_diagonals:
         cage.CreateAttribute("faceVertexIndices", Sdf.ValueTypeNames.IntArray).Set(
             Vt.IntArray.FromNumpy(faces.astype(np.int32).ravel()))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    layer.Export(tmp)
-    os.replace(tmp, path)
+    replace_atomically(layer.Export, path)
     log.info("published %s (bend %g, twist %g%s)", path.name, bend, twist,
              ", re-triangulated" if flip_diagonals else "")
 

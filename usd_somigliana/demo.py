@@ -326,7 +326,7 @@ def demo_animation(rest_points, frames: int = 48, *, bend: float = math.radians(
 
 # --- files -------------------------------------------------------------------------------
 
-def _replace_atomically(write: Callable[[str], None], path: Path) -> None:
+def replace_atomically(write: Callable[[str], None], path: Path) -> None:
     """Write through ``write(tmp_path)`` into a temporary file next to ``path``, then move it
     into place; on failure the temporary file is removed and ``path`` is left alone."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -430,7 +430,7 @@ def write_demo_scene(path, *, n_around: int = 64, n_rows: int = 50, n_rings: int
         points.Set(value, float(t))
         extent.Set(UsdGeom.PointBased.ComputeExtent(value), float(t))
 
-    _replace_atomically(lambda tmp: _export(stage.GetRootLayer(), tmp), path)
+    replace_atomically(lambda tmp: _export(stage.GetRootLayer(), tmp), path)
     return path
 
 
