@@ -266,3 +266,21 @@ def test_rejects_unused_vertex_and_non_finite():
     w[2, 1] = np.inf
     with pytest.raises(ValueError, match="cage_points must be finite"):
         validate_cage(w, f)
+
+
+def test_float32_storage_is_the_rounded_float64_binding():
+    v, f = cages.l_prism()
+    x = cages.inside_points_3d(v, f, 20, np.random.default_rng(5))
+    b64 = somigliana_coordinates(v, f, x)
+    b32 = somigliana_coordinates(v, f, x, dtype=np.float32, chunk_size=16)
+    assert b32.data.dtype == np.float32 and b32.nbytes * 2 == b64.nbytes
+    assert np.array_equal(b32.data, b64.data.astype(np.float32))
+    g64, g32 = green_coordinates(v, f, x), green_coordinates(v, f, x, dtype="float32")
+    assert np.array_equal(g32.face_weights, g64.face_weights.astype(np.float32))
+    from usd_somigliana import mean_value_coordinates
+
+    m64 = mean_value_coordinates(v, f, x)
+    m32 = mean_value_coordinates(v, f, x, dtype=np.float32, chunk_size=7)
+    assert np.array_equal(m32.vertex_weights, m64.vertex_weights.astype(np.float32))
+    with pytest.raises(ValueError, match="dtype must be numpy.float32 or numpy.float64"):
+        somigliana_coordinates(v, f, x, dtype=np.int32)

@@ -368,9 +368,45 @@ def run_chunks(n: int, chunk_size, progress, label: str, work) -> None:
     report.close()
 
 
+def check_dtype(dtype) -> np.dtype:
+    """Validate a storage precision: float32 or float64."""
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        raise ValueError(f"dtype must be numpy.float32 or numpy.float64; got {dtype!r}") from None
+    if dt not in (np.float32, np.float64):
+        raise ValueError(f"dtype must be numpy.float32 or numpy.float64; got {dt}")
+    return dt
+
+
+def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel):
+    """Allocate ``(n, w)`` outputs of ``dtype`` and fill them chunk by chunk.
+
+    ``kernel(start, stop, *outs)`` writes float64 rows of points start..stop into ``outs``
+    (one C-contiguous float64 array per width). For float64 storage those are slices of the
+    results; for float32 they are one reused float64 chunk buffer each, rounded into the
+    results, so the working set stays O(chunk) and the results take half the memory.
+    """
+    outs = [np.empty((n, w), dtype=dtype) for w in widths]
+    step = DEFAULT_CHUNK if chunk_size is None else int(chunk_size)
+    scratch = None if dtype == np.float64 else [np.empty((min(step, n), w)) for w in widths]
+
+    def work(a, b):
+        if scratch is None:
+            kernel(a, b, *(o[a:b] for o in outs))
+        else:
+            bufs = [s[: b - a] for s in scratch]
+            kernel(a, b, *bufs)
+            for o, s in zip(outs, bufs):
+                o[a:b] = s
+
+    run_chunks(n, chunk_size, progress, label, work)
+    return outs
+
+
 def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
-                           progress: bool | Callable[[int, int], None] | None = None
-                           ) -> SomiglianaBinding:
+                           progress: bool | Callable[[int, int], None] | None = None,
+                           dtype=np.float64) -> SomiglianaBinding:
     """Somigliana coordinates of points inside a closed triangle cage, in closed form.
 
     Parameters
@@ -387,6 +423,10 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     progress : bool or callable(done, total), optional
         ``True`` draws a progress bar on stderr when it is a terminal; a callable is called
         after every chunk with the number of points done and the total.
+    dtype : {numpy.float64, numpy.float32}, default numpy.float64
+        Storage precision of the binding. The integrals are always computed in float64;
+        float32 rounds them when stored (relative 6e-8, what USD files store), which halves
+        the binding's memory.
 
     Returns
     -------
@@ -421,17 +461,17 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     """
     from . import _kernels3d as k3
 
+    dtype = check_dtype(dtype)
     cage, geo, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
-    n = pts.shape[0]
-    data = np.empty((n, 10 * cage.n_vertices + 7 * cage.n_faces))
-    run_chunks(n, chunk_size, progress, "somigliana bind",
-               lambda a, b: k3.somigliana_chunk(cage, geo, pts[a:b], data[a:b]))
+    (data,) = fill_chunks(pts.shape[0], [10 * cage.n_vertices + 7 * cage.n_faces], dtype,
+                          chunk_size, progress, "somigliana bind",
+                          lambda a, b, out: k3.somigliana_chunk(cage, geo, pts[a:b], out))
     return SomiglianaBinding(cage=cage, points=pts, data=data)
 
 
 def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
-                      progress: bool | Callable[[int, int], None] | None = None
-                      ) -> GreenBinding:
+                      progress: bool | Callable[[int, int], None] | None = None,
+                      dtype=np.float64) -> GreenBinding:
     """Green coordinates of points inside a closed triangle cage (Lipman et al. 2008).
 
     Parameters
@@ -441,7 +481,7 @@ def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None
         Counter-clockwise seen from outside.
     points : (N, 3) float array
         Query points strictly inside the cage.
-    chunk_size, progress
+    chunk_size, progress, dtype
         As in :func:`somigliana_coordinates`.
 
     Returns
@@ -468,18 +508,17 @@ def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None
     """
     from . import _kernels3d as k3
 
+    dtype = check_dtype(dtype)
     cage, geo, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
-    n = pts.shape[0]
-    phi = np.empty((n, cage.n_vertices))
-    psi = np.empty((n, cage.n_faces))
-    run_chunks(n, chunk_size, progress, "green bind",
-               lambda a, b: k3.green_chunk(cage, geo, pts[a:b], phi[a:b], psi[a:b]))
+    phi, psi = fill_chunks(pts.shape[0], [cage.n_vertices, cage.n_faces], dtype, chunk_size,
+                           progress, "green bind",
+                           lambda a, b, o1, o2: k3.green_chunk(cage, geo, pts[a:b], o1, o2))
     return GreenBinding(cage=cage, points=pts, vertex_weights=phi, face_weights=psi)
 
 
 def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
-                           progress: bool | Callable[[int, int], None] | None = None
-                           ) -> MeanValueBinding:
+                           progress: bool | Callable[[int, int], None] | None = None,
+                           dtype=np.float64) -> MeanValueBinding:
     """Mean value coordinates of points inside a closed triangle cage (Ju et al. 2005).
 
     Parameters
@@ -489,7 +528,7 @@ def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         Counter-clockwise seen from outside.
     points : (N, 3) float array
         Query points strictly inside the cage.
-    chunk_size, progress
+    chunk_size, progress, dtype
         As in :func:`somigliana_coordinates`.
 
     Returns
@@ -510,8 +549,10 @@ def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     """
     from . import _mvc
 
+    dtype = check_dtype(dtype)
     cage, _, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
-    w = np.empty((pts.shape[0], cage.n_vertices))
-    run_chunks(pts.shape[0], chunk_size, progress, "mean value bind",
-               lambda a, b: _mvc.mean_value_chunk_3d(cage.points, cage.faces, pts[a:b], w[a:b]))
+    (w,) = fill_chunks(pts.shape[0], [cage.n_vertices], dtype, chunk_size, progress,
+                       "mean value bind",
+                       lambda a, b, out: _mvc.mean_value_chunk_3d(cage.points, cage.faces,
+                                                                  pts[a:b], out))
     return MeanValueBinding(cage=cage, points=pts, vertex_weights=w)

@@ -370,7 +370,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     Returns
     -------
     dict of Sdf.Path to SomiglianaBinding, GreenBinding or MeanValueBinding
-        The float64 binding of every prim, in world space, in the order of ``mesh_paths``.
+        The binding of every prim, in world space, in the order of ``mesh_paths``, with
+        float32 coordinate arrays (the values written to the layer).
 
     Raises
     ------
@@ -496,8 +497,9 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
             def report(d, _t, _offset=done):
                 progress(_offset + d, total)
         try:
+            # float32 storage, as the file stores it: half the memory of a float64 binding
             binding = compute(rest_cage.points, rest_cage.faces, x, chunk_size=chunk_size,
-                              progress=report)
+                              progress=report, dtype=np.float32)
         except ValueError as exc:
             raise ValueError(f"{prim.GetPath()}: {exc}") from exc
         done += len(x)
