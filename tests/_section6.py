@@ -272,10 +272,15 @@ def evaluate(T, K, deformed, n0, s, R_g, R_faces, R_vertices, use_global):
         inner = (np.einsum("piab,ib->pa", T, deformed @ R_g)      # rows R_g^T v~_i
                  + np.einsum("pkab,kb->pa", K, tau @ R_g))        # rows R_g^T tau_k
         return inner @ R_g.T
-    RTR = np.einsum("iab,pibc,idc->piad", R_vertices, T, R_vertices)
+    return _local_formula(T, K, deformed, s[:, None] * n0, R_faces, R_vertices)
+
+
+def _local_formula(T, K, deformed, sn0, R_faces, R_vertices):
+    """(sum_i R_i T_i R_i^T)^-1 [sum_i R_i T_i R_i^T v~_i + sum_k R_k K_k s_k n0_k], any d."""
+    RTR = R_vertices[None] @ T @ np.swapaxes(R_vertices, -1, -2)[None]   # (N, V, d, d)
     M = RTR.sum(axis=1)
     rhs = (np.einsum("piab,ib->pa", RTR, deformed)
-           + np.einsum("kab,pkbc,kc->pa", R_faces, K, s[:, None] * n0))
+           + np.einsum("pkab,kb->pa", R_faces[None] @ K, sn0))
     return np.linalg.solve(M, rhs[..., None])[..., 0]
 
 
@@ -339,7 +344,156 @@ def reference_deform(binding, deformed, *, poisson_ratio=0.0, bulge=0.0, blend=1
     T, K = matrices
     x = evaluate(T, K, deformed, n0, s, R_g, R_f, R_v, use_global=(blend == 0))
     if return_parts:
-        return x, dict(R_g=R_g, s_g=s_g, t_g=t_g, R_faces=R_f, R_vertices=R_v,
-                       lambda_loc=lam_loc, lam=lam, beta=beta, eta=eta,
-                       s_unbalanced=s_unbalanced, s=s)
+        return x, {"R_g": R_g, "s_g": s_g, "t_g": t_g, "R_faces": R_f, "R_vertices": R_v,
+                   "lambda_loc": lam_loc, "lam": lam, "beta": beta, "eta": eta,
+                   "s_unbalanced": s_unbalanced, "s": s}
+    return x
+
+
+# --- 2D ----------------------------------------------------------------------------------
+#
+# SCIENCE.md gives the 2D specifics only in passing ("in 2D both are the rotation of the edge",
+# the 2D bulge angle, d - 1 = 1 in s_k). Where it is silent this takes the analogue of the 3D
+# text, each named where it is used: the tangent stretch is |e~| / |e| (the 1x1 tangent
+# gradient), vertex normals are normalize(sum over the two edges of L0_e J^T e~_e) (the current
+# edge vector turned outward, length L, weighted by the rest length), the swept area is the
+# signed area of (v~0, v~1, r1, r0), and force balance weighs by rest lengths.
+
+def _rot2(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+def _angle2(R):
+    """The angle in (-pi, pi] of a 2x2 rotation."""
+    return np.arctan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1])
+
+
+def _cayley2(M):
+    eye = np.eye(2)
+    return (eye - M) @ np.linalg.inv(eye + M)
+
+
+def _edges2(points):
+    e = np.roll(points, -1, axis=0) - points
+    length = np.linalg.norm(e, axis=1)
+    return e, length, np.c_[e[:, 1], -e[:, 0]] / length[:, None]  # outward for CCW
+
+
+def umeyama_2d(rest, deformed):
+    """2D Umeyama similarity (R_g, s_g, t_g), means computed per call."""
+    mu_r, mu_d = rest.mean(0), deformed.mean(0)
+    xr, xd = rest - mu_r, deformed - mu_d
+    n = len(rest)
+    U, D, Wt = np.linalg.svd(xd.T @ xr / n)
+    S = np.eye(2)
+    if np.linalg.det(U) * np.linalg.det(Wt) < 0:
+        S[1, 1] = -1.0
+    R = U @ S @ Wt
+    s = np.trace(np.diag(D) @ S) / ((xr ** 2).sum() / n)
+    return R, s, mu_d - s * R @ mu_r
+
+
+def _rotations_2d(rest, deformed, R_g, blend, rotation_blend):
+    """Blended edge rotations R_k and vertex rotations R_i (rest-length weighted), 2D."""
+    V = len(rest)
+    E, L0, _ = _edges2(rest)
+    e, _, _ = _edges2(deformed)
+    R_f, rel = [], []
+    for k in range(V):
+        r_k = _rot2(np.arctan2(e[k, 1], e[k, 0]) - np.arctan2(E[k, 1], E[k, 0]))
+        if rotation_blend == "log":
+            R_f.append(R_g @ _rot2(blend * _angle2(R_g.T @ r_k)))
+            rel.append(_angle2(R_g.T @ R_f[-1]))
+        else:
+            R_f.append(R_g @ _cayley2(blend * _cayley2(R_g.T @ r_k)))
+            rel.append(_cayley2(R_g.T @ R_f[-1]))
+    R_v = []
+    for i in range(V):
+        around = (i - 1) % V, i  # the edges ending and starting at vertex i
+        acc = sum(L0[k] * rel[k] for k in around) / sum(L0[k] for k in around)
+        R_v.append(R_g @ (_rot2(acc) if rotation_blend == "log" else _cayley2(acc)))
+    return np.array(R_f), np.array(R_v)
+
+
+def _bulge_2d(rest, deformed, bulge_type, similarity):
+    """beta_k (V,): angle change of the endpoint normals over 2 pi, or swept area / area."""
+    V = len(rest)
+    _, L0, _ = _edges2(rest)
+    if bulge_type == "solid_angle":
+        def normals(p):
+            ee, _, _ = _edges2(p)
+            acc = np.zeros((V, 2))
+            for k in range(V):
+                for i in (k, (k + 1) % V):
+                    acc[i] += L0[k] * np.array([ee[k, 1], -ee[k, 0]])
+            return acc / np.linalg.norm(acc, axis=1)[:, None]
+
+        def angles(nv):
+            out = []
+            for k in range(V):
+                a, b = nv[k], nv[(k + 1) % V]
+                out.append(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b))
+            return np.array(out)
+
+        d = angles(normals(deformed)) - angles(normals(rest))
+        d = np.pi - np.mod(np.pi - d, 2.0 * np.pi)  # wrapped to (-pi, pi]
+        return d / (2.0 * np.pi)
+    R_g, s_g, t_g = similarity
+    reg = s_g * rest @ R_g.T + t_g
+
+    def area(poly):
+        x, y = poly[:, 0], poly[:, 1]
+        return 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
+
+    rest_area = area(rest)
+    return np.array([area(np.array([deformed[k], deformed[(k + 1) % V], reg[(k + 1) % V],
+                                    reg[k]])) / rest_area for k in range(V)])
+
+
+def reference_deform_2d(binding, deformed, *, poisson_ratio=0.0, bulge=0.0, blend=1.0,
+                        bulge_type="solid_angle", force_balance=True, face_rotation="polar",
+                        rotation_blend="log", matrices=None, cache=None, return_parts=False):
+    """SCIENCE.md section 6 for one frame of a 2D Somigliana binding (see the note above).
+
+    Parameters and Returns as :func:`reference_deform`, with (V, 2) cages and (N, 2) points;
+    ``face_rotation`` is accepted and, as the text says, changes nothing in 2D.
+    """
+    nu = float(poisson_ratio)
+    rest = np.asarray(binding.cage_points, float)
+    deformed = np.asarray(deformed, float)
+    memo = {} if cache is None else cache
+
+    def get(key, make):
+        if key not in memo:
+            memo[key] = make()
+        return memo[key]
+
+    _, L0, n0 = _edges2(rest)
+    _, L, _ = _edges2(deformed)
+    R_g, s_g, t_g = get("similarity", lambda: umeyama_2d(rest, deformed))
+    R_f, R_v = get(("rotations", blend, rotation_blend),
+                   lambda: _rotations_2d(rest, deformed, R_g, blend, rotation_blend))
+    beta = get(("beta", bulge_type),
+               lambda: _bulge_2d(rest, deformed, bulge_type, (R_g, s_g, t_g)))
+    lam = blend * (L / L0) + (1.0 - blend) * s_g
+    eta = lam * np.exp(bulge * beta)
+    s = 2.0 * ((1.0 - nu) * eta + nu * lam) / (1.0 - 2.0 * nu)
+    if force_balance:
+        A = np.column_stack([L0[k] * R_f[k] @ n0[k] for k in range(len(s))])
+        Binv = np.diag(1.0 / L0)
+        s = s - Binv @ A.T @ np.linalg.solve(A @ Binv @ A.T, A @ s)
+
+    if matrices is None:
+        matrices = (binding.vertex_matrices(nu), binding.face_matrices(nu))
+    T, K = matrices
+    if blend == 0:
+        tau = np.einsum("k,kab,kb->ka", s, R_f, n0)
+        x = (np.einsum("piab,ib->pa", T, deformed @ R_g)
+             + np.einsum("pkab,kb->pa", K, tau @ R_g)) @ R_g.T
+    else:
+        x = _local_formula(T, K, deformed, s[:, None] * n0, R_f, R_v)
+    if return_parts:
+        return x, {"R_g": R_g, "s_g": s_g, "t_g": t_g, "R_faces": R_f, "R_vertices": R_v,
+                   "lam": lam, "beta": beta, "eta": eta, "s": s}
     return x

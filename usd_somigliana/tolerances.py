@@ -167,8 +167,11 @@ UNIT_VECTOR_FLOAT32 = 2.0 ** -23
 #: section 6 in tests/_section6.py, relative to the cage size: the same formulas summed in a
 #: different order (one (N, B) x (B, 12) product about the cage centroid and a compiled 3x3
 #: solve, against per-point einsums about the origin and numpy's solve). Measured at most
-#: 5e-15 over 3 cages x 5 deformed cages x 288 option combinations (points down to 1e-6 of the
-#: size from the cage, nu up to 0.45 where 1/(1 - 2 nu) = 10 amplifies round-off); 1e-10
-#: leaves 10^4 margin while any wrong sign, constant or formula moves points by more than
-#: VISIBLE_EFFECT (1e-4), as the test of the options' visible effects checks.
+#: 4e-15 in 3D (3 cages x 5 deformed cages x 288 option combinations, points down to 1e-6 of
+#: the size from the cage, nu up to 0.45 where 1/(1 - 2 nu) = 10 amplifies round-off), 3e-15
+#: in 2D, and 6e-15 with rotation_blend="log" for faces 179.6 degrees from the global rotation;
+#: 1e-10 leaves 10^4 margin while any wrong sign, constant or formula moves points by more than
+#: VISIBLE_EFFECT (1e-4), as the test of the options' visible effects checks. (Not for
+#: rotation_blend="cayley" within 0.01 degree of 180 degrees: there both codes lose ~1e-9 to
+#: round-off amplified by the Cayley map, 1/cos^2(theta/2) ~ 1e8.)
 DEFORM_INDEPENDENT = 1e-10
