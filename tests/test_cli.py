@@ -234,13 +234,16 @@ def test_info_lists_the_binding(bound, scene):
     mb = 4 * (n * v + n * f) / 1e6                            # green: 1 + 1 numbers
     assert f"N={n} points, V={v} cage points, F={f} cage triangles, {mb:.3g} MB" in out
     assert "coordinates  green, bound at the default time" in out
-    assert "poissonRatio=0 bulge=0 " in out and "status       ok" in out
+    # a green binding lists only the parameters green coordinates use
+    assert "parameters   envelope=1 " in out and "poissonRatio" not in out
+    assert "status       ok" in out
 
     data = json.loads(run("info", "--json", bound).stdout)
     (entry,) = data["boundPrims"]
     assert (entry["prim"], entry["cage"], entry["N"], entry["V"], entry["F"]) == (
         LIMB, CAGE, n, v, f)
     assert entry["problems"] == []
+    assert set(entry["parameters"]) == {"envelope", "weightPrimvar", "mode"}
 
     result = run("info", scene)
     assert result.returncode == 0 and "0 bound prims" in result.stdout

@@ -303,6 +303,13 @@ def _describe_report(report) -> str:
             f"{_plural(len(report.cages), 'cage')} over {_plural(len(report.frames), 'frame')}")
 
 
+#: Evaluation parameters that only Somigliana coordinates use (info leaves them out for
+#: Green and mean value bindings).
+_SOMIGLIANA_ONLY = frozenset(f"somigliana:{n}" for n in (
+    "poissonRatio", "bulge", "blend", "bulgeType", "forceBalance", "faceRotation",
+    "rotationBlend"))
+
+
 def _binding_summary(prim) -> dict:
     """What ``info`` says about one bound prim (read from the attributes, so that a broken
     binding is still described)."""
@@ -320,8 +327,11 @@ def _binding_summary(prim) -> dict:
     n_values = (math.prod(vshape) if len(vshape) == 3 else 0) + \
         (math.prod(fshape) if len(fshape) == 3 else 0)
     bind_time = get(b.BIND_TIME)
+    kind = get(b.COORDINATES)
     parameters = {}
     for name, fallback in PARAMETER_FALLBACKS.items():
+        if kind in ("green", "meanValue") and name in _SOMIGLIANA_ONLY:
+            continue  # authored on every binding, but only Somigliana coordinates read them
         attr = prim.GetAttribute(name)
         value = attr.Get() if attr and attr.HasAuthoredValue() else None
         entry = {"value": fallback if value is None else _plain(value),
@@ -333,7 +343,7 @@ def _binding_summary(prim) -> dict:
     return {
         "prim": str(prim.GetPath()),
         "cage": targets[0] if len(targets) == 1 else targets,
-        "coordinates": get(b.COORDINATES),
+        "coordinates": kind,
         "bindTime": None if bind_time is None or math.isnan(bind_time) else bind_time,
         "N": vshape[0] if vshape else None,
         "V": vshape[1] if len(vshape) > 1 else None,
