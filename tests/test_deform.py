@@ -776,3 +776,16 @@ def test_garment_asset_deforms_in_float32_like_float64():
         exact = deform(b, dv, dtype=np.float64, **kw)
         assert np.isfinite(exact).all()
         assert_allclose(deform(b, dv, **kw), exact, rtol=0, atol=tol.FLOAT32_EVAL * b.cage.size)
+
+
+def test_parameters_are_numbers_in_every_api():
+    """deform, the binding's matrices and the USD layer share one check: text and booleans
+    are refused the same way everywhere (a pipeline passing "0.3" gets told)."""
+    v, f = CAGES_3D["cube"]()
+    b = us.somigliana_coordinates(v, f, [[0.5, 0.5, 0.5]])
+    for kw in ({"poisson_ratio": "0.3"}, {"bulge": "0.5"}, {"blend": True}):
+        with pytest.raises(ValueError, match=f"{next(iter(kw))} must be a number in"):
+            deform(b, v, **kw)
+    with pytest.raises(ValueError, match="poisson_ratio must be a number in"):
+        b.vertex_matrices("0.3")
+    assert deform(b, v, poisson_ratio=np.float32(0.2), bulge=1, blend=np.int64(0)).shape == (1, 3)

@@ -809,3 +809,8 @@ def test_overrides_are_recorded_and_noted_where_they_do_not_apply(tmp_path):
     assert "overriding poissonRatio=0.2, blend=0.5" in comment
     assert any("green coordinates ignore the poissonRatio, bulge and blend overrides" in line
                for line in report.lines())
+    # a bad override is refused as a ValueError naming it, and nothing is written
+    out_path.unlink()
+    with pytest.raises(ValueError, match="poisson_ratio"):
+        su.deform_file(bind_path, out_path, "1:4", poisson_ratio="0.3")
+    assert not out_path.exists()

@@ -15,12 +15,12 @@ from .coordinates import (
     mean_value_coordinates,
     somigliana_coordinates,
 )
-from .deform import deform
 from .coordinates2d import (
     green_coordinates_2d,
     mean_value_coordinates_2d,
     somigliana_coordinates_2d,
 )
+from .deform import deform
 
 __version__ = "0.1.0"
 
@@ -28,14 +28,15 @@ __all__ = [
     "GreenBinding",
     "MeanValueBinding",
     "SomiglianaBinding",
+    "__version__",
     "deform",
     "green_coordinates",
     "green_coordinates_2d",
     "mean_value_coordinates",
     "mean_value_coordinates_2d",
+    "schema_plugin_path",
     "somigliana_coordinates",
     "somigliana_coordinates_2d",
     "validate_cage",
     "validate_polygon",
-    "__version__",
 ]

@@ -29,6 +29,7 @@ K_k = (3 - 4 nu)/(4 (1 - nu)) psi I + H / (2 (1 - nu)).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -61,15 +62,35 @@ FACE_FIELDS_2D = ("psi", "H_xx", "H_yy", "H_xy")
 DEFAULT_CHUNK = 4096
 
 
+def check_real(value, name: str, lo: float, hi: float, lo_open: bool, hi_open: bool) -> float:
+    """Validate a real number (int, float or numpy scalar; not bool or str) in a range.
+
+    The one check behind every physical parameter of the package, so that the numpy API, the
+    USD API and the CLI accept and refuse the same values with the same message.
+    """
+    interval = ("(" if lo_open else "[") + f"{lo:g}, {hi:g}" + (")" if hi_open else "]")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        raise ValueError(f"{name} must be a number in {interval}; got {value!r}")
+    v = float(value)
+    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        raise ValueError(f"{name} must be in {interval}; got {value!r}")
+    return v
+
+
 def check_poisson_ratio(poisson_ratio, name: str = "poisson_ratio") -> float:
-    """Validate a Poisson ratio: a finite float in (-1, 0.5)."""
-    try:
-        nu = float(poisson_ratio)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a float in (-1, 0.5); got {poisson_ratio!r}") from None
-    if not (-1.0 < nu < 0.5):
-        raise ValueError(f"{name} must be in (-1, 0.5); got {poisson_ratio!r}")
-    return nu
+    """Validate a Poisson ratio: a number in (-1, 0.5) (0.5, incompressible, is singular)."""
+    return check_real(poisson_ratio, name, -1.0, 0.5, True, True)
+
+
+def check_bulge(bulge, name: str = "bulge") -> float:
+    """Validate a bulge factor gamma: a finite number >= 0."""
+    return check_real(bulge, name, 0.0, math.inf, False, True)
+
+
+def check_blend(blend, name: str = "blend") -> float:
+    """Validate a global/local blend: a number in [0, 1]."""
+    return check_real(blend, name, 0.0, 1.0, False, False)
 
 
 def _sym3(s: np.ndarray) -> np.ndarray:

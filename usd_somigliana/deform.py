@@ -24,7 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import tolerances as tol
-from .coordinates import GreenBinding, MeanValueBinding, SomiglianaBinding, check_poisson_ratio
+from .coordinates import (
+    GreenBinding,
+    MeanValueBinding,
+    SomiglianaBinding,
+    check_blend,
+    check_bulge,
+    check_poisson_ratio,
+)
 
 __all__ = ["deform"]
 
@@ -177,8 +184,8 @@ def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.0, bulge: 
     _check_binding(binding)
     frames, single = _check_cage_frames(deformed_cage_points, binding)
     nu = check_poisson_ratio(poisson_ratio)
-    gamma = _check_bulge(bulge)
-    alpha = _check_blend(blend)
+    gamma = check_bulge(bulge)
+    alpha = check_blend(blend)
     _check_choice(bulge_type, "bulge_type", BULGE_TYPES)
     _check_choice(face_rotation, "face_rotation", FACE_ROTATIONS)
     _check_choice(rotation_blend, "rotation_blend", ROTATION_BLENDS)
@@ -224,26 +231,6 @@ def _check_cage_frames(points, binding) -> tuple[np.ndarray, bool]:
         raise ValueError(f"deformed_cage_points must be finite; {int(bad.sum())} vertices are "
                          f"not (first: {where})")
     return arr, single
-
-
-def _check_bulge(bulge) -> float:
-    try:
-        g = float(bulge)
-    except (TypeError, ValueError):
-        raise ValueError(f"bulge must be a finite float >= 0; got {bulge!r}") from None
-    if not (np.isfinite(g) and g >= 0.0):
-        raise ValueError(f"bulge must be a finite float >= 0; got {bulge!r}")
-    return g
-
-
-def _check_blend(blend) -> float:
-    try:
-        a = float(blend)
-    except (TypeError, ValueError):
-        raise ValueError(f"blend must be a float in [0, 1]; got {blend!r}") from None
-    if not (0.0 <= a <= 1.0):
-        raise ValueError(f"blend must be in [0, 1]; got {blend!r}")
-    return a
 
 
 def _check_choice(value, name: str, choices: tuple[str, ...]) -> None:

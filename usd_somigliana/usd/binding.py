@@ -301,19 +301,6 @@ def _as_path(path, name: str) -> Sdf.Path:
     return sdf_path
 
 
-def _check_range(value, name: str, lo: float, hi: float, lo_open: bool, hi_open: bool):
-    if value is None:
-        return None
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
-        raise ValueError(f"{name} must be a float; got {value!r}")
-    v = float(value)
-    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-    if not ok:
-        interval = ("(" if lo_open else "[") + f"{lo:g}, {hi:g}" + (")" if hi_open else "]")
-        raise ValueError(f"{name} must be in {interval}; got {value!r}")
-    return v
-
-
 # --- bind -------------------------------------------------------------------------------
 
 @dataclass
@@ -420,8 +407,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
                          f"got {coordinates!r}")
     if poisson_ratio is not None:
         poisson_ratio = _coordinates.check_poisson_ratio(poisson_ratio)
-    bulge = _check_range(bulge, "bulge", 0.0, math.inf, False, True)
-    blend = _check_range(blend, "blend", 0.0, 1.0, False, False)
+    bulge = None if bulge is None else _coordinates.check_bulge(bulge)
+    blend = None if blend is None else _coordinates.check_blend(blend)
     _coordinates.check_chunk_size(chunk_size)
     if not (progress is None or isinstance(progress, bool) or callable(progress)):
         raise ValueError(f"progress must be a bool, a callable(done, total) or None; "

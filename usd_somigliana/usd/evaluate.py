@@ -39,13 +39,19 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdUtils, Vt
 
 from .. import tolerances as tol
 from .._progress import make_progress
-from ..coordinates import GreenBinding, MeanValueBinding, SomiglianaBinding, check_poisson_ratio
+from ..coordinates import (
+    GreenBinding,
+    MeanValueBinding,
+    SomiglianaBinding,
+    check_blend,
+    check_bulge,
+    check_poisson_ratio,
+)
 from ..deform import deform
 from .binding import (
     BindingInfo,
     BindingParameters,
     _attribute_spec,
-    _check_range,
     _is_mirror,
     bound_prims,
     cage_triangles,
@@ -873,9 +879,9 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
     if poisson_ratio is not None:
         overrides["poisson_ratio"] = check_poisson_ratio(poisson_ratio)
     if bulge is not None:
-        overrides["bulge"] = _check_range(bulge, "bulge", 0.0, math.inf, False, True)
+        overrides["bulge"] = check_bulge(bulge)
     if blend is not None:
-        overrides["blend"] = _check_range(blend, "blend", 0.0, 1.0, False, False)
+        overrides["blend"] = check_blend(blend)
     if save_every is not None and (isinstance(save_every, bool)
                                    or not isinstance(save_every, (int, np.integer))
                                    or save_every < 1):
