@@ -814,3 +814,16 @@ def test_overrides_are_recorded_and_noted_where_they_do_not_apply(tmp_path):
     with pytest.raises(ValueError, match="poisson_ratio"):
         su.deform_file(bind_path, out_path, "1:4", poisson_ratio="0.3")
     assert not out_path.exists()
+
+
+def test_binding_info_without_the_arrays_matches_the_binding():
+    stage = shot()
+    (binding,) = su.bind(stage, CAGE, [BODY], time=1).values()
+    prim = stage.GetPrimAtPath(BODY)
+    info = su.read_binding_info(prim)
+    full, info2 = su.read_binding(prim, dtype=np.float32)
+    assert info.coordinate_bytes(itemsize=4) == full.nbytes == binding.nbytes
+    assert_allclose(info.rest_points, info2.rest_points, rtol=0, atol=0)
+    assert info.cage_topology_hash == info2.cage_topology_hash
+    with pytest.raises(ValueError, match="dtype must be numpy.float32 or numpy.float64"):
+        su.read_binding(prim, dtype=np.float16)

@@ -34,7 +34,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from .. import coordinates as _coordinates
 from ..cage import validate_cage
-from ..coordinates import GreenBinding, MeanValueBinding, SomiglianaBinding
+from ..coordinates import GreenBinding, MeanValueBinding, SomiglianaBinding, check_dtype
 from ._registration import SCHEMA_NAME, require_schema
 
 __all__ = [
@@ -780,6 +780,12 @@ class BindingInfo:
     def cage_path(self) -> Sdf.Path:
         return self.cage.GetPath()
 
+    def coordinate_bytes(self, itemsize: int = 4) -> int:
+        """Size of the coordinate arrays, N (nv V + nf F) x ``itemsize`` bytes."""
+        nv, nf = _FIELD_COUNTS[self.coordinates]
+        return itemsize * len(self.rest_points) * (nv * len(self.cage_rest_points)
+                                                   + nf * self.cage_face_count)
+
     def parameters(self, time=DEFAULT_TIME) -> BindingParameters:
         """The evaluation parameters at ``time`` (see :func:`read_parameters`)."""
         return read_parameters(self.prim, time)
@@ -1043,21 +1049,12 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64):
         out-of-range parameters (those are checked by :meth:`BindingInfo.parameters`);
         the message lists every problem.
     """
-    raw, problems = _inspect(prim)
-    if problems or raw is None:
-        raise ValueError(f"cannot read the binding of {prim.GetPath()}: "
-                         + "; ".join(problems))
-    values = raw.values
-    kind = values[COORDINATES]
-    rest = np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3)
-    cage = raw.rest_cage
-    n = rest.shape[0]
-    # float32 views of the stored arrays (no copy), widened once into the final arrays.
-    vertex = np.asarray(values[VERTEX_COORDINATES]).reshape(n, -1)
-    face = np.asarray(values[FACE_COORDINATES]).reshape(n, -1)
-    dtype = np.dtype(dtype)
-    if dtype not in (np.float32, np.float64):
-        raise ValueError(f"dtype must be float32 or float64; got {dtype}")
+    dtype = check_dtype(dtype)
+    info, raw = _read_info(prim)
+    kind, cage, rest, n = info.coordinates, raw.rest_cage, info.rest_points, len(info.rest_points)
+    # float32 views of the stored arrays (no copy), converted once into the final arrays.
+    vertex = np.asarray(raw.values[VERTEX_COORDINATES]).reshape(n, -1)
+    face = np.asarray(raw.values[FACE_COORDINATES]).reshape(n, -1)
     if kind == "somigliana":
         data = np.empty((n, vertex.shape[1] + face.shape[1]), dtype=dtype)
         data[:, :vertex.shape[1]] = vertex
@@ -1068,16 +1065,32 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64):
                                face_weights=face.astype(dtype))
     else:
         binding = MeanValueBinding(cage=cage, points=rest, vertex_weights=vertex.astype(dtype))
+    return binding, info
+
+
+def read_binding_info(prim: Usd.Prim) -> BindingInfo:
+    """The bind data of a bound prim except the coordinate arrays (checked as by
+    :func:`read_binding`, but nothing large is copied)."""
+    return _read_info(prim)[0]
+
+
+def _read_info(prim: Usd.Prim):
+    raw, problems = _inspect(prim)
+    if problems or raw is None:
+        raise ValueError(f"cannot read the binding of {prim.GetPath()}: "
+                         + "; ".join(problems))
+    values = raw.values
+    rest = np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3)
     info = BindingInfo(
-        prim=prim, cage=raw.cage, coordinates=kind,
+        prim=prim, cage=raw.cage, coordinates=values[COORDINATES],
         format_version=int(values[FORMAT_VERSION_ATTR]), bind_time=raw.bind_time,
         cage_faces=raw.faces, cage_face_count=int(values[CAGE_FACE_COUNT]),
         cage_topology_hash=str(values[CAGE_TOPOLOGY_HASH]),
-        cage_rest_points=cage.points,
+        cage_rest_points=raw.rest_cage.points,
         geom_bind_transform=np.array(values[GEOM_BIND_TRANSFORM], dtype=np.float64),
         cage_bind_transform=np.array(values[CAGE_BIND_TRANSFORM], dtype=np.float64),
         rest_points=rest)
-    return binding, info
+    return info, raw
 
 
 def bound_prims(stage: Usd.Stage, root=Sdf.Path.absoluteRootPath) -> list:

@@ -56,6 +56,7 @@ from .binding import (
     bound_prims,
     cage_triangles,
     read_binding,
+    read_binding_info,
     read_parameters,
 )
 
@@ -424,9 +425,8 @@ def _plan_prim(prim: Usd.Prim, frames: list, overrides: dict) -> _Plan:
         raise ValueError(f"{path} is an instance proxy: instancing ignores per-prim "
                          f"overrides, so its deformed points cannot be written; make the "
                          f"instance non-instanceable")
-    binding, info = read_binding(prim)  # ValueError naming the prim and every problem
-    nbytes = binding.nbytes
-    del binding
+    info = read_binding_info(prim)  # ValueError naming the prim and every problem
+    nbytes = info.coordinate_bytes(itemsize=4)  # the float32 binding _unit_binding reads
     params = [read_parameters(prim, t) for t in frames]
     if overrides:
         params = [replace(p, **overrides) for p in params]
