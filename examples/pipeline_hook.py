@@ -5,12 +5,14 @@ binding layer (written by ``usdsomigliana bind`` or :func:`usd_somigliana.usd.bi
 which sublayers the shot, which in turn sublayers the published cage animation) and the
 deformed layer to keep up to date. The hook
 
-1. checks every binding (:func:`usd_somigliana.usd.binding_status`); if the cage's topology or
-   point count changed, it rebinds from the shot at the original bind time, with the same
-   coordinates and parameters (a warning in the log);
-2. fingerprints what the deformation reads (the cages' topology, points and transforms at
-   every frame, and the binding layer's bytes) and compares it with the fingerprint stored
-   next to the deformed layer; if nothing changed it skips the work;
+1. checks every binding (:func:`usd_somigliana.usd.binding_status`); if one is stale (the
+   cage's topology or point count changed), it rebinds every prim of the binding layer from
+   the shot at the original bind time with the same coordinates, and carries every authored
+   evaluation parameter (time samples included) over to the new layer (a warning in the log);
+2. fingerprints what the deformation reads (the binding layer's bytes; the cages' topology and
+   world-space points at every frame; the bound prims' world transforms, points and weight
+   primvars at every frame) and compares it with the fingerprint stored next to the deformed
+   layer; if nothing changed it skips the work;
 3. otherwise re-deforms (:func:`usd_somigliana.usd.deform_file`, which replaces the output
    atomically) and stores the new fingerprint.
 
@@ -62,45 +64,69 @@ def _write_atomically(path: Path, text: str) -> None:
 
 def fingerprint(stage: Usd.Stage, bind_path: Path, frames) -> str:
     """SHA-256 of what a deformation of ``stage`` over ``frames`` reads: the binding layer's
-    bytes and, for every cage, its topology and world-space points at every frame."""
+    bytes; for every cage its topology and world-space points at every frame; for every bound
+    prim its world transform, points and weight primvar at every frame."""
     digest = hashlib.sha256(Path(bind_path).read_bytes())
-    cages = sorted({str(t) for p in su.bound_prims(stage)
+    prims = su.bound_prims(stage)
+    cages = sorted({str(t) for p in prims
                     for t in p.GetRelationship("somigliana:cage").GetTargets()})
     digest.update(json.dumps([cages, list(map(float, frames))]).encode())
+
+    def add(values, dtype="<f4"):
+        digest.update(np.ascontiguousarray(values if values is not None else [],
+                                           dtype=dtype).tobytes())
+
     for path in cages:
         mesh = UsdGeom.Mesh(stage.GetPrimAtPath(path))
         for attr in (mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()):
-            digest.update(np.asarray(attr.Get() or [], dtype="<i4").tobytes())
+            add(attr.Get(), dtype="<i4")
         for t in frames:
-            digest.update(np.ascontiguousarray(su.world_points(mesh.GetPrim(), t),
-                                               dtype="<f4").tobytes())
+            add(su.world_points(mesh.GetPrim(), t))
+    for prim in prims:
+        weights = prim.GetAttribute("somigliana:weightPrimvar").Get() or ""
+        primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar(weights) if weights else None
+        points = UsdGeom.PointBased(prim).GetPointsAttr()
+        for t in frames:
+            add(su.world_transform(prim, t), dtype="<f8")
+            add(points.Get(t))
+            if primvar:
+                add(primvar.Get(t))
     return digest.hexdigest()
 
 
-def _rebind(stage: Usd.Stage, bind_path: Path, prims) -> None:
-    """Rebind ``prims`` from the binding layer's shot (its only sublayer) as they were bound."""
+def _rebind(bind_path: Path, prims) -> None:
+    """Rebind every prim of the binding layer from its shot (its only sublayer) as it was
+    bound, and carry the authored evaluation parameters over to the new layer."""
     layer = Sdf.Layer.FindOrOpen(str(bind_path))
     if len(layer.subLayerPaths) != 1:
         raise ValueError(f"{bind_path} has {len(layer.subLayerPaths)} sublayers; the hook "
                          f"rebinds from a binding layer over exactly one shot")
     shot = layer.ComputeAbsolutePath(layer.subLayerPaths[0])
+    old = Sdf.Layer.CreateAnonymous(".usda")     # what the new layer must keep authored
+    old.TransferContent(layer)
     groups = {}
     for prim in prims:
         key = tuple(str(t) for t in prim.GetRelationship("somigliana:cage").GetTargets())
         kind = prim.GetAttribute("somigliana:coordinates").Get()
         bind_time = prim.GetAttribute("somigliana:bindTime").Get()
-        params = su.read_parameters(prim)
-        groups.setdefault((key, kind, bind_time, params.poisson_ratio, params.bulge,
-                           params.blend), []).append(str(prim.GetPath()))
+        if bind_time is None or math.isnan(bind_time):     # NaN: the default time
+            bind_time = None                               # (and NaN != NaN as a key)
+        groups.setdefault((key, kind, bind_time), []).append(prim.GetPath())
     if len(groups) != 1:
-        raise ValueError(f"{bind_path} holds bindings to several cages or with several "
-                         f"settings; rebind them with usdsomigliana bind")
-    ((cage,), kind, bind_time, nu, bulge, blend), meshes = next(iter(groups.items()))
-    time = None if bind_time is None or math.isnan(bind_time) else bind_time
-    log.warning("rebinding %s to %s (%s, bind time %s) from %s", ", ".join(meshes), cage,
-                kind, "default" if time is None else f"{time:g}", shot)
-    su.bind_file(shot, bind_path, cage, meshes, time=time, coordinates=kind,
-                 poisson_ratio=nu, bulge=bulge, blend=blend)
+        raise ValueError(f"{bind_path} holds bindings to several cages, kinds or bind times; "
+                         f"rebind them with usdsomigliana bind")
+    ((cage,), kind, time), meshes = next(iter(groups.items()))
+    log.warning("rebinding %s to %s (%s, bind time %s) from %s",
+                ", ".join(map(str, meshes)), cage, kind,
+                "default" if time is None else f"{time:g}", shot)
+    su.bind_file(shot, bind_path, cage, meshes, time=time, coordinates=kind)
+    new = Sdf.Layer.FindOrOpen(str(bind_path))
+    for path in meshes:
+        for name in su.PARAMETER_FALLBACKS:
+            spec_path = path.AppendProperty(name)
+            if old.GetAttributeAtPath(spec_path):      # authored before: keep it, samples too
+                Sdf.CopySpec(old, spec_path, new, spec_path)
+    new.Save()
 
 
 def on_cage_publish(bind_path, deformed_path, frames, *, force: bool = False) -> HookResult:
@@ -129,6 +155,8 @@ def on_cage_publish(bind_path, deformed_path, frames, *, force: bool = False) ->
     """
     bind_path, deformed_path = Path(bind_path), Path(deformed_path)
     stage = Usd.Stage.Open(str(bind_path))
+    # A long-running host keeps opened layers in memory: read the publish from disk.
+    stage.Reload()
     prims = su.bound_prims(stage)
     if not prims:
         raise ValueError(f"{bind_path} has no bound prims")
@@ -138,7 +166,7 @@ def on_cage_publish(bind_path, deformed_path, frames, *, force: bool = False) ->
     if stale:
         for path, problems in stale.items():
             log.warning("%s: %s", path, "; ".join(problems))
-        _rebind(stage, bind_path, [stage.GetPrimAtPath(p) for p in stale])
+        _rebind(bind_path, prims)
         stage = Usd.Stage.Open(str(bind_path))
         action = "rebound"
 

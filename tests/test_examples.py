@@ -126,3 +126,50 @@ def test_pipeline_hook_walkthrough(tmp_path):
     assert "up to date (cage unchanged); skipping" in log
     assert "WARNING usd_somigliana.pipeline_hook: rebinding /World/Limb to /World/Cage" in log
     assert (out / "deformed.usdc.somigliana.json").is_file()
+
+
+def test_pipeline_hook_rebind_keeps_every_binding_and_authored_parameter(tmp_path):
+    """A rebind after a re-triangulated cage publish must not drop the other bound prims of
+    the layer, nor reset their animated or non-default parameters."""
+    import importlib.util
+
+    from pxr import Vt
+
+    import usd_somigliana.usd as su
+
+    spec = importlib.util.spec_from_file_location("pipeline_hook", EXAMPLES / "pipeline_hook.py")
+    hook = importlib.util.module_from_spec(spec)
+    sys.modules["pipeline_hook"] = hook          # dataclasses look their module up there
+    spec.loader.exec_module(hook)
+
+    demo.write_demo_scene(tmp_path / "asset.usda", frames=4, n_around=12, n_rows=8)
+    hook.publish_cage_animation(tmp_path / "cage_anim.usda", bend=40, twist=0, frames=4)
+    shot = Sdf.Layer.CreateNew(str(tmp_path / "shot.usda"))
+    shot.subLayerPaths[:] = ["./cage_anim.usda", "./asset.usda"]
+    stage = Usd.Stage.Open(shot)
+    dots = UsdGeom.Points.Define(stage, "/World/Dots")       # a second bound prim
+    dots.GetPointsAttr().Set(Vt.Vec3fArray([(0.0, 0.0, 0.0), (0.1, 0.0, 0.0)]))
+    shot.Save()
+    bind = tmp_path / "bind.usdc"
+    su.bind_file(tmp_path / "shot.usda", bind, demo.CAGE_PATH, [demo.LIMB_PATH, "/World/Dots"])
+    layer = Sdf.Layer.FindOrOpen(str(bind))
+    limb = Sdf.Path(demo.LIMB_PATH)
+    env = layer.GetAttributeAtPath(limb.AppendProperty("somigliana:envelope"))
+    layer.SetTimeSample(env.path, 1.0, 0.0)
+    layer.SetTimeSample(env.path, 4.0, 1.0)
+    layer.GetAttributeAtPath(limb.AppendProperty("somigliana:bulgeType")).default = \
+        "sweptVolume"
+    layer.Save()
+
+    frames = su.parse_frames("1:4")
+    assert hook.on_cage_publish(bind, tmp_path / "out.usdc", frames).action == "deformed"
+    hook.publish_cage_animation(tmp_path / "cage_anim.usda", bend=40, twist=0, frames=4,
+                                flip_diagonals=True)
+    assert hook.on_cage_publish(bind, tmp_path / "out.usdc", frames).action == "rebound"
+
+    stage = Usd.Stage.Open(str(bind))
+    assert [str(p.GetPath()) for p in su.bound_prims(stage)] == [demo.LIMB_PATH, "/World/Dots"]
+    prim = stage.GetPrimAtPath(demo.LIMB_PATH)
+    assert su.binding_status(prim) == []
+    assert prim.GetAttribute("somigliana:envelope").GetTimeSamples() == [1.0, 4.0]
+    assert prim.GetAttribute("somigliana:bulgeType").Get() == "sweptVolume"
