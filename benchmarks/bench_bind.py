@@ -21,7 +21,9 @@ import time
 from pathlib import Path
 
 if "--warm-cache" not in sys.argv:
-    os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="somigliana-bench-cache-")
+    # a fresh cache, so the first call pays the compilation; removed when the run ends
+    _CACHE = tempfile.TemporaryDirectory(prefix="somigliana-bench-cache-")
+    os.environ["NUMBA_CACHE_DIR"] = _CACHE.name
 
 import numpy as np
 

@@ -36,7 +36,7 @@ def posed(v: np.ndarray, t: float) -> np.ndarray:
 
 
 def write_shot(path: Path, n_points: int, n_frames: int) -> None:
-    from pxr import Gf, Usd, UsdGeom, Vt
+    from pxr import Usd, UsdGeom, Vt
 
     v, f = paper_cage()
     x = paper_points(v, f, n_points)
@@ -55,7 +55,6 @@ def write_shot(path: Path, n_points: int, n_frames: int) -> None:
     body.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(x.astype(np.float32)))
     body.GetWidthsAttr().Set(Vt.FloatArray([0.01] * len(x)))
     stage.GetRootLayer().Save()
-    del Gf
 
 
 def run(cmd: list[str]) -> tuple[float, float]:

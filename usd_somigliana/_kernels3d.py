@@ -517,10 +517,10 @@ def classify(cage: Cage, geo: FaceGeometry, points: np.ndarray):
 def winding_numbers(cage_points, cage_faces, points) -> np.ndarray:
     """Generalized winding numbers (N,) of points with respect to a cage (no validation
     of the points: 1 inside, 0 outside, in between on the cage)."""
-    from .cage import validate_cage
+    from .cage import as_query_points, validate_cage
 
     cage = validate_cage(cage_points, cage_faces)
-    pts = np.ascontiguousarray(points, dtype=np.float64)
+    pts = as_query_points(points, 3)      # (N, 3) finite: the kernel reads 3 columns blindly
     return classify(cage, face_geometry(cage), pts)[0]
 
 

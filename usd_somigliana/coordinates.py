@@ -124,11 +124,12 @@ class SomiglianaBinding:
         The validated rest cage.
     points : (N, d) float64 array
         The bound (rest) points.
-    data : (N, B) float64 array
+    data : (N, B) float64 or float32 array
         Per point, the vertex fields of every vertex followed by the face fields of every
-        face; B = 10 V + 7 F in 3D and 5 V + 4 F in 2D (see the module docstring). Bindings
-        read from USD files with ``dtype=np.float32`` hold the stored float32 rows instead,
-        which halves their memory; the matrices are still assembled in float64.
+        face; B = 10 V + 7 F in 3D and 5 V + 4 F in 2D (see the module docstring). float32
+        when made with ``dtype=np.float32`` (as :func:`usd_somigliana.usd.bind` does) or
+        read from a USD file that way: half the memory; the matrices are still assembled
+        in float64.
     """
 
     cage: Cage | Polygon
@@ -275,7 +276,7 @@ class GreenBinding:
     ----------
     cage : Cage or Polygon
     points : (N, d) float64 array
-    vertex_weights : (N, V) float64 array
+    vertex_weights : (N, V) float64 (or float32, see ``dtype``) array
         phi_i; they sum to 1 inside the cage.
     face_weights : (N, F) float64 array
         psi_t, multiplying the outward unit normals of the faces (edges in 2D).
@@ -440,7 +441,8 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         Query points, all strictly inside the cage.
     chunk_size : int > 0, optional
         Points computed per chunk (default 4096). The working set is O(chunk) scratch; the
-        binding, N x (10 V + 7 F) float64, is the only allocation that grows with N.
+        binding, N x (10 V + 7 F) numbers of ``dtype``, is the only allocation that grows
+        with N.
     progress : bool or callable(done, total), optional
         ``True`` draws a progress bar on stderr when it is a terminal; a callable is called
         after every chunk with the number of points done and the total.

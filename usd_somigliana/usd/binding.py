@@ -8,7 +8,7 @@ SomiglianaBindingAPI schema (see ``schemas/schema.usda``):
   coordinates in world space and authors the complete binding (the schema, the relationship
   to the cage, the rest data, the float32 coordinate arrays and every evaluation parameter)
   into one layer, so that files evaluate without the schema plugin;
-- :func:`read_binding` rebuilds the numpy binding (float64) and a :class:`BindingInfo` with
+- :func:`read_binding` rebuilds the numpy binding (float64 or float32) and a :class:`BindingInfo` with
   the rest of the bind data; :meth:`BindingInfo.parameters` reads the (animatable)
   evaluation parameters at a time code;
 - :func:`binding_status` lists what is wrong with a binding as strings (stale cage

@@ -525,7 +525,7 @@ def _plan_outputs(plan: _Plan, frames: list, report: DeformReport) -> None:
                           f"do not merge across layers")
 
 
-def _transforms(stage: Usd.Stage, cages: dict, plans: list, frames: list) -> dict:
+def _transforms(cages: dict, plans: list, frames: list) -> dict:
     """Per frame world transforms of the cages and the prims (one XformCache per frame)."""
     cache = UsdGeom.XformCache()
     prims = [c.prim for c in cages.values()] + [p.prim for p in plans]
@@ -914,7 +914,7 @@ def _deform(stage, frames, layer, targets, overrides, save_every, reporter) -> D
         if cage_path in written:
             raise ValueError(f"cage {cage_path} is itself one of the prims to deform: deform "
                              f"it in a separate pass first (and sublayer that result)")
-    matrices = _transforms(stage, cages, plans, frames)
+    matrices = _transforms(cages, plans, frames)
     for cage_path, cage in cages.items():
         _read_cage(cage, matrices[cage_path], frames,
                    [p for p in plans if p.info.cage_path == cage_path])
