@@ -28,6 +28,7 @@ from usd_somigliana import (
     mean_value_coordinates,
     somigliana_coordinates,
 )
+from usd_somigliana.demo import replace_atomically
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _scenes import load_scene
@@ -138,11 +139,10 @@ def render(scene, panels, out: Path) -> None:
     fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), cax=bar, orientation="horizontal",
                  label="face area change over the mesh's, log2")
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=0.94, wspace=0.02, hspace=0.12)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(out)
+    try:
+        replace_atomically(lambda tmp: fig.savefig(tmp, format="png"), out)
+    finally:
+        plt.close(fig)
 
 
 def main(argv=None) -> int:
