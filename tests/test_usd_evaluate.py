@@ -827,3 +827,18 @@ def test_binding_info_without_the_arrays_matches_the_binding():
     assert info.cage_topology_hash == info2.cage_topology_hash
     with pytest.raises(ValueError, match="dtype must be numpy.float32 or numpy.float64"):
         su.read_binding(prim, dtype=np.float16)
+
+
+def test_binding_problems_carry_their_kind():
+    """The validators sort problems by kind; the kind travels with each message."""
+    stage = shot()
+    su.bind(stage, CAGE, [BODY], time=1)
+    prim = stage.GetPrimAtPath(BODY)
+    cage = UsdGeom.Mesh(stage.GetPrimAtPath(CAGE))
+    faces = np.asarray(cage.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    cage.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(   # same triangles, rotated
+        np.ascontiguousarray(np.roll(faces, 1, axis=1).ravel(), dtype=np.int32)))
+    (problem,) = su.binding_status(prim)
+    assert problem.kind == "CageTopologyChanged" and "topology changed" in problem
+    prim.GetAttribute("somigliana:restPoints").Set(Vt.Vec3fArray())
+    assert {p.kind for p in su.binding_status(prim)} >= {"BindDataMissing"}

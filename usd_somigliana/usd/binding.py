@@ -28,6 +28,7 @@ import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
@@ -838,6 +839,21 @@ def _weight_values(prim: Usd.Prim, name: str, n: int, time: Usd.TimeCode):
     return None, values
 
 
+class Problem(str):
+    """One problem of a stored binding: its message (a ``str``), with :attr:`kind` naming
+    what is wrong, for tools that sort problems (the validators of ``usdsomigliana check``).
+
+    Kinds: ``BindDataMissing``, ``ArrayShape``, ``CageMissing``, ``CageNotClosedTriangleMesh``,
+    ``CageTopologyChanged``, ``PointCountChanged``, ``ParameterOutOfRange``, ``InvalidBinding``.
+    """
+
+    kind: str
+
+    def __new__(cls, kind: str, message: str) -> Self:
+        obj = super().__new__(cls, message)
+        obj.kind = kind
+        return obj
+
 @dataclass
 class _Raw:
     values: dict
@@ -852,10 +868,10 @@ def _inspect(prim: Usd.Prim) -> tuple[_Raw | None, list[str]]:
     if not isinstance(prim, Usd.Prim):
         raise ValueError(f"prim must be a Usd.Prim; got {type(prim).__name__}")
     if not prim:
-        return None, [f"{prim.GetPath()}: prim does not exist"]
+        return None, [Problem("InvalidBinding", f"{prim.GetPath()}: prim does not exist")]
     path = prim.GetPath()
     if SCHEMA_NAME not in prim.GetPrimTypeInfo().GetAppliedAPISchemas():
-        return None, [f"{path} does not have {SCHEMA_NAME} applied"]
+        return None, [Problem("InvalidBinding", f"{path} does not have {SCHEMA_NAME} applied")]
 
     def attr_path(name):
         return path.AppendProperty(name)
@@ -866,18 +882,26 @@ def _inspect(prim: Usd.Prim) -> tuple[_Raw | None, list[str]]:
         attr = prim.GetAttribute(name)
         value = attr.Get() if attr else None
         if value is None:
-            problems.append(f"{attr_path(name)} is not authored (bind data missing; rebind)")
+            problems.append(Problem(
+                "BindDataMissing",
+                f"{attr_path(name)} is not authored (bind data missing; rebind)"))
         elif attr.GetTypeName() != type_name:
-            problems.append(f"{attr_path(name)} is {attr.GetTypeName()}, expected {type_name}")
+            problems.append(Problem(
+                "BindDataMissing",
+                f"{attr_path(name)} is {attr.GetTypeName()}, expected {type_name}"))
         else:
             values[name] = value
     if FORMAT_VERSION_ATTR in values and values[FORMAT_VERSION_ATTR] != FORMAT_VERSION:
-        return None, [(f"{attr_path(FORMAT_VERSION_ATTR)} is {values[FORMAT_VERSION_ATTR]}; "
-                       f"this usd_somigliana reads version {FORMAT_VERSION}")]
+        return None, [Problem("BindDataMissing",
+                              f"{attr_path(FORMAT_VERSION_ATTR)} is "
+                              f"{values[FORMAT_VERSION_ATTR]}; this usd_somigliana reads "
+                              f"version {FORMAT_VERSION}")]
     kind = values.get(COORDINATES)
     if kind is not None and kind not in COORDINATE_KINDS:
-        problems.append(f"{attr_path(COORDINATES)} is {kind!r}; allowed: "
-                        f"{', '.join(COORDINATE_KINDS)}")
+        problems.append(Problem(
+            "BindDataMissing",
+            f"{attr_path(COORDINATES)} is {kind!r}; allowed: "
+            f"{', '.join(COORDINATE_KINDS)}"))
         kind = None
     raw = _Raw(values=values)
     if BIND_TIME in values:
@@ -890,7 +914,9 @@ def _inspect(prim: Usd.Prim) -> tuple[_Raw | None, list[str]]:
     f = values.get(CAGE_FACE_COUNT)
     for name, size in ((REST_POINTS, n), (CAGE_REST_POINTS, v)):
         if size == 0:
-            problems.append(f"{attr_path(name)} is empty; rebind")
+            problems.append(Problem(
+                "BindDataMissing",
+                f"{attr_path(name)} is empty; rebind"))
     counts = _FIELD_COUNTS.get(kind)
     for array, shape_name, axis, width in (
             (VERTEX_COORDINATES, VERTEX_COORDINATES_SHAPE, ("V", v), counts and counts[0]),
@@ -899,32 +925,46 @@ def _inspect(prim: Usd.Prim) -> tuple[_Raw | None, list[str]]:
             continue
         shape = list(values[shape_name])
         if len(shape) != 3 or min(shape) < 0:
-            problems.append(f"{attr_path(shape_name)} is {shape}; expected 3 sizes >= 0")
+            problems.append(Problem(
+                "ArrayShape",
+                f"{attr_path(shape_name)} is {shape}; expected 3 sizes >= 0"))
             continue
         size = len(values[array])
         if shape[0] * shape[1] * shape[2] != size:
-            problems.append(f"{attr_path(array)} has {size} values but {shape_name} "
-                            f"{shape} needs {shape[0] * shape[1] * shape[2]}")
+            problems.append(Problem(
+                "ArrayShape",
+                f"{attr_path(array)} has {size} values but {shape_name} "
+                f"{shape} needs {shape[0] * shape[1] * shape[2]}"))
         if n is not None and shape[0] != n:
-            problems.append(f"{attr_path(shape_name)} {shape} is for {shape[0]} points but "
-                            f"{REST_POINTS} has {n}")
+            problems.append(Problem(
+                "ArrayShape",
+                f"{attr_path(shape_name)} {shape} is for {shape[0]} points but "
+                f"{REST_POINTS} has {n}"))
         if axis[1] is not None and shape[1] != axis[1]:
             what = "cage points" if axis[0] == "V" else "cage faces"
-            problems.append(f"{attr_path(shape_name)} {shape} is for {shape[1]} {what} but "
-                            f"the binding has {axis[1]}")
+            problems.append(Problem(
+                "ArrayShape",
+                f"{attr_path(shape_name)} {shape} is for {shape[1]} {what} but "
+                f"the binding has {axis[1]}"))
         if width is not None and shape[2] != width:
-            problems.append(f"{attr_path(shape_name)} {shape} has {shape[2]} numbers per "
-                            f"entry; {kind} coordinates have {width}")
+            problems.append(Problem(
+                "ArrayShape",
+                f"{attr_path(shape_name)} {shape} has {shape[2]} numbers per "
+                f"entry; {kind} coordinates have {width}"))
 
     # The cage as it is now.
     targets = prim.GetRelationship(CAGE).GetTargets() if prim.GetRelationship(CAGE) else []
     if len(targets) != 1:
-        problems.append(f"{attr_path(CAGE)} has {len(targets)} targets; expected exactly one "
-                        f"cage Mesh")
+        problems.append(Problem(
+            "CageMissing",
+            f"{attr_path(CAGE)} has {len(targets)} targets; expected exactly one "
+            f"cage Mesh"))
         return raw, problems
     cage = prim.GetStage().GetPrimAtPath(targets[0])
     if not cage:
-        problems.append(f"{attr_path(CAGE)}: cage {targets[0]} does not exist")
+        problems.append(Problem(
+            "CageMissing",
+            f"{attr_path(CAGE)}: cage {targets[0]} does not exist"))
         return raw, problems
     raw.cage = cage
     mirrored = (CAGE_BIND_TRANSFORM in values
@@ -932,39 +972,53 @@ def _inspect(prim: Usd.Prim) -> tuple[_Raw | None, list[str]]:
     try:
         faces = cage_triangles(cage, time, mirrored=mirrored)
     except ValueError as exc:
-        problems.append(f"{attr_path(CAGE)}: {exc}")
+        problems.append(Problem(
+            "CageNotClosedTriangleMesh",
+            f"{attr_path(CAGE)}: {exc}"))
         faces = None
     if faces is not None:
         if f is not None and len(faces) != f:
-            problems.append(f"cage {cage.GetPath()} topology changed since bind: it has "
-                            f"{len(faces)} triangles, the binding {f}; rebind")
+            problems.append(Problem(
+                "CageTopologyChanged",
+                f"cage {cage.GetPath()} topology changed since bind: it has "
+                f"{len(faces)} triangles, the binding {f}; rebind"))
         elif (CAGE_TOPOLOGY_HASH in values
               and topology_hash(faces) != values[CAGE_TOPOLOGY_HASH]):
-            problems.append(f"cage {cage.GetPath()} topology changed since bind: its "
-                            f"triangle indices no longer match {CAGE_TOPOLOGY_HASH}; rebind")
+            problems.append(Problem(
+                "CageTopologyChanged",
+                f"cage {cage.GetPath()} topology changed since bind: its "
+                f"triangle indices no longer match {CAGE_TOPOLOGY_HASH}; rebind"))
         else:
             raw.faces = faces
     cage_now = UsdGeom.PointBased(cage).GetPointsAttr().Get(time)
     if v is not None and (cage_now is None or len(cage_now) != v):
-        problems.append(f"cage {cage.GetPath()} has {0 if cage_now is None else len(cage_now)} "
-                        f"points at {_time_str(time)}, the binding {v}; rebind")
+        problems.append(Problem(
+            "PointCountChanged",
+            f"cage {cage.GetPath()} has {0 if cage_now is None else len(cage_now)} "
+            f"points at {_time_str(time)}, the binding {v}; rebind"))
     elif raw.faces is not None and v is not None and int(raw.faces.max()) >= v:
-        problems.append(f"cage {cage.GetPath()} triangles index point {int(raw.faces.max())} "
-                        f"of {v}")
+        problems.append(Problem(
+            "CageNotClosedTriangleMesh",
+            f"cage {cage.GetPath()} triangles index point {int(raw.faces.max())} "
+            f"of {v}"))
         raw.faces = None
     elif raw.faces is not None and v is not None:
         try:
             raw.rest_cage = validate_cage(np.asarray(values[CAGE_REST_POINTS], dtype=np.float64),
                                           raw.faces)
         except ValueError as exc:
-            problems.append(f"cage {cage.GetPath()} with {CAGE_REST_POINTS}: {exc}")
+            problems.append(Problem(
+                "CageNotClosedTriangleMesh",
+                f"cage {cage.GetPath()} with {CAGE_REST_POINTS}: {exc}"))
             raw.faces = None
 
     based = UsdGeom.PointBased(prim)
     own = based.GetPointsAttr().Get(time) if based else None
     if n is not None and (own is None or len(own) != n):
-        problems.append(f"{path} has {0 if own is None else len(own)} points at "
-                        f"{_time_str(time)}, the binding {n}; rebind")
+        problems.append(Problem(
+            "PointCountChanged",
+            f"{path} has {0 if own is None else len(own)} points at "
+            f"{_time_str(time)}, the binding {n}; rebind"))
     return raw, problems
 
 
@@ -982,7 +1036,9 @@ def _parameter_problems(prim: Usd.Prim) -> list[str]:
                 continue
             problem = _parameter_problem(name, value)
             if problem:
-                problems.append(f"{attr.GetPath()} at {_time_str(t)} {problem}")
+                problems.append(Problem(
+                    "ParameterOutOfRange",
+                    f"{attr.GetPath()} at {_time_str(t)} {problem}"))
     return problems
 
 
@@ -1004,8 +1060,8 @@ def binding_status(prim: Usd.Prim) -> list[str]:
 
     Returns
     -------
-    list of str
-        One message per problem, each naming the prim or attribute.
+    list of Problem
+        One message per problem (a ``str`` naming the prim or attribute, with its ``kind``).
     """
     raw, problems = _inspect(prim)
     if raw is None:
@@ -1017,7 +1073,7 @@ def binding_status(prim: Usd.Prim) -> list[str]:
     if name and n:
         problem, _ = _weight_values(prim, str(name), n, raw.bind_time or Usd.TimeCode.Default())
         if problem:
-            problems.append(problem)
+            problems.append(Problem("ParameterOutOfRange", problem))
     return problems
 
 

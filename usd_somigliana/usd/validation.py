@@ -28,8 +28,6 @@ Registration happens on import and is idempotent; :func:`validate` runs all four
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdValidation
 
@@ -59,26 +57,9 @@ VALIDATOR_NAMES = (_BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED)
 _ERROR = UsdValidation.ValidationErrorType.Error
 _WARN = UsdValidation.ValidationErrorType.Warn
 
-# Kinds of binding_status messages, first match wins (the messages name the attribute or
-# the cage; see usd_somigliana/usd/binding.py).
-_KINDS = (
-    ("CageTopologyChanged", re.compile(r"topology changed")),
-    ("PointCountChanged", re.compile(r"has \d+ points at .*the binding \d+")),
-    ("ArrayShape", re.compile(r"CoordinatesShape|numbers per entry")),
-    ("CageMissing", re.compile(r"somigliana:cage has \d+ targets|cage \S+ does not exist")),
-    ("CageNotClosedTriangleMesh", re.compile(r"somigliana:cage: |^cage \S+ (with|triangles)")),
-    ("BindDataMissing", re.compile(r"not authored|, expected |reads version"
-                                   r"|somigliana:coordinates is")),
-    ("ParameterOutOfRange", re.compile(r" at (the default time|time \S+) is"
-                                       r"|somigliana:weightPrimvar")),
-)
-
-
 def _kind(message: str) -> str:
-    for name, pattern in _KINDS:
-        if pattern.search(message):
-            return name
-    return "InvalidBinding"
+    """The kind of a binding_status problem (:class:`~usd_somigliana.usd.binding.Problem`)."""
+    return getattr(message, "kind", "InvalidBinding")
 
 
 def _count(n: int, noun: str) -> str:
