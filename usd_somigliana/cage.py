@@ -17,7 +17,7 @@ from . import tolerances as tol
 __all__ = ["Cage", "Polygon", "validate_cage", "validate_polygon"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Cage:
     """A validated, closed, outward-oriented triangle cage.
 
@@ -61,8 +61,12 @@ class Cage:
     def n_faces(self) -> int:
         return self.faces.shape[0]
 
+    def __repr__(self) -> str:
+        return (f"Cage(V={self.n_vertices}, F={self.n_faces}, volume={self.volume:.6g}, "
+                f"size={self.size:.6g})")
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, repr=False)
 class Polygon:
     """A validated, closed, counter-clockwise polygon cage in the plane.
 
@@ -96,6 +100,9 @@ class Polygon:
     @property
     def n_faces(self) -> int:
         return self.faces.shape[0]
+
+    def __repr__(self) -> str:
+        return (f"Polygon(V={self.n_vertices}, area={self.area:.6g}, size={self.size:.6g})")
 
 
 def _as_points(points, dim: int, name: str) -> np.ndarray:

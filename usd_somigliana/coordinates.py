@@ -111,8 +111,48 @@ def _sym2(s: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclass(eq=False)
-class SomiglianaBinding:
+class _BindingBase:
+    """What every binding kind shares: the cage, the points, and cached precision copies."""
+
+    cage: Cage | Polygon
+    points: np.ndarray
+
+    @property
+    def dim(self) -> int:
+        return self.points.shape[1]
+
+    @property
+    def n_points(self) -> int:
+        return self.points.shape[0]
+
+    @property
+    def cage_points(self) -> np.ndarray:
+        return self.cage.points
+
+    @property
+    def cage_faces(self) -> np.ndarray:
+        return self.cage.faces
+
+    def __repr__(self) -> str:
+        c = self.cage
+        return (f"{type(self).__name__}(N={self.n_points}, V={c.n_vertices}, F={c.n_faces}, "
+                f"dim={self.dim}, {self.nbytes / 2**20:.1f} MiB)")
+
+    def as_dtype(self, name: str, dtype) -> np.ndarray:
+        """Array attribute ``name`` in ``dtype``, C-contiguous: the attribute itself when it
+        already is, otherwise a copy made once and kept with the binding."""
+        arr = getattr(self, name)
+        dtype = np.dtype(dtype)
+        if arr.dtype == dtype and arr.flags.c_contiguous:
+            return arr
+        copies = self.__dict__.setdefault("_copies", {})
+        if (name, dtype) not in copies:
+            copies[name, dtype] = np.ascontiguousarray(arr, dtype=dtype)
+        return copies[name, dtype]
+
+
+@dataclass(eq=False, repr=False)
+class SomiglianaBinding(_BindingBase):
     """Somigliana coordinates of N points with respect to one cage, nu-independent.
 
     Do not construct directly: use :func:`somigliana_coordinates` or
@@ -136,23 +176,6 @@ class SomiglianaBinding:
     points: np.ndarray
     data: np.ndarray
     kind: str = field(default="somigliana", init=False)
-    _cache: dict = field(default_factory=dict, init=False, repr=False)
-
-    @property
-    def dim(self) -> int:
-        return self.points.shape[1]
-
-    @property
-    def cage_points(self) -> np.ndarray:
-        return self.cage.points
-
-    @property
-    def cage_faces(self) -> np.ndarray:
-        return self.cage.faces
-
-    @property
-    def n_points(self) -> int:
-        return self.points.shape[0]
 
     @property
     def vertex_fields(self) -> tuple[str, ...]:
@@ -179,12 +202,7 @@ class SomiglianaBinding:
     def stacked(self, dtype=np.float64) -> np.ndarray:
         """The (N, B) binding rows in ``dtype``, C-contiguous: :attr:`data` itself when it
         already is, otherwise a copy made once and cached."""
-        dtype = np.dtype(dtype)
-        if self.data.dtype == dtype and self.data.flags.c_contiguous:
-            return self.data
-        if dtype not in self._cache:
-            self._cache[dtype] = np.ascontiguousarray(self.data, dtype=dtype)
-        return self._cache[dtype]
+        return self.as_dtype("data", dtype)
 
     def vertex_matrices(self, poisson_ratio: float) -> np.ndarray:
         """Matrix weights T_i of the cage vertices.
@@ -268,8 +286,8 @@ class SomiglianaBinding:
         return int(self.data.nbytes)
 
 
-@dataclass(eq=False)
-class GreenBinding:
+@dataclass(eq=False, repr=False)
+class GreenBinding(_BindingBase):
     """Green coordinates: x = sum_i phi_i v_i + sum_t psi_t n_t (Lipman et al. 2008).
 
     Attributes
@@ -289,28 +307,12 @@ class GreenBinding:
     kind: str = field(default="green", init=False)
 
     @property
-    def dim(self) -> int:
-        return self.points.shape[1]
-
-    @property
-    def n_points(self) -> int:
-        return self.points.shape[0]
-
-    @property
-    def cage_points(self) -> np.ndarray:
-        return self.cage.points
-
-    @property
-    def cage_faces(self) -> np.ndarray:
-        return self.cage.faces
-
-    @property
     def nbytes(self) -> int:
         return int(self.vertex_weights.nbytes + self.face_weights.nbytes)
 
 
-@dataclass(eq=False)
-class MeanValueBinding:
+@dataclass(eq=False, repr=False)
+class MeanValueBinding(_BindingBase):
     """Mean value coordinates: x = sum_i w_i v_i, sum_i w_i = 1 (Ju et al. 2005).
 
     Attributes
@@ -324,22 +326,6 @@ class MeanValueBinding:
     points: np.ndarray
     vertex_weights: np.ndarray
     kind: str = field(default="meanValue", init=False)
-
-    @property
-    def dim(self) -> int:
-        return self.points.shape[1]
-
-    @property
-    def n_points(self) -> int:
-        return self.points.shape[0]
-
-    @property
-    def cage_points(self) -> np.ndarray:
-        return self.cage.points
-
-    @property
-    def cage_faces(self) -> np.ndarray:
-        return self.cage.faces
 
     @property
     def nbytes(self) -> int:

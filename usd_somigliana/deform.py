@@ -18,7 +18,6 @@ frames; nothing loops over points or cage elements in Python.
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,10 +43,6 @@ ROTATION_BLENDS = ("log", "cayley")
 #: holds ~34 frames of the paper's scene (39k points) in float32, where the product is already
 #: compute bound (wider batches gain less than 5% per frame, measured).
 PRODUCT_BYTES = 64 * 2 ** 20
-
-# Float copies of Green and mean value weights, per binding and dtype (the Somigliana binding
-# caches its own in ``stacked``). Keyed weakly: a binding that goes away takes its copies.
-_WEIGHT_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 # ----------------------------------------------------------------------------------------
@@ -305,15 +300,8 @@ def _frames_per_product(result_bytes: int, scratch_bytes: int, product_bytes: in
 
 
 def _weights(binding, name: str, dtype: np.dtype) -> np.ndarray:
-    """A (cached, for float32) C-contiguous copy of ``binding.<name>`` in ``dtype``."""
-    arr = getattr(binding, name)
-    if arr.dtype == dtype and arr.flags.c_contiguous:
-        return arr
-    per = _WEIGHT_CACHE.setdefault(binding, {})
-    key = (name, dtype)
-    if key not in per:
-        per[key] = np.ascontiguousarray(arr, dtype=dtype)
-    return per[key]
+    """``binding.<name>`` in ``dtype`` (a copy kept with the binding when it differs)."""
+    return binding.as_dtype(name, dtype)
 
 
 def _evaluate_green(binding: GreenBinding, frames: np.ndarray, dtype: np.dtype,
