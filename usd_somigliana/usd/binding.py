@@ -809,7 +809,8 @@ class BindingInfo:
             point, or has values outside [0, 1].
         """
         time = _as_time(time)
-        name = self.parameters(time).weight_primvar
+        attr = self.prim.GetAttribute(WEIGHT_PRIMVAR)       # uniform: no need to read the
+        name = str(attr.Get() or "") if attr else ""        # other parameters at ``time``
         if not name:
             return None
         problem, values = _weight_values(self.prim, name, len(self.rest_points), time)
