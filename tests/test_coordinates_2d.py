@@ -12,16 +12,16 @@ import sys
 
 import numpy as np
 import pytest
+from cages import POLYGONS_2D
 from numpy.testing import assert_allclose
 
-from cages import POLYGONS_2D
+from usd_somigliana import _kernels2d as k2
 from usd_somigliana import (
     green_coordinates_2d,
     mean_value_coordinates_2d,
     somigliana_coordinates_2d,
     validate_polygon,
 )
-from usd_somigliana import _kernels2d as k2
 from usd_somigliana import tolerances as tol
 from usd_somigliana.coordinates import SomiglianaBinding
 from usd_somigliana.reference2d import (
@@ -442,3 +442,22 @@ def test_rejects_bad_poisson_ratio():
             b.vertex_matrices(bad)
         with pytest.raises(ValueError, match="poisson_ratio must be"):
             b.face_matrices(bad)
+
+
+def test_float32_storage_2d_is_the_rounded_float64_binding():
+    import cages
+
+    from usd_somigliana import (
+        green_coordinates_2d,
+        mean_value_coordinates_2d,
+        somigliana_coordinates_2d,
+    )
+
+    poly = cages.star_polygon()
+    x = 0.3 * np.random.default_rng(6).uniform(-1, 1, (30, 2))
+    for fn in (somigliana_coordinates_2d, green_coordinates_2d, mean_value_coordinates_2d):
+        a, b = fn(poly, x), fn(poly, x, dtype=np.float32, chunk_size=8)
+        for name in ("data", "vertex_weights", "face_weights"):
+            if hasattr(a, name):
+                assert getattr(b, name).dtype == np.float32
+                assert np.array_equal(getattr(b, name), getattr(a, name).astype(np.float32))

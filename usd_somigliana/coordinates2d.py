@@ -23,8 +23,9 @@ from .coordinates import (
     MeanValueBinding,
     SomiglianaBinding,
     check_chunk_size,
+    check_dtype,
+    fill_chunks,
     refuse_outside,
-    run_chunks,
 )
 
 __all__ = ["green_coordinates_2d", "mean_value_coordinates_2d", "somigliana_coordinates_2d"]
@@ -45,7 +46,7 @@ def _prepare(cage_points, points, chunk_size) -> tuple[Polygon, np.ndarray]:
 
 
 def somigliana_coordinates_2d(cage_points, points, *, chunk_size: int | None = None,
-                              progress: Progress = None) -> SomiglianaBinding:
+                              progress: Progress = None, dtype=np.float64) -> SomiglianaBinding:
     """Somigliana coordinates of points inside a closed polygon cage, in closed form.
 
     Parameters
@@ -61,6 +62,8 @@ def somigliana_coordinates_2d(cage_points, points, *, chunk_size: int | None = N
     progress : bool or callable(done, total), optional
         ``True`` draws a progress bar on stderr when it is a terminal; a callable is called
         after every chunk with the number of points done and the total.
+    dtype : {numpy.float64, numpy.float32}, default numpy.float64
+        Storage precision of the binding (computed in float64 either way).
 
     Returns
     -------
@@ -100,16 +103,16 @@ def somigliana_coordinates_2d(cage_points, points, *, chunk_size: int | None = N
     """
     from . import _kernels2d as k2
 
+    dtype = check_dtype(dtype)
     poly, pts = _prepare(cage_points, points, chunk_size)
-    n, V = pts.shape[0], poly.n_vertices
-    data = np.empty((n, 9 * V))
-    run_chunks(n, chunk_size, progress, "somigliana 2d bind",
-               lambda a, b: k2.somigliana_chunk(poly, pts[a:b], data[a:b]))
+    (data,) = fill_chunks(pts.shape[0], [9 * poly.n_vertices], dtype, chunk_size, progress,
+                          "somigliana 2d bind",
+                          lambda a, b, out: k2.somigliana_chunk(poly, pts[a:b], out))
     return SomiglianaBinding(cage=poly, points=pts, data=data)
 
 
 def green_coordinates_2d(cage_points, points, *, chunk_size: int | None = None,
-                         progress: Progress = None) -> GreenBinding:
+                         progress: Progress = None, dtype=np.float64) -> GreenBinding:
     """2D Green coordinates of points inside a closed polygon cage (Lipman et al. 2008).
 
     Parameters
@@ -118,7 +121,7 @@ def green_coordinates_2d(cage_points, points, *, chunk_size: int | None = None,
         Counter-clockwise polygon.
     points : (N, 2) float array
         Query points strictly inside the polygon.
-    chunk_size, progress
+    chunk_size, progress, dtype
         As in :func:`somigliana_coordinates_2d`.
 
     Returns
@@ -150,17 +153,16 @@ def green_coordinates_2d(cage_points, points, *, chunk_size: int | None = None,
     """
     from . import _kernels2d as k2
 
+    dtype = check_dtype(dtype)
     poly, pts = _prepare(cage_points, points, chunk_size)
-    n, V = pts.shape[0], poly.n_vertices
-    phi = np.empty((n, V))
-    psi = np.empty((n, V))
-    run_chunks(n, chunk_size, progress, "green 2d bind",
-               lambda a, b: k2.green_chunk(poly, pts[a:b], phi[a:b], psi[a:b]))
+    V = poly.n_vertices
+    phi, psi = fill_chunks(pts.shape[0], [V, V], dtype, chunk_size, progress, "green 2d bind",
+                           lambda a, b, o1, o2: k2.green_chunk(poly, pts[a:b], o1, o2))
     return GreenBinding(cage=poly, points=pts, vertex_weights=phi, face_weights=psi)
 
 
 def mean_value_coordinates_2d(cage_points, points, *, chunk_size: int | None = None,
-                              progress: Progress = None) -> MeanValueBinding:
+                              progress: Progress = None, dtype=np.float64) -> MeanValueBinding:
     """2D mean value coordinates of points inside a closed polygon cage (Floater 2003).
 
     Parameters
@@ -169,7 +171,7 @@ def mean_value_coordinates_2d(cage_points, points, *, chunk_size: int | None = N
         Counter-clockwise polygon.
     points : (N, 2) float array
         Query points strictly inside the polygon.
-    chunk_size, progress
+    chunk_size, progress, dtype
         As in :func:`somigliana_coordinates_2d`.
 
     Returns
@@ -202,9 +204,9 @@ def mean_value_coordinates_2d(cage_points, points, *, chunk_size: int | None = N
     """
     from . import _kernels2d as k2
 
+    dtype = check_dtype(dtype)
     poly, pts = _prepare(cage_points, points, chunk_size)
-    n, V = pts.shape[0], poly.n_vertices
-    w = np.empty((n, V))
-    run_chunks(n, chunk_size, progress, "mean value 2d bind",
-               lambda a, b: k2.mean_value_chunk(poly, pts[a:b], w[a:b]))
+    (w,) = fill_chunks(pts.shape[0], [poly.n_vertices], dtype, chunk_size, progress,
+                       "mean value 2d bind",
+                       lambda a, b, out: k2.mean_value_chunk(poly, pts[a:b], out))
     return MeanValueBinding(cage=poly, points=pts, vertex_weights=w)
