@@ -8,7 +8,7 @@ topology (unique edges, the edges of every face, normals, areas, volume, size).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -17,8 +17,19 @@ from . import tolerances as tol
 __all__ = ["Cage", "Polygon", "validate_cage", "validate_polygon"]
 
 
-@dataclass(frozen=True, repr=False)
-class Cage:
+class _Derived:
+    """Rest-shape quantities computed once per cage and kept with it (``derived``)."""
+
+    def derived(self, key: str, compute):
+        """``compute()`` on the first call for ``key``, the kept result afterwards."""
+        memo = self._memo
+        if key not in memo:
+            memo[key] = compute()
+        return memo[key]
+
+
+@dataclass(frozen=True, repr=False, eq=False)
+class Cage(_Derived):
     """A validated, closed, outward-oriented triangle cage.
 
     Attributes
@@ -52,6 +63,7 @@ class Cage:
     areas: np.ndarray
     volume: float
     size: float
+    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def n_vertices(self) -> int:
@@ -66,8 +78,8 @@ class Cage:
                 f"size={self.size:.6g})")
 
 
-@dataclass(frozen=True, repr=False)
-class Polygon:
+@dataclass(frozen=True, repr=False, eq=False)
+class Polygon(_Derived):
     """A validated, closed, counter-clockwise polygon cage in the plane.
 
     Attributes
@@ -92,6 +104,7 @@ class Polygon:
     lengths: np.ndarray
     area: float
     size: float
+    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def n_vertices(self) -> int:

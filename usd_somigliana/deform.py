@@ -519,7 +519,9 @@ def _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend):
     n = np.where(dbl[..., None] > 0.0, cr / np.where(dbl > 0.0, dbl, 1.0)[..., None], fallback)
     ratio = dbl / (2.0 * cage.areas)                       # A / A0
     if face_rotation == "polar":
-        G = np.stack([e1, e2, n], axis=-1) @ np.linalg.inv(np.stack([E1, E2, n0], axis=-1))
+        rest_inv = cage.derived("rest_frame_inverse",
+                                lambda: np.linalg.inv(np.stack([E1, E2, n0], axis=-1)))
+        G = np.stack([e1, e2, n], axis=-1) @ rest_inv
         r = polar_rotation(G)
         # G maps the rest tangent plane onto the deformed one and n0 to n, so its singular
         # values are sigma1, sigma2 and 1: |tF|^2 = |G|^2 - 1 and det tF = A / A0.
@@ -530,7 +532,8 @@ def _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend):
         Fd = _edge_frames(e1, n)
         r = Fd @ np.swapaxes(F0, -1, -2)
     rel = np.swapaxes(Rg, -1, -2)[:, None] @ r
-    W = _vertex_face_weights(cage.faces, cage.areas, V)
+    W = cage.derived("vertex_face_weights",
+                     lambda: _vertex_face_weights(cage.faces, cage.areas, V))
     if rotation_blend == "log":
         a = blend * log_rotation(rel)
         Rf = Rg[:, None] @ exp_rotation(a)
@@ -560,7 +563,8 @@ def _rotations_2d(poly, frames, Rg, sg, blend, rotation_blend):
     theta_g = np.arctan2(Rg[:, 1, 0], Rg[:, 0, 0])
     theta = np.arctan2(E[:, 0] * e[..., 1] - E[:, 1] * e[..., 0], _dot(E, e))
     rel = wrap_angle(theta - theta_g[:, None])
-    W = _vertex_face_weights(faces, poly.lengths, V)
+    W = poly.derived("vertex_face_weights",
+                     lambda: _vertex_face_weights(faces, poly.lengths, V))
     if rotation_blend == "log":
         a = blend * rel
         av = _vertex_average(W, a[..., None])[..., 0]
@@ -590,15 +594,18 @@ def _solid_angle_change(cage, frames) -> np.ndarray:
     V = cage.n_vertices
     faces = cage.faces
     rest = cage.points[None]
-    omega = _normal_solid_angles(faces, cage.areas, V, frames)
-    omega0 = _normal_solid_angles(faces, cage.areas, V, rest)
+    # rest-area weights, not normalised
+    inc = cage.derived("vertex_face_matrix", lambda: _vertex_face_matrix(faces, cage.areas, V))
+    omega = _normal_solid_angles(faces, inc, frames)
+    omega0 = cage.derived("rest_normal_solid_angles",
+                          lambda: _normal_solid_angles(faces, inc, rest))
     return (omega - omega0) / (4.0 * np.pi)
 
 
-def _normal_solid_angles(faces, areas, V, X) -> np.ndarray:
-    """Solid angle of the spherical triangle of each face's three unit vertex normals."""
+def _normal_solid_angles(faces, inc, X) -> np.ndarray:
+    """Solid angle of the spherical triangle of each face's three unit vertex normals
+    (vertex normals: the face cross products averaged with the incidence matrix ``inc``)."""
     cr = np.cross(X[:, faces[:, 1]] - X[:, faces[:, 0]], X[:, faces[:, 2]] - X[:, faces[:, 1]])
-    inc = _vertex_face_matrix(faces, areas, V)            # rest-area weights, not normalised
     nv = _unit(_vertex_average(inc, cr))
     a, b, c = nv[:, faces[:, 0]], nv[:, faces[:, 1]], nv[:, faces[:, 2]]
     det = np.abs(_dot(a, np.cross(b, c)))
