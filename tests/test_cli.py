@@ -422,3 +422,45 @@ def test_info_into_a_closed_pipe_is_quiet(tmp_path):
         os.close(write_end)
     assert result.returncode == 0, result.stderr
     assert "Broken pipe" not in result.stderr and "Traceback" not in result.stderr
+
+
+def test_cli_bakes_the_real_garment_asset_like_the_numpy_deformer(tmp_path):
+    """End to end on the shared garment (5,021 points, 32-triangle cage posed by up to 39% of
+    its size, points down to 0.4% of the size from it): the USD file built from the OBJ
+    files, bound and baked by the CLI, gives the numpy deformation of the same inputs."""
+    from cages import clothing_asset
+    from pxr import Vt
+
+    cv, cf, dv, mv, mf = clothing_asset()
+    stage = Usd.Stage.CreateNew(str(tmp_path / "garment.usda"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    cage = UsdGeom.Mesh.Define(stage, "/Garment/Cage")
+    cage.GetFaceVertexCountsAttr().Set([3] * len(cf))
+    cage.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(cf.ravel().astype(np.int32)))
+    for t, pose in ((1.0, cv), (2.0, dv)):
+        cage.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pose.astype(np.float32)), t)
+    dress = UsdGeom.Mesh.Define(stage, "/Garment/Dress")
+    dress.GetFaceVertexCountsAttr().Set([len(f) for f in mf])
+    dress.GetFaceVertexIndicesAttr().Set([i for f in mf for i in f])
+    dress.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(mv.astype(np.float32)))
+    stage.GetRootLayer().Save()
+
+    bind = tmp_path / "bind.usdc"
+    result = run("bind", tmp_path / "garment.usda", "--cage", "/Garment/Cage", "--meshes",
+                 "/Garment/Dress", "--time", "1", "-o", bind)
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "deformed.usdc"
+    result = run("deform", bind, "--frames", "1:2", "--bulge", "0.5", "-o", out)
+    assert result.returncode == 0, result.stderr
+    assert run("check", out, "--strict").returncode == 0
+
+    baked_stage = Usd.Stage.Open(str(out))           # keep the stage alive with its prim
+    baked = UsdGeom.Mesh(baked_stage.GetPrimAtPath("/Garment/Dress"))
+    b = usd_somigliana.somigliana_coordinates(cv.astype(np.float32), cf, mv.astype(np.float32))
+    size = b.cage.size
+    for t, pose in ((1.0, cv), (2.0, dv)):
+        expect = usd_somigliana.deform(b, pose.astype(np.float32), bulge=0.5)
+        got = np.asarray(baked.GetPointsAttr().Get(t), dtype=np.float64)
+        assert_allclose(got, expect, rtol=0, atol=tol.FLOAT32_EVAL * size)
+    moved = np.abs(np.asarray(baked.GetPointsAttr().Get(2.0)) - mv).max()
+    assert moved > 0.05 * size                      # the pose really moved the garment
