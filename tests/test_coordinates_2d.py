@@ -23,7 +23,7 @@ from usd_somigliana import (
     validate_polygon,
 )
 from usd_somigliana import tolerances as tol
-from usd_somigliana.coordinates import SomiglianaBinding
+from usd_somigliana.bindings import SomiglianaBinding
 from usd_somigliana.reference2d import (
     reference_fields_2d,
     reference_green_2d,

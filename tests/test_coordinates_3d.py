@@ -113,7 +113,7 @@ def test_outside_points_sum_to_zero():
     x = d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(1.05, 4.0, (40, 1))
     out = np.empty((len(x), 10 * len(v) + 7 * len(f)))
     k3.somigliana_chunk(cage, k3.face_geometry(cage), x, out)
-    from usd_somigliana.coordinates import SomiglianaBinding
+    from usd_somigliana.bindings import SomiglianaBinding
 
     T = SomiglianaBinding(cage=cage, points=x, data=out).vertex_matrices(0.3)
     assert_allclose(T.sum(axis=1), 0.0, rtol=0, atol=tol.IDENTITY_RTOL)

@@ -20,19 +20,17 @@ from numpy.testing import assert_allclose
 import usd_somigliana as us
 from usd_somigliana import deform
 from usd_somigliana import tolerances as tol
-from usd_somigliana.coordinates import SomiglianaBinding
-from usd_somigliana.deform import (
-    _evaluate,
-    coefficient_matrix,
+from usd_somigliana.bindings import SomiglianaBinding
+from usd_somigliana.cage_motion import frame_quantities, swept_volumes, umeyama
+from usd_somigliana.deform import _evaluate
+from usd_somigliana.evaluation import coefficient_matrix
+from usd_somigliana.rotations import (
     exp_rotation,
-    frame_quantities,
     from_gibbs_vector,
     gibbs_vector,
     log_rotation,
     polar_rotation,
     rotation_2d,
-    swept_volumes,
-    umeyama,
 )
 
 OPTIONS = list(itertools.product(
@@ -708,7 +706,7 @@ def test_green_stretch_factor_of_lipman():
     """s_t = sqrt(|u~|^2|v|^2 - 2(u~.v~)(u.v) + |v~|^2|u|^2) / (sqrt(8) A): 1 at rest, the
     scale under a similarity, and sqrt((a^2 + b^2)/2) for a stretch of a right triangle's legs
     by a and b (the mean of the squared singular values)."""
-    from usd_somigliana.deform import _green_face_terms
+    from usd_somigliana.cage_motion import green_face_terms as _green_face_terms
 
     v, f = CAGES_3D["tetrahedron"]()
     cage = us.validate_cage(v, f)

@@ -6,15 +6,10 @@ compile (or load from their on-disk cache) on first use.
 """
 
 from ._plugin_path import schema_plugin_path
+from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
 from .cage import validate_cage, validate_polygon
-from .coordinates import (
-    GreenBinding,
-    MeanValueBinding,
-    SomiglianaBinding,
-    green_coordinates,
-    mean_value_coordinates,
-    somigliana_coordinates,
-)
+from .checks import ParameterError
+from .coordinates import green_coordinates, mean_value_coordinates, somigliana_coordinates
 from .coordinates2d import (
     green_coordinates_2d,
     mean_value_coordinates_2d,
@@ -27,6 +22,7 @@ __version__ = "0.1.0"
 __all__ = [
     "GreenBinding",
     "MeanValueBinding",
+    "ParameterError",
     "SomiglianaBinding",
     "__version__",
     "deform",

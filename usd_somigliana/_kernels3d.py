@@ -1,7 +1,7 @@
 """Compiled closed-form kernels for 3D cages: Somigliana and Green coordinates, winding numbers.
 
 For every query point the kernels compute, exactly, the per-triangle integrals of
-SCIENCE.md section 4 with the 2D divergence theorem: each face integral becomes a sum of
+docs/theory.md section 4 with the 2D divergence theorem: each face integral becomes a sum of
 1D integrals over its three edges plus a solid-angle term. Quantities that do not depend on
 the face are shared: the distance from the point to every cage vertex is computed once, and
 every 1D edge integral (f2, E3, E3s, E3ss, ER) once per undirected edge, for the two faces

@@ -8,28 +8,19 @@ topology (unique edges, the edges of every face, normals, areas, volume, size).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
+from . import mesh
 from . import tolerances as tol
 
 __all__ = ["Cage", "Polygon", "validate_cage", "validate_polygon"]
 
 
-class _Derived:
-    """Rest-shape quantities computed once per cage and kept with it (``derived``)."""
-
-    def derived(self, key: str, compute):
-        """``compute()`` on the first call for ``key``, the kept result afterwards."""
-        memo = self._memo
-        if key not in memo:
-            memo[key] = compute()
-        return memo[key]
-
-
 @dataclass(frozen=True, repr=False, eq=False)
-class Cage(_Derived):
+class Cage:
     """A validated, closed, outward-oriented triangle cage.
 
     Attributes
@@ -63,7 +54,6 @@ class Cage(_Derived):
     areas: np.ndarray
     volume: float
     size: float
-    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def n_vertices(self) -> int:
@@ -73,13 +63,41 @@ class Cage(_Derived):
     def n_faces(self) -> int:
         return self.faces.shape[0]
 
+    # Rest-shape quantities of the deformation, computed on first use and kept.
+
+    @cached_property
+    def vertex_face_measures(self):
+        """Sparse (V, F): the rest area of face f where it uses vertex i (vertex normals)."""
+        return mesh.vertex_face_matrix(self.faces, self.areas, self.n_vertices)
+
+    @cached_property
+    def vertex_face_average(self):
+        """Sparse (V, F): the rest-area-weighted average over the faces around each vertex
+        (vertex rotations)."""
+        return mesh.vertex_face_average(self.faces, self.areas, self.n_vertices)
+
+    @cached_property
+    def rest_normal_angles(self) -> np.ndarray:
+        """(F,) solid angles of the faces' vertex-normal triangles at rest (the bulge's
+        reference, :func:`usd_somigliana.mesh.normal_solid_angles`)."""
+        return mesh.normal_solid_angles(self.faces, self.vertex_face_measures,
+                                        self.points[None])[0]
+
+    @cached_property
+    def rest_frame_inverse(self) -> np.ndarray:
+        """(F, 3, 3) inverses of the rest face frames [E1, E2, n0] (edge vectors from the
+        first vertex, unit normal as columns): the polar face rotations' reference."""
+        p, f = self.points, self.faces
+        return np.linalg.inv(np.stack([p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]],
+                                       self.normals], axis=-1))
+
     def __repr__(self) -> str:
         return (f"Cage(V={self.n_vertices}, F={self.n_faces}, volume={self.volume:.6g}, "
                 f"size={self.size:.6g})")
 
 
 @dataclass(frozen=True, repr=False, eq=False)
-class Polygon(_Derived):
+class Polygon:
     """A validated, closed, counter-clockwise polygon cage in the plane.
 
     Attributes
@@ -104,7 +122,6 @@ class Polygon(_Derived):
     lengths: np.ndarray
     area: float
     size: float
-    _memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def n_vertices(self) -> int:
@@ -113,6 +130,25 @@ class Polygon(_Derived):
     @property
     def n_faces(self) -> int:
         return self.faces.shape[0]
+
+    # Rest-shape quantities of the deformation, computed on first use and kept.
+
+    @cached_property
+    def vertex_face_measures(self):
+        """Sparse (V, V): the rest length of edge k where it uses vertex i (vertex normals)."""
+        return mesh.vertex_face_matrix(self.faces, self.lengths, self.n_vertices)
+
+    @cached_property
+    def vertex_face_average(self):
+        """Sparse (V, V): the length-weighted average over the two edges at each vertex."""
+        return mesh.vertex_face_average(self.faces, self.lengths, self.n_vertices)
+
+    @cached_property
+    def rest_normal_angles(self) -> np.ndarray:
+        """(V,) signed angles between each edge's endpoint normals at rest (the bulge's
+        reference, :func:`usd_somigliana.mesh.normal_angles_2d`)."""
+        return mesh.normal_angles_2d(self.faces, self.vertex_face_measures,
+                                     self.points[None])[0]
 
     def __repr__(self) -> str:
         return (f"Polygon(V={self.n_vertices}, area={self.area:.6g}, size={self.size:.6g})")

@@ -4,7 +4,7 @@ The 2D counterparts of :func:`usd_somigliana.somigliana_coordinates`,
 :func:`usd_somigliana.green_coordinates` and :func:`usd_somigliana.mean_value_coordinates`.
 A polygon cage is a (V, 2) array of counter-clockwise vertices; edge k runs from vertex k to
 vertex k + 1 (mod V) and plays the role of a 3D face (so F = V). The bindings are the same
-objects as in 3D, with the 2D stored layout of :mod:`usd_somigliana.coordinates` (per vertex
+objects as in 3D, with the 2D stored layout of :mod:`usd_somigliana.bindings` (per vertex
 phi, w, S_xx, S_yy, S_xy; per edge psi, H_xx, H_yy, H_xy). Every segment integral is
 evaluated exactly (see :mod:`usd_somigliana._kernels2d`), so the coordinates stay accurate to
 float64 round-off for points arbitrarily close to the cage.
@@ -18,15 +18,9 @@ import numpy as np
 
 from . import tolerances as tol
 from .cage import Polygon, as_query_points, validate_polygon
-from .coordinates import (
-    GreenBinding,
-    MeanValueBinding,
-    SomiglianaBinding,
-    check_chunk_size,
-    check_dtype,
-    fill_chunks,
-    refuse_outside,
-)
+from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
+from .checks import check_chunk_size, check_dtype
+from .coordinates import fill_chunks, refuse_outside
 
 __all__ = ["green_coordinates_2d", "mean_value_coordinates_2d", "somigliana_coordinates_2d"]
 
@@ -82,7 +76,7 @@ def somigliana_coordinates_2d(cage_points, points, *, chunk_size: int | None = N
     Notes
     -----
     Chen, de Goes, Desbrun, "Somigliana Coordinates", SIGGRAPH 2023, with the 2D (plane
-    strain) Kelvin and traction kernels of SCIENCE.md section 2 (mu = 1). The matrices are
+    strain) Kelvin and traction kernels of docs/theory.md section 2 (mu = 1). The matrices are
 
     T_i = [(1 - 2 nu)(phi_i I + w_i J) - S_i] / (2 (1 - nu)),
     K_k = (3 - 4 nu)/(4 (1 - nu)) psi_k I + H_k / (2 (1 - nu)),

@@ -1,10 +1,10 @@
 """The published quadrature of the Somigliana and Green integrals (tests and benchmarks only).
 
 This module owns a direct numerical evaluation of the coordinates, independent of the closed
-form: the rule of Chen, de Goes and Desbrun (2023) described in SCIENCE.md section 5. Each
+form: the rule of Chen, de Goes and Desbrun (2023) described in docs/theory.md section 5. Each
 cage triangle is split through its edge midpoints and centroid into three quadrilaterals and
 each gets an n x n Gauss-Legendre rule mapped bilinearly, 3 n^2 points per face (n = 32, the
-reference code's default, is 3072 points; n = 50 is 7500). The kernels of SCIENCE.md section 2
+reference code's default, is 3072 points; n = 50 is 7500). The kernels of docs/theory.md section 2
 (r = y - x, outward normals, mu = 1, the traction kernel with the SC sign) are summed over
 those points with no near-singular treatment, so the result is accurate only for points well
 away from the cage (see :func:`reference_somigliana`).
@@ -23,7 +23,7 @@ import numba as nb
 import numpy as np
 
 from .cage import as_query_points, validate_cage
-from .coordinates import check_poisson_ratio
+from .parameters import parameter
 
 __all__ = ["reference_green", "reference_somigliana", "triangle_rule"]
 
@@ -331,7 +331,7 @@ def reference_somigliana(cage_points, cage_faces, points, poisson_ratio: float, 
     -------
     T : (N, V, 3, 3) float64 array
         T_i(x) = sum over the faces f around vertex i of int_f N_i(y) T(y - x, n_f) dA, with
-        the traction kernel of SCIENCE.md section 2 (SC sign, mu = 1); sum_i T_i = I inside
+        the traction kernel of docs/theory.md section 2 (SC sign, mu = 1); sum_i T_i = I inside
         the cage and 0 outside.
     K : (N, F, 3, 3) float64 array
         K_k(x) = int_k K(y - x) dA, the Kelvin kernel (symmetric).
@@ -346,7 +346,7 @@ def reference_somigliana(cage_points, cage_faces, points, poisson_ratio: float, 
     Notes
     -----
     No near-singular treatment, as in the paper: the error grows quickly as points approach
-    the cage (SCIENCE.md section 5 gives measured figures). Cost is N x F x 3 n^2 kernel
+    the cage (docs/theory.md section 5 gives measured figures). Cost is N x F x 3 n^2 kernel
     evaluations, in parallel over the query points.
 
     Examples
@@ -360,7 +360,7 @@ def reference_somigliana(cage_points, cage_faces, points, poisson_ratio: float, 
     True
     """
     cage, pts, n = _prepare(cage_points, cage_faces, points, n)
-    nu = check_poisson_ratio(poisson_ratio)
+    nu = parameter("poisson_ratio").check(poisson_ratio)
     N, V, F = pts.shape[0], cage.n_vertices, cage.n_faces
     T = np.zeros((N, V, 3, 3))
     K = np.empty((N, F, 3, 3))

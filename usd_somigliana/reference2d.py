@@ -2,7 +2,7 @@
 
 This module evaluates the 2D Somigliana matrices T_i and K_k, the stored nu-independent
 fields of the 2D binding layout and the 2D Green coordinates by brute-force composite
-Gauss-Legendre quadrature of their *defining* integrals (SCIENCE.md sections 2-3, the
+Gauss-Legendre quadrature of their *defining* integrals (docs/theory.md sections 2-3, the
 module docstring of :mod:`usd_somigliana.coordinates`), with no closed-form step in between.
 It exists to check the closed form of :mod:`usd_somigliana.coordinates2d`: the kernels are
 smooth on every edge for a point away from the cage, so the rule converges exponentially
@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cage import as_query_points, validate_polygon
-from .coordinates import check_poisson_ratio
+from .parameters import parameter
 
 __all__ = ["reference_fields_2d", "reference_somigliana_2d", "reference_green_2d"]
 
@@ -59,7 +59,7 @@ def _to_vertices(per_edge_start: np.ndarray, per_edge_end: np.ndarray) -> np.nda
 
 def reference_somigliana_2d(cage_points, points, poisson_ratio: float, *, order: int = 24,
                             subdivisions: int = 8):
-    """2D Somigliana matrices by quadrature of the kernels of SCIENCE.md section 2.
+    """2D Somigliana matrices by quadrature of the kernels of docs/theory.md section 2.
 
     Parameters
     ----------
@@ -80,7 +80,7 @@ def reference_somigliana_2d(cage_points, points, poisson_ratio: float, *, order:
     K : (N, V, 2, 2) float64 array
         K_k = int over edge k of K(y - x) ds (mu = 1).
     """
-    nu = check_poisson_ratio(poisson_ratio)
+    nu = parameter("poisson_ratio").check(poisson_ratio)
     poly, x, r, wt, t = _prepare(cage_points, points, order, subdivisions)
     a = 1.0 / (2.0 * np.pi)
     b = a / (4.0 * (1.0 - nu))

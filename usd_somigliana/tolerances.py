@@ -163,7 +163,7 @@ UNIT_VECTOR_FLOAT32 = 2.0 ** -23
 
 # --- independent check of the deformer (tests/test_deform_independent.py) ----------------
 
-#: deform(..., dtype=float64) against the independent plain-numpy implementation of SCIENCE.md
+#: deform(..., dtype=float64) against the independent plain-numpy implementation of docs/theory.md
 #: section 6 in tests/_section6.py, relative to the cage size: the same formulas summed in a
 #: different order (one (N, B) x (B, 12) product about the cage centroid and a compiled 3x3
 #: solve, against per-point einsums about the origin and numpy's solve). Measured at most

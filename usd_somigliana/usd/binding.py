@@ -35,7 +35,9 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from .. import coordinates as _coordinates
 from ..cage import validate_cage
-from ..coordinates import GreenBinding, MeanValueBinding, SomiglianaBinding, check_dtype
+from ..bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
+from ..checks import check_chunk_size, check_dtype
+from ..parameters import parameter
 from ._registration import SCHEMA_NAME, require_schema
 
 __all__ = [
@@ -407,10 +409,10 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         raise ValueError(f"coordinates must be one of {', '.join(COORDINATE_KINDS)}; "
                          f"got {coordinates!r}")
     if poisson_ratio is not None:
-        poisson_ratio = _coordinates.check_poisson_ratio(poisson_ratio)
-    bulge = None if bulge is None else _coordinates.check_bulge(bulge)
-    blend = None if blend is None else _coordinates.check_blend(blend)
-    _coordinates.check_chunk_size(chunk_size)
+        poisson_ratio = parameter("poisson_ratio").check(poisson_ratio)
+    bulge = None if bulge is None else parameter("bulge").check(bulge)
+    blend = None if blend is None else parameter("blend").check(blend)
+    check_chunk_size(chunk_size)
     if not (progress is None or isinstance(progress, bool) or callable(progress)):
         raise ValueError(f"progress must be a bool, a callable(done, total) or None; "
                          f"got {progress!r}")

@@ -39,14 +39,8 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdUtils, Vt
 
 from .. import tolerances as tol
 from .._progress import make_progress
-from ..coordinates import (
-    GreenBinding,
-    MeanValueBinding,
-    SomiglianaBinding,
-    check_blend,
-    check_bulge,
-    check_poisson_ratio,
-)
+from ..bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
+from ..parameters import parameter
 from ..deform import deform
 from .binding import (
     BindingInfo,
@@ -877,11 +871,11 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
     frames = _as_frames(frames)
     overrides = {}
     if poisson_ratio is not None:
-        overrides["poisson_ratio"] = check_poisson_ratio(poisson_ratio)
+        overrides["poisson_ratio"] = parameter("poisson_ratio").check(poisson_ratio)
     if bulge is not None:
-        overrides["bulge"] = check_bulge(bulge)
+        overrides["bulge"] = parameter("bulge").check(bulge)
     if blend is not None:
-        overrides["blend"] = check_blend(blend)
+        overrides["blend"] = parameter("blend").check(blend)
     if save_every is not None and (isinstance(save_every, bool)
                                    or not isinstance(save_every, (int, np.integer))
                                    or save_every < 1):
