@@ -28,7 +28,7 @@ from usd_somigliana import (
     mean_value_coordinates,
     somigliana_coordinates,
 )
-from usd_somigliana.demo import replace_atomically
+from usd_somigliana.atomic import write_atomically
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _scenes import load_scene
@@ -140,7 +140,7 @@ def render(scene, panels, out: Path) -> None:
                  label="face area change over the mesh's, log2")
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=0.94, wspace=0.02, hspace=0.12)
     try:
-        replace_atomically(lambda tmp: fig.savefig(tmp, format="png"), out)
+        write_atomically(out, lambda tmp: fig.savefig(tmp, format="png"))
     finally:
         plt.close(fig)
 

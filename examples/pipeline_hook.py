@@ -39,7 +39,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana.usd as su  # registers the schema: import before opening any stage
-from usd_somigliana.demo import replace_atomically
+from usd_somigliana.atomic import write_atomically
 
 log = logging.getLogger("usd_somigliana.pipeline_hook")
 
@@ -59,7 +59,7 @@ def _state_path(deformed: Path) -> Path:
 
 
 def _write_atomically(path: Path, text: str) -> None:
-    replace_atomically(lambda tmp: Path(tmp).write_text(text), path)
+    write_atomically(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def fingerprint(stage: Usd.Stage, bind_path: Path, frames) -> str:
@@ -215,7 +215,7 @@ def publish_cage_animation(path: Path, *, bend: float, twist: float, frames: int
     if flip_diagonals:
         cage.CreateAttribute("faceVertexIndices", Sdf.ValueTypeNames.IntArray).Set(
             Vt.IntArray.FromNumpy(faces.astype(np.int32).ravel()))
-    replace_atomically(layer.Export, path)
+    write_atomically(path, layer.Export)
     log.info("published %s (bend %g, twist %g%s)", path.name, bend, twist,
              ", re-triangulated" if flip_diagonals else "")
 

@@ -397,15 +397,23 @@ def test_demo_into_a_file_path_fails_cleanly(tmp_path):
     assert target.read_text() == "x" and sorted(tmp_path.iterdir()) == [target]
 
 
-def test_error_lines_name_options_only_where_the_library_named_its_parameter():
+def test_error_lines_name_options_only_for_errors_about_a_parameter():
+    """The library's errors carry the parameter they are about; the CLI names the option
+    from that, and never rewrites message text (USD's sentences, or a word that happens to
+    be a parameter name)."""
+    from usd_somigliana import ParameterError
     from usd_somigliana.cli import _one_line
 
-    assert _one_line(ValueError("prims: /World/X does not exist on the stage")) == \
-        "--mask: /World/X does not exist on the stage"
+    assert _one_line(ParameterError("prims", "/World/X does not exist on the stage",
+                                    sep=": ")) == "--mask: /World/X does not exist on the stage"
     usd = "API schema 'SomiglianaBindingAPI' can only be applied to prims that are of type"
     assert _one_line(ValueError(usd)) == usd
-    assert _one_line(ValueError("poisson_ratio must be in (-1, 0.5); got 0.7")) == \
+    plain = "prims: /World/X does not exist on the stage"
+    assert _one_line(ValueError(plain)) == plain
+    assert _one_line(ParameterError("poisson_ratio", "must be in (-1, 0.5); got 0.7")) == \
         "--poissonRatio must be in (-1, 0.5); got 0.7"
+    assert _one_line(ParameterError("dtype", "must be numpy.float32")) == \
+        "dtype must be numpy.float32"                      # no option: the library's name
 
 
 def test_info_into_a_closed_pipe_is_quiet(tmp_path):

@@ -302,6 +302,6 @@ def test_wheel_installs_and_registers_the_schema(tmp_path):
     # The package list in pyproject.toml is explicit: every module of the tree that was
     # built (the copy, not the live tree, which others may be editing) must ship.
     modules = [m.relative_to(src) for m in (src / "usd_somigliana").rglob("*.py")]
-    assert Path("usd_somigliana", "usd", "binding.py") in modules
+    assert Path("usd_somigliana", "usd", "author.py") in modules
     for rel in modules:
         assert (package.parent / rel).is_file(), f"{rel} missing from the wheel"

@@ -22,6 +22,11 @@ import sys
 import time
 from pathlib import Path
 
+from .checks import ParameterError
+from .kinds import KIND_NAMES
+from .parameters import OVERRIDABLE
+from .text import plural
+
 __all__ = ["build_parser", "main"]
 
 _PROG = "usdsomigliana"
@@ -41,21 +46,21 @@ To view the results in usdview, register the schema first:
 
 # --- argument types (usage errors exit 2) -----------------------------------------------
 
-def _float_in(name: str, lo: float, hi: float, lo_open: bool, hi_open: bool):
-    interval = ("(" if lo_open else "[") + f"{lo:g}, {hi:g}" + (")" if hi_open else "]")
-
+def _parameter_type(entry):
+    """The argparse type of a real evaluation parameter: its table check, with the short
+    symbol (``nu``) the messages use."""
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number; got {text!r}") from None
-        ok = (math.isfinite(value) and (value > lo if lo_open else value >= lo)
-              and (value < hi if hi_open else value <= hi))
-        if not ok:
-            why = " (0.5, incompressible, is singular)" if name == "nu" and value >= 0.5 else ""
-            raise argparse.ArgumentTypeError(f"{name} must be in {interval}{why}; got {text}")
-        return value
+            raise argparse.ArgumentTypeError(f"{entry.symbol} must be a number; "
+                                             f"got {text!r}") from None
+        try:
+            return entry.check(value, name=entry.symbol)
+        except ParameterError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
 
+    parse.__name__ = entry.name  # argparse names the type in some messages
     return parse
 
 
@@ -105,25 +110,17 @@ def _frames(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-_POISSON = _float_in("nu", -1.0, 0.5, True, True)
-_BULGE = _float_in("gamma", 0.0, math.inf, False, True)
-_BLEND = _float_in("blend", 0.0, 1.0, False, False)
-
-
 # --- the parser --------------------------------------------------------------------------
 
 def _add_parameters(parser: argparse.ArgumentParser, what: str, stored: bool) -> None:
+    """The options of the evaluation parameters that have one (the parameter table)."""
     group = parser.add_argument_group(f"evaluation parameters ({what})")
-
-    def default(value: str) -> str:
-        return "default: the value stored on the binding" if stored else f"{value} by default"
-
-    group.add_argument("--poissonRatio", type=_POISSON, metavar="NU",
-                       help=f"Poisson ratio nu in (-1, 0.5); {default('0')}")
-    group.add_argument("--bulge", type=_BULGE, metavar="G",
-                       help=f"bulge factor gamma >= 0 (0: no bulge); {default('0')}")
-    group.add_argument("--blend", type=_BLEND, metavar="B",
-                       help=f"0 global (similarity), 1 local (corotational); {default('1')}")
+    for entry in OVERRIDABLE:
+        default = ("default: the value stored on the binding" if stored
+                   else f"{entry.fallback:g} by default")
+        group.add_argument(entry.flag, type=_parameter_type(entry), metavar=entry.metavar,
+                           dest=entry.name,
+                           help=f"{entry.doc}, in {entry.range_text}; {default}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -153,8 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the point-based prims to bind")
     p.add_argument("--time", type=_time_code, metavar="T",
                    help="time code of the rest pose (default: the default time)")
-    p.add_argument("--coordinates", choices=("somigliana", "green", "meanValue"),
-                   default="somigliana", help="kind of coordinates (default: somigliana)")
+    p.add_argument("--coordinates", choices=KIND_NAMES, default=KIND_NAMES[0],
+                   help=f"kind of coordinates (default: {KIND_NAMES[0]})")
     _add_parameters(p, "stored on the binding", stored=False)
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the binding layer to write")
@@ -245,11 +242,7 @@ def _open_stage(path: str):
 
 
 def _parameters(args) -> dict:
-    return {"poisson_ratio": args.poissonRatio, "bulge": args.bulge, "blend": args.blend}
-
-
-def _plural(n: int, noun: str) -> str:
-    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+    return {entry.name: getattr(args, entry.name) for entry in OVERRIDABLE}
 
 
 # --- subcommands -------------------------------------------------------------------------
@@ -299,87 +292,27 @@ def _masked_prims(path: str, mask: list[str]) -> list[str]:
 
 
 def _describe_report(report) -> str:
-    return (f"{_plural(len(report.prims), 'prim')} ({_plural(report.n_points, 'point')}) on "
-            f"{_plural(len(report.cages), 'cage')} over {_plural(len(report.frames), 'frame')}")
-
-
-#: Evaluation parameters that only Somigliana coordinates use (info leaves them out for
-#: Green and mean value bindings).
-_SOMIGLIANA_ONLY = frozenset(f"somigliana:{n}" for n in (
-    "poissonRatio", "bulge", "blend", "bulgeType", "forceBalance", "faceRotation",
-    "rotationBlend"))
-
-
-def _binding_summary(prim) -> dict:
-    """What ``info`` says about one bound prim (read from the attributes, so that a broken
-    binding is still described)."""
-    from .usd import PARAMETER_FALLBACKS, binding_status
-    from .usd import binding as b
-
-    def get(name):
-        attr = prim.GetAttribute(name)
-        return attr.Get() if attr else None
-
-    rel = prim.GetRelationship(b.CAGE)
-    targets = [str(t) for t in rel.GetTargets()] if rel else []
-    vshape = list(get(b.VERTEX_COORDINATES_SHAPE) or [])
-    fshape = list(get(b.FACE_COORDINATES_SHAPE) or [])
-    n_values = (math.prod(vshape) if len(vshape) == 3 else 0) + \
-        (math.prod(fshape) if len(fshape) == 3 else 0)
-    bind_time = get(b.BIND_TIME)
-    kind = get(b.COORDINATES)
-    parameters = {}
-    for name, fallback in PARAMETER_FALLBACKS.items():
-        if kind in ("green", "meanValue") and name in _SOMIGLIANA_ONLY:
-            continue  # authored on every binding, but only Somigliana coordinates read them
-        attr = prim.GetAttribute(name)
-        value = attr.Get() if attr and attr.HasAuthoredValue() else None
-        entry = {"value": fallback if value is None else _plain(value),
-                 "authored": value is not None}
-        if attr and attr.GetNumTimeSamples():
-            entry["timeSamples"] = attr.GetNumTimeSamples()
-        parameters[name.split(":", 1)[1]] = entry
-    problems = binding_status(prim)
-    return {
-        "prim": str(prim.GetPath()),
-        "cage": targets[0] if len(targets) == 1 else targets,
-        "coordinates": kind,
-        "bindTime": None if bind_time is None or math.isnan(bind_time) else bind_time,
-        "N": vshape[0] if vshape else None,
-        "V": vshape[1] if len(vshape) > 1 else None,
-        "F": fshape[1] if len(fshape) > 1 else None,
-        "MB": 4 * n_values / 1e6,
-        "parameters": parameters,
-        "problems": problems,
-    }
-
-
-def _plain(value):
-    if isinstance(value, (bool, int, float, str)):
-        return value
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return str(value)
+    return (f"{plural(len(report.prims), 'prim')} ({plural(report.n_points, 'point')}) on "
+            f"{plural(len(report.cages), 'cage')} over {plural(len(report.frames), 'frame')}")
 
 
 def _cmd_info(args) -> int:
-    from .usd import bound_prims
+    from .usd import binding_summary, bound_prims
 
     stage = _open_stage(args.file)
-    summaries = [_binding_summary(p) for p in bound_prims(stage)]
+    summaries = [binding_summary(p) for p in bound_prims(stage)]
     if args.json:
         print(json.dumps({"file": args.file, "boundPrims": summaries}, indent=2))
         return 0
     start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
     times = f", time codes {start:g}-{end:g}" if stage.HasAuthoredTimeCodeRange() else ""
-    print(f"{args.file}: {_plural(len(summaries), 'bound prim')}{times}")
+    print(f"{args.file}: {plural(len(summaries), 'bound prim')}{times}")
     for s in summaries:
         when = "the default time" if s["bindTime"] is None else f"time {s['bindTime']:g}"
         params = " ".join(f"{k}={_fmt(v['value'])}" + ("*" if v.get("timeSamples") else "")
                           for k, v in s["parameters"].items())
         status = "ok" if not s["problems"] else (
-            f"{_plural(len(s['problems']), 'problem')} (first: {s['problems'][0]}); run "
+            f"{plural(len(s['problems']), 'problem')} (first: {s['problems'][0]}); run "
             f"'{_PROG} check {args.file}'")
         print(f"{s['prim']}\n"
               f"  cage         {s['cage'] or '(none)'}\n"
@@ -421,7 +354,7 @@ def _cmd_check(args) -> int:
         label = {kinds.Error: "Error", kinds.Warn: "Warning"}.get(e.GetType(), "Info")
         print(f"{label}: ({e.GetIdentifier()}) {e.GetMessage()}")
     failed = n_errors > 0 or (args.strict and n_warnings > 0)
-    summary = f"{_plural(n_errors, 'error')}, {_plural(n_warnings, 'warning')}"
+    summary = f"{plural(n_errors, 'error')}, {plural(n_warnings, 'warning')}"
     print(f"{'Failed' if failed else 'Success'}! {args.file}: {summary}")
     return 1 if failed else 0
 
@@ -459,26 +392,24 @@ def _cmd_demo(args) -> int:
 
 # --- entry point -------------------------------------------------------------------------
 
-#: Library parameter names as the options that set them, for data error messages.
-_OPTION_NAMES = {"cage_path": "--cage", "mesh_paths": "--meshes",
-                 "poisson_ratio": "--poissonRatio", "save_every": "--saveEvery"}
-#: Library parameter names that are also plain English words: replaced only where a message
-#: starts with them ("prims: /X does not exist"), never inside USD's own sentences.
-_LEADING_OPTION_NAMES = {"prims": "--mask"}
+#: The options that set library parameters, for data errors about them (ParameterError).
+_OPTIONS = {"cage_path": "--cage", "mesh_paths": "--meshes", "prims": "--mask",
+            "save_every": "--saveEvery", "time": "--time", "coordinates": "--coordinates",
+            **{entry.name: entry.flag for entry in OVERRIDABLE}}
 
 #: The location part of a pxr.Tf error ("Error in 'Func' at line 12 in file f.cpp : ").
 _TF_LOCATION = re.compile(r"Error in '[^']*' at line \d+ in file \S+ : ")
 
 
 def _one_line(exc: BaseException) -> str:
-    """An exception's message on one line, without USD's source locations, naming options
-    instead of library parameters."""
-    text = " ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+    """An exception's message on one line, without USD's source locations; an error about a
+    library parameter (:class:`usd_somigliana.ParameterError`) names its option."""
+    if isinstance(exc, ParameterError) and exc.parameter in _OPTIONS:
+        text = exc.renamed(_OPTIONS[exc.parameter])
+    else:
+        text = str(exc)
+    text = " ".join(part.strip() for part in text.splitlines() if part.strip())
     text = _TF_LOCATION.sub("", text).replace("''", "'").strip(" '")
-    text = re.sub(r"\b(" + "|".join(_OPTION_NAMES) + r")\b(?=[: ])",
-                  lambda m: _OPTION_NAMES[m.group(1)], text)
-    text = re.sub(r"^(" + "|".join(_LEADING_OPTION_NAMES) + r")\b(?=[: ])",
-                  lambda m: _LEADING_OPTION_NAMES[m.group(1)], text)
     return text or type(exc).__name__
 
 

@@ -17,8 +17,8 @@ from collections.abc import Callable
 import numpy as np
 
 from . import tolerances as tol
-from .cage import Polygon, as_query_points, validate_polygon
 from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
+from .cage import Polygon, as_query_points, validate_polygon
 from .checks import check_chunk_size, check_dtype
 from .coordinates import fill_chunks, refuse_outside
 

@@ -21,14 +21,15 @@ The geometry functions are numpy only; pxr is imported by the two writers when t
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import write_atomically
+from .mesh import polygon_topology, vertex_normals
 
 __all__ = [
     "DemoResult",
@@ -174,18 +175,9 @@ def limb_mesh(n_around: int = 64, n_rows: int = 50) -> LimbMesh:
     st[:, 0] = np.minimum(st[:, 0], 1.0)
 
     triangles = np.vstack([fan0, quads[:, [0, 1, 2]], quads[:, [0, 2, 3]], fan1])
+    topology = polygon_topology(np.full(len(triangles), 3), triangles, len(points))
     return LimbMesh(points=points, face_vertex_counts=counts, face_vertex_indices=indices,
-                    normals=_vertex_normals(points, triangles), st=st, st_indices=st_indices)
-
-
-def _vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(N, 3) unit area-weighted vertex normals of a triangulated surface."""
-    p0, p1, p2 = (points[triangles[:, i]] for i in range(3))
-    face = np.cross(p1 - p0, p2 - p0)                     # twice the area, outward
-    normals = np.zeros_like(points)
-    for i in range(3):
-        np.add.at(normals, triangles[:, i], face)
-    return normals / np.linalg.norm(normals, axis=1, keepdims=True)
+                    normals=vertex_normals(points, topology), st=st, st_indices=st_indices)
 
 
 def limb_cage(n_rings: int = 7) -> tuple[np.ndarray, np.ndarray]:
@@ -326,24 +318,6 @@ def demo_animation(rest_points, frames: int = 48, *, bend: float = math.radians(
 
 # --- files -------------------------------------------------------------------------------
 
-def replace_atomically(write: Callable[[str], None], path: Path) -> None:
-    """Write through ``write(tmp_path)`` into a temporary file next to ``path``, then move it
-    into place; on failure the temporary file is removed and ``path`` is left alone."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_demo_scene(path, *, n_around: int = 64, n_rows: int = 50, n_rings: int = 7,
                      frames: int = 48) -> Path:
     """Write the demo's input scene: the limb and its animated cage, no binding.
@@ -430,7 +404,7 @@ def write_demo_scene(path, *, n_around: int = 64, n_rows: int = 50, n_rings: int
         points.Set(value, float(t))
         extent.Set(UsdGeom.PointBased.ComputeExtent(value), float(t))
 
-    replace_atomically(lambda tmp: _export(stage.GetRootLayer(), tmp), path)
+    write_atomically(path, lambda tmp: _export(stage.GetRootLayer(), tmp))
     return path
 
 

@@ -47,7 +47,7 @@ def evaluate_somigliana(binding: SomiglianaBinding, frames: np.ndarray, *,
     matrix, one ``(N, B) @ (B, ncol frames)`` product in ``dtype``, and the compiled
     rotations (global) or 3x3 / 2x2 solves (local) about the deformed cage centroid.
     """
-    from . import _deform_kernels as dk   # numba: imported on first use, as the kernels
+    from . import _deform_kernels as dk  # numba: imported on first use, as the kernels
 
     n_frames = frames.shape[0]
     out = np.empty((n_frames, binding.n_points, binding.dim))

@@ -22,6 +22,8 @@ from .checks import ParameterError, check_bool, check_choice, check_real, interv
 
 __all__ = [
     "DEFORM_PARAMETERS",
+    "NAMESPACE",
+    "OVERRIDABLE",
     "PARAMETERS",
     "Parameter",
     "parameter",
@@ -196,7 +198,7 @@ def _at_or_above(value, hi: float) -> bool:
 
 
 def _range_words(interval: tuple) -> str:
-    lo, hi, lo_open, hi_open = interval
+    lo, hi, lo_open, _ = interval
     if math.isinf(hi):
         return f"finite and {'>' if lo_open else '>='} {lo:g}"
     return f"in {interval_text(*interval)}"
@@ -209,7 +211,7 @@ PARAMETERS: tuple[Parameter, ...] = (
               interval=(-1.0, 0.5, True, True), flag="--poissonRatio", symbol="nu",
               metavar="NU", singular="(0.5, incompressible, is singular)"),
     Parameter("bulge", "bulge", "real", 0.0,
-              "bulge factor gamma >= 0 (0: no bulge)",
+              "bulge factor gamma (0: no bulge)",
               interval=(0.0, math.inf, False, True), flag="--bulge", symbol="gamma",
               metavar="G"),
     Parameter("blend", "blend", "real", 1.0,
@@ -240,6 +242,10 @@ PARAMETERS: tuple[Parameter, ...] = (
 )
 
 _BY_NAME = {p.name: p for p in PARAMETERS}
+
+#: The parameters that ``bind`` sets and ``deform`` overrides from the command line (and the
+#: USD functions take as keywords): those with an option.
+OVERRIDABLE: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.flag)
 
 #: The keywords of :func:`usd_somigliana.deform`, in table order.
 DEFORM_PARAMETERS: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.scope == "deform")

@@ -19,7 +19,7 @@ import numpy as np
 from .cage import as_query_points, validate_polygon
 from .parameters import parameter
 
-__all__ = ["reference_fields_2d", "reference_somigliana_2d", "reference_green_2d"]
+__all__ = ["reference_fields_2d", "reference_green_2d", "reference_somigliana_2d"]
 
 
 def _nodes(polygon, order: int, subdivisions: int):

@@ -24,25 +24,22 @@ try:
 except SchemaRegistrationError as _exc:
     warnings.warn(str(_exc), SchemaRegistrationWarning, stacklevel=2)
 
-from .binding import (
-    COORDINATE_KINDS,
-    FORMAT_VERSION,
-    PARAMETER_FALLBACKS,
+from .author import bind
+from .evaluate import DeformReport, deform_stage
+from .files import bind_file, deform_file
+from .frames import parse_frames
+from .read import (
     BindingInfo,
     BindingParameters,
-    bind,
-    binding_status,
+    binding_summary,
     bound_prims,
-    cage_triangles,
     read_binding,
     read_binding_info,
     read_parameters,
-    topology_hash,
-    world_points,
-    world_transform,
 )
-from .evaluate import DeformReport, deform_stage, parse_frames
-from .files import bind_file, deform_file
+from .schema import COORDINATE_KINDS, FORMAT_VERSION, PARAMETER_FALLBACKS
+from .stage_geometry import cage_triangles, topology_hash, world_points, world_transform
+from .status import Problem, binding_status
 
 __all__ = [
     "COORDINATE_KINDS",
@@ -56,8 +53,10 @@ __all__ = [
     "SchemaRegistrationError",
     "SchemaRegistrationWarning",
     "bind",
+    "Problem",
     "bind_file",
     "binding_status",
+    "binding_summary",
     "bound_prims",
     "cage_triangles",
     "deform_file",

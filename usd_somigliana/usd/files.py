@@ -16,13 +16,15 @@ This module owns the file handling around :func:`usd_somigliana.usd.bind` and
 from __future__ import annotations
 
 import os
-import secrets
 from collections.abc import Callable
 from contextlib import contextmanager
 
 from pxr import Sdf, Tf, Usd, UsdUtils
 
-from .binding import bind
+from ..atomic import atomic_output
+from ..checks import ParameterError
+from ..parameters import OVERRIDABLE
+from .author import bind
 from .evaluate import DeformReport, deform_stage
 
 __all__ = ["bind_file", "deform_file"]
@@ -40,7 +42,7 @@ def _check_paths(input_path, output_path) -> tuple[str, str]:
     """Absolute input and output paths, after the checks that need no writing."""
     for name, value in (("input_path", input_path), ("output_path", output_path)):
         if not isinstance(value, (str, os.PathLike)) or not os.fspath(value):
-            raise ValueError(f"{name} must be a file path; got {value!r}")
+            raise ParameterError(name, f"must be a file path; got {value!r}")
     source = os.path.abspath(os.fspath(input_path))
     target = os.path.abspath(os.fspath(output_path))
     if not os.path.isfile(source):
@@ -79,34 +81,26 @@ def _new_layer(source_layer: Sdf.Layer, source: str, target: str, *, sublayer: b
     """A new layer in a temporary file next to ``target``, moved into place on success.
 
     Yields the layer (metadata copied, input sublayered, comment stamped); on a clean exit
-    saves it and replaces ``target`` with it; on any exception removes the temporary file.
+    saves it and replaces ``target`` with it (:func:`usd_somigliana.atomic.atomic_output`);
+    on any exception the temporary file is removed.
     """
-    folder, name = os.path.split(target)
-    stem, ext = os.path.splitext(name)
-    temp = os.path.join(folder, f".{stem}.tmp-{secrets.token_hex(4)}{ext}")
-    layer = None
-    try:
+    with atomic_output(target) as temp:
         try:
             layer = Sdf.Layer.CreateNew(temp)
         except Tf.ErrorException as exc:
             raise OSError(f"cannot create the output layer {temp}: {exc}") from None
         if layer is None:
             raise OSError(f"cannot create the output layer {temp}")
-        UsdUtils.CopyLayerMetadata(source_layer, layer, skipSublayers=True)
-        if sublayer:
-            layer.subLayerPaths.append(_sublayer_path(source, target))
-        layer.comment = comment
-        yield layer
-        if not layer.Save():
-            raise OSError(f"could not save the output layer {temp}")
-        os.replace(temp, target)
-    except BaseException:
-        layer = None
-        if os.path.exists(temp):
-            os.remove(temp)
-        raise
-    finally:
-        layer = None
+        try:
+            UsdUtils.CopyLayerMetadata(source_layer, layer, skipSublayers=True)
+            if sublayer:
+                layer.subLayerPaths.append(_sublayer_path(source, target))
+            layer.comment = comment
+            yield layer
+            if not layer.Save():
+                raise OSError(f"could not save the output layer {temp}")
+        finally:
+            del layer  # release the layer before its file is moved or removed
     stale = Sdf.Layer.Find(target)
     if stale is not None:
         stale.Reload(force=True)  # a copy of the old file open in this process
@@ -175,8 +169,9 @@ def deform_file(input_path, output_path, frames, *, sublayer_input: bool = True,
                               bulge=bulge, blend=blend, save_every=save_every,
                               progress=progress)
         # the parameters are validated by now: describe the run with the values it used
-        given = {"poissonRatio": poisson_ratio, "bulge": bulge, "blend": blend}
-        overrides = ", ".join(f"{k}={float(v):g}" for k, v in given.items() if v is not None)
+        given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend}
+        overrides = ", ".join(f"{p.usd_name}={float(given[p.name]):g}" for p in OVERRIDABLE
+                              if given[p.name] is not None)
         f = report.frames
         layer.comment = (f"{comment} deformed by its cages at {len(f)} frames from {f[0]:g} "
                          f"to {f[-1]:g}" + (f", overriding {overrides}" if overrides else ""))

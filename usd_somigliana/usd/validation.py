@@ -32,8 +32,10 @@ import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdValidation
 
 from .. import tolerances as tol
-from . import binding as _b
-from ._registration import SCHEMA_NAME
+from ..text import plural
+from .schema import BIND_TIME, CAGE_REST_POINTS, REST_POINTS, SCHEMA_NAME, is_bound
+from .stage_geometry import describe_time, world_points
+from .status import binding_status, cage_target
 
 __all__ = [
     "KEYWORD",
@@ -57,41 +59,23 @@ VALIDATOR_NAMES = (_BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED)
 _ERROR = UsdValidation.ValidationErrorType.Error
 _WARN = UsdValidation.ValidationErrorType.Warn
 
-def _kind(message: str) -> str:
-    """The kind of a binding_status problem (:class:`~usd_somigliana.usd.binding.Problem`)."""
-    return getattr(message, "kind", "InvalidBinding")
-
-
-def _count(n: int, noun: str) -> str:
-    if n == 1:
-        return f"1 {noun}"
-    return f"{n} {noun[:-1] + 'ies' if noun.endswith('y') else noun + 's'}"
-
-
 def _error(name: str, kind, prim: Usd.Prim, message: str):
     site = UsdValidation.ValidationErrorSite(prim.GetStage(), prim.GetPath())
     return UsdValidation.ValidationError(name, kind, [site], message)
 
 
-def _is_bound(prim: Usd.Prim) -> bool:
-    return SCHEMA_NAME in prim.GetPrimTypeInfo().GetAppliedAPISchemas()
-
-
 def _cage_of(prim: Usd.Prim) -> Usd.Prim | None:
-    rel = prim.GetRelationship(_b.CAGE)
-    targets = rel.GetTargets() if rel else []
-    if len(targets) != 1:
-        return None
-    cage = prim.GetStage().GetPrimAtPath(targets[0])
-    return cage if cage and cage.IsA(UsdGeom.Mesh) else None
+    """The bound prim's cage when it is a Mesh (else the BindingValidator reports it)."""
+    cage, _ = cage_target(prim)
+    return cage if cage is not None and cage.IsA(UsdGeom.Mesh) else None
 
 
 # --- the validators' tasks ---------------------------------------------------------------
 
 def _check_binding(prim: Usd.Prim, _time_range=None):
-    if not _is_bound(prim):
+    if not is_bound(prim):
         return []
-    return [_error(_kind(p), _ERROR, prim, p) for p in _b.binding_status(prim)]
+    return [_error(p.kind, _ERROR, prim, p) for p in binding_status(prim)]
 
 
 def _sample_times(attr: Usd.Attribute, time_range) -> list[float]:
@@ -100,10 +84,10 @@ def _sample_times(attr: Usd.Attribute, time_range) -> list[float]:
 
 
 def _check_cage_animation(prim: Usd.Prim, time_range=None):
-    if not _is_bound(prim):
+    if not is_bound(prim):
         return []
     cage = _cage_of(prim)
-    stored = prim.GetAttribute(_b.CAGE_REST_POINTS)
+    stored = prim.GetAttribute(CAGE_REST_POINTS)
     stored = stored.Get() if stored else None
     if cage is None or stored is None:
         return []  # the BindingValidator reports it
@@ -125,13 +109,13 @@ def _check_cage_animation(prim: Usd.Prim, time_range=None):
         errors.append(_error(
             "PointCountChanged", _ERROR, prim,
             f"cage {cage.GetPath()} has {n} points at time {t:g}, the binding "
-            f"{len(stored)} ({len(count_errors)} of {_count(len(times), 'time sample')} "
+            f"{len(stored)} ({len(count_errors)} of {plural(len(times), 'time sample')} "
             f"differ); the deformation fails at those frames"))
     if bad_values:
         errors.append(_error(
             "NonFinitePoints", _ERROR, prim,
             f"cage {cage.GetPath()} has NaN or infinite points at time {bad_values[0]:g} "
-            f"({len(bad_values)} of {_count(len(times), 'time sample')})"))
+            f"({len(bad_values)} of {plural(len(times), 'time sample')})"))
     animated = [a.GetName() for a in (mesh.GetFaceVertexCountsAttr(),
                                       mesh.GetFaceVertexIndicesAttr())
                 if a.GetNumTimeSamples() > 0]
@@ -153,31 +137,31 @@ def _drift(stored, current: np.ndarray) -> tuple[float, float]:
 
 
 def _check_rest_pose(prim: Usd.Prim, _time_range=None):
-    if not _is_bound(prim):
+    if not is_bound(prim):
         return []
-    bind_time = prim.GetAttribute(_b.BIND_TIME)
+    bind_time = prim.GetAttribute(BIND_TIME)
     bind_time = bind_time.Get() if bind_time else None
     if bind_time is None:
         return []
     time = Usd.TimeCode(bind_time)   # NaN is the default time
     errors = []
-    checks = [("RestPointsEdited", prim, _b.REST_POINTS, f"{prim.GetPath()}")]
+    checks = [("RestPointsEdited", prim, REST_POINTS, f"{prim.GetPath()}")]
     cage = _cage_of(prim)
     if cage is not None:
-        checks.append(("CageRestPointsEdited", cage, _b.CAGE_REST_POINTS,
+        checks.append(("CageRestPointsEdited", cage, CAGE_REST_POINTS,
                        f"cage {cage.GetPath()}"))
     for name, source, attr_name, what in checks:
         attr = prim.GetAttribute(attr_name)
         stored = attr.Get() if attr else None
         try:
-            current = _b.world_points(source, time)
+            current = world_points(source, time)
         except ValueError:
             continue  # the BindingValidator reports missing points
         if stored is None or len(stored) != len(current):
             continue  # ditto for changed counts
         drift, scale = _drift(stored, current)
         if drift > tol.REST_POSE_EDITED * scale:
-            when = "the default time" if time.IsDefault() else f"time {time.GetValue():g}"
+            when = describe_time(time)
             errors.append(_error(
                 name, _WARN, prim,
                 f"{what} points at bind time ({when}) moved by up to {drift:.3g} from "
@@ -187,13 +171,13 @@ def _check_rest_pose(prim: Usd.Prim, _time_range=None):
 
 
 def _check_schema_applied(prim: Usd.Prim, _time_range=None):
-    if _is_bound(prim):
+    if is_bound(prim):
         return []
     names = [n for n in prim.GetPropertyNames() if n.startswith("somigliana:")]
     if not names:
         return []
     return [_error("SchemaNotApplied", _WARN, prim,
-                   f"{prim.GetPath()} has {_count(len(names), 'somigliana:* property')} "
+                   f"{prim.GetPath()} has {plural(len(names), 'somigliana:* property')} "
                    f"({', '.join(names[:3])}) but not {SCHEMA_NAME} in its apiSchemas; it is not "
                    f"evaluated")]
 

@@ -1,0 +1,335 @@
+"""Authoring bindings: :func:`bind` computes cage coordinates and writes the schema's data.
+
+:func:`bind` reads a cage Mesh and point-based prims at one time code, computes their cage
+coordinates in world space (the kind's function from :mod:`usd_somigliana.kinds`) and
+authors the complete binding into one layer: the schema, the relationship to the cage, the
+rest data, the float32 coordinate arrays and every evaluation parameter, so that files
+evaluate without the schema plugin (docs/schema.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+from ..cage import validate_cage
+from ..checks import ParameterError, check_chunk_size
+from ..kinds import kind
+from ..parameters import parameter
+from ._registration import SCHEMA_NAME, require_schema
+from .schema import (
+    BIND_DATA,
+    BIND_TIME,
+    CAGE,
+    CAGE_BIND_TRANSFORM,
+    CAGE_FACE_COUNT,
+    CAGE_REST_POINTS,
+    CAGE_TOPOLOGY_HASH,
+    COORDINATES,
+    FACE_COORDINATES,
+    FACE_COORDINATES_SHAPE,
+    FORMAT_VERSION,
+    FORMAT_VERSION_ATTR,
+    GEOM_BIND_TRANSFORM,
+    PARAMETERS_BY_ATTRIBUTE,
+    REST_POINTS,
+    VERTEX_COORDINATES,
+    VERTEX_COORDINATES_SHAPE,
+    value_type,
+)
+from .specs import set_value
+from .stage_geometry import (
+    DEFAULT_TIME,
+    as_prim_path,
+    as_time,
+    cage_triangles,
+    describe_time,
+    is_mirror,
+    topology_hash,
+    world_points,
+    world_transform,
+)
+
+__all__ = ["bind"]
+
+
+@dataclass
+class _Prepared:
+    prim: Usd.Prim
+    spec_path: Sdf.Path
+    matrix: np.ndarray
+    rest: np.ndarray
+    binding: object
+    authored: frozenset  # evaluation parameters that already have a value on the stage
+
+
+def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
+         coordinates: str = "somigliana", layer: Sdf.Layer | None = None,
+         poisson_ratio: float | None = None, bulge: float | None = None,
+         blend: float | None = None,
+         progress: bool | Callable[[int, int], None] | None = None,
+         chunk_size: int | None = None) -> dict:
+    """Bind point-based prims to a cage Mesh and author the binding into a layer.
+
+    Parameters
+    ----------
+    stage : Usd.Stage
+        The stage holding the cage and the prims (in-memory stages work).
+    cage_path : str or Sdf.Path
+        The cage: a Mesh of triangles forming a closed, consistently oriented surface that
+        encloses every bound point at ``time``.
+    mesh_paths : str, Sdf.Path or iterable of them
+        The prims to bind: point-based (Mesh, Points, BasisCurves, ...), distinct, not the
+        cage.
+    time : Usd.TimeCode or float, optional
+        Time code at which the cage, the points and the transforms are read (default: the
+        default time); stored in ``somigliana:bindTime``.
+    coordinates : {"somigliana", "green", "meanValue"}, optional
+        The kind of coordinates to compute (default "somigliana").
+    layer : Sdf.Layer, optional
+        Where to author (default: the layer of the stage's edit target). Prims that the
+        layer does not define get ``over`` specs. The layer need not be part of the stage
+        (for example a new layer to sublayer over the input later), but then the stage
+        does not see the binding until the layer is composed.
+    poisson_ratio : float in (-1, 0.5), optional
+        Authored to ``somigliana:poissonRatio`` (time samples of it in ``layer`` are
+        cleared). None keeps an authored value or authors the fallback 0.
+    bulge : float >= 0, optional
+        ``somigliana:bulge``, as ``poisson_ratio`` (fallback 0).
+    blend : float in [0, 1], optional
+        ``somigliana:blend``, as ``poisson_ratio`` (fallback 1).
+    progress : bool or callable(done, total), optional
+        As in :func:`usd_somigliana.somigliana_coordinates`; a callable receives the points
+        done and the total over all prims.
+    chunk_size : int > 0, optional
+        Points computed per chunk (bounds the working memory).
+
+    Returns
+    -------
+    dict of Sdf.Path to SomiglianaBinding, GreenBinding or MeanValueBinding
+        The binding of every prim, in world space, in the order of ``mesh_paths``, with
+        float32 coordinate arrays (the values written to the layer).
+
+    Raises
+    ------
+    ValueError
+        If an argument is out of range; the cage is missing, not a Mesh, not made of
+        triangles, or not a closed outward 2-manifold in world space; a prim is missing,
+        not point-based (CanApplyAPI fails), has no points, or has a point outside or on the
+        cage (the core error, prefixed with the prim path); or a stronger layer of the
+        stage holds bind data that would hide the new binding. Nothing is authored then.
+    usd_somigliana.usd.SchemaRegistrationError
+        If the schema could not be registered in this process.
+
+    Notes
+    -----
+    Every value the evaluator needs is authored, including the evaluation parameters that
+    still have their fallback, so that the file evaluates where the plugin is absent. The
+    coordinates are stored as float32 in the layout of the numpy bindings: somigliana
+    vertex (N, V, 10) and face (N, F, 7) fields, green (N, V, 1) phi and (N, F, 1) psi,
+    meanValue (N, V, 1) and (N, F, 0).
+
+    Examples
+    --------
+    Bind a point in a tetrahedron cage; its mean value coordinates give it back:
+
+    >>> import numpy as np
+    >>> from pxr import Usd, UsdGeom
+    >>> from usd_somigliana.usd import bind, read_binding
+    >>> stage = Usd.Stage.CreateInMemory()
+    >>> cage = UsdGeom.Mesh.Define(stage, "/Cage")
+    >>> _ = cage.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)])
+    >>> _ = cage.CreateFaceVertexCountsAttr([3, 3, 3, 3])
+    >>> _ = cage.CreateFaceVertexIndicesAttr([0, 2, 1, 0, 1, 3, 0, 3, 2, 1, 2, 3])
+    >>> _ = UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr([(0.2, 0.2, 0.2)])
+    >>> _ = bind(stage, "/Cage", "/Body", coordinates="meanValue")
+    >>> binding, info = read_binding(stage.GetPrimAtPath("/Body"))
+    >>> x = binding.vertex_weights @ info.cage_rest_points
+    >>> bool(np.allclose(x, [[0.2, 0.2, 0.2]], atol=1e-6))
+    True
+    """
+    require_schema()
+    if not isinstance(stage, Usd.Stage):
+        raise ValueError(f"stage must be a Usd.Stage; got {type(stage).__name__}")
+    time = as_time(time)
+    entry = kind(coordinates)
+    given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend}
+    explicit = {parameter(name).attribute: parameter(name).to_usd(parameter(name).check(value))
+                for name, value in given.items() if value is not None}
+    check_chunk_size(chunk_size)
+    if not (progress is None or isinstance(progress, bool) or callable(progress)):
+        raise ParameterError("progress", f"must be a bool, a callable(done, total) or None; "
+                                         f"got {progress!r}")
+    if layer is None:
+        target = stage.GetEditTarget()
+        layer = target.GetLayer()
+        map_path = target.MapToSpecPath
+    elif isinstance(layer, Sdf.Layer):
+        def map_path(p):
+            return p
+    else:
+        raise ParameterError("layer", f"must be an Sdf.Layer or None; got {layer!r}")
+
+    cage_path = as_prim_path(cage_path, "cage_path")
+    if isinstance(mesh_paths, (str, Sdf.Path, Usd.Prim)):
+        mesh_paths = [mesh_paths]
+    paths = [as_prim_path(p, "mesh_paths") for p in mesh_paths]
+    if not paths:
+        raise ParameterError("mesh_paths", "is empty: give at least one prim to bind")
+    seen = set()
+    for p in paths:
+        if p in seen:
+            raise ParameterError("mesh_paths", f"lists {p} more than once")
+        if p == cage_path:
+            raise ParameterError("mesh_paths", f"lists the cage {p} itself")
+        seen.add(p)
+
+    # Cage: topology, world points, world transform, all at `time`.
+    cage = stage.GetPrimAtPath(cage_path)
+    if not cage:
+        raise ValueError(f"cage {cage_path} does not exist on the stage")
+    if not cage.IsA(UsdGeom.Mesh):
+        raise ValueError(f"cage {cage_path} is not a Mesh (type {cage.GetTypeName()!r})")
+    cage_matrix = world_transform(cage, time)
+    faces = cage_triangles(cage, time, mirrored=is_mirror(cage_matrix))
+    cage_points = world_points(cage, time)
+    try:
+        rest_cage = validate_cage(cage_points, faces)
+    except ValueError as exc:
+        raise ValueError(f"cage {cage_path} (in world space at {describe_time(time)}): "
+                         f"{exc}") from exc
+
+    prims = []
+    for p in paths:
+        prim = stage.GetPrimAtPath(p)
+        if not prim:
+            raise ValueError(f"mesh {p} does not exist on the stage")
+        if prim.IsInstanceProxy():
+            raise ValueError(f"mesh {p} is an instance proxy and cannot be edited; bind the "
+                             f"prim in its prototype or make the instance non-instanceable")
+        can = prim.CanApplyAPI(SCHEMA_NAME)
+        if not can:
+            why = getattr(can, "whyNot", "") or (can[1] if isinstance(can, tuple) else "")
+            raise ValueError(f"{SCHEMA_NAME} cannot be applied to {p} (type "
+                             f"{prim.GetTypeName()!r}): {why}")
+        prims.append(prim)
+    _refuse_stronger_opinions(stage, prims, layer)
+
+    pts = []
+    matrices = []
+    for prim in prims:
+        matrices.append(world_transform(prim, time))
+        pts.append(world_points(prim, time))
+
+    total = sum(len(x) for x in pts)
+    prepared = []
+    done = 0
+    for prim, matrix, x in zip(prims, matrices, pts):
+        report = progress
+        if callable(progress):
+            def report(d, _t, _offset=done):
+                progress(_offset + d, total)
+        try:
+            # float32 storage, as the file stores it: half the memory of a float64 binding
+            binding = entry.compute(rest_cage.points, rest_cage.faces, x, chunk_size=chunk_size,
+                              progress=report, dtype=np.float32)
+        except ValueError as exc:
+            raise ValueError(f"{prim.GetPath()}: {exc}") from exc
+        done += len(x)
+        authored = frozenset(name for name in PARAMETERS_BY_ATTRIBUTE
+                             if prim.GetAttribute(name)
+                             and prim.GetAttribute(name).HasAuthoredValue())
+        prepared.append(_Prepared(prim=prim, spec_path=map_path(prim.GetPath()),
+                                  matrix=matrix, rest=x, binding=binding, authored=authored))
+
+    common = {
+        FORMAT_VERSION_ATTR: FORMAT_VERSION,
+        COORDINATES: entry.name,
+        BIND_TIME: time.GetValue(),
+        CAGE_REST_POINTS: Vt.Vec3fArray.FromNumpy(
+            np.ascontiguousarray(rest_cage.points, dtype=np.float32)),
+        CAGE_FACE_COUNT: int(rest_cage.n_faces),
+        CAGE_TOPOLOGY_HASH: topology_hash(rest_cage.faces),
+        CAGE_BIND_TRANSFORM: Gf.Matrix4d(cage_matrix.tolist()),
+    }
+    cage_target = map_path(cage_path)
+    # Sdf only from here on: the Usd API must not be called inside an Sdf.ChangeBlock.
+    with Sdf.ChangeBlock():
+        for item in prepared:
+            _author(layer, item, cage_target, common, explicit)
+    return {item.prim.GetPath(): item.binding for item in prepared}
+
+
+def _apply_schema(prim_spec: Sdf.PrimSpec) -> None:
+    op = prim_spec.GetInfo("apiSchemas") if prim_spec.HasInfo("apiSchemas") else None
+    if op is None:
+        op = Sdf.TokenListOp()
+    if op.isExplicit:
+        if SCHEMA_NAME not in op.explicitItems:
+            op.explicitItems = list(op.explicitItems) + [SCHEMA_NAME]
+    else:
+        if SCHEMA_NAME in op.deletedItems:
+            op.deletedItems = [x for x in op.deletedItems if x != SCHEMA_NAME]
+        if SCHEMA_NAME not in op.prependedItems and SCHEMA_NAME not in op.appendedItems:
+            op.prependedItems = list(op.prependedItems) + [SCHEMA_NAME]
+    prim_spec.SetInfo("apiSchemas", op)
+
+
+def _author(layer: Sdf.Layer, item: _Prepared, cage_target: Sdf.Path, common: dict,
+            explicit: dict) -> None:
+    """Author one prim's binding with the Sdf API (callers hold an Sdf.ChangeBlock)."""
+    prim_spec = Sdf.CreatePrimInLayer(layer, item.spec_path)
+    _apply_schema(prim_spec)
+
+    rel = prim_spec.relationships.get(CAGE)
+    if rel is None:
+        other = prim_spec.properties.get(CAGE)
+        if other is not None:
+            prim_spec.RemoveProperty(other)
+        rel = Sdf.RelationshipSpec(prim_spec, CAGE, False)
+    rel.targetPathList.ClearEdits()
+    rel.targetPathList.explicitItems = [cage_target]
+
+    vertex, face = (np.ascontiguousarray(a, dtype=np.float32) for a in item.binding.fields())
+    values = dict(common)
+    values[GEOM_BIND_TRANSFORM] = Gf.Matrix4d(item.matrix.tolist())
+    values[REST_POINTS] = Vt.Vec3fArray.FromNumpy(
+        np.ascontiguousarray(item.rest, dtype=np.float32))
+    values[VERTEX_COORDINATES] = Vt.FloatArray.FromNumpy(vertex.reshape(-1))
+    values[VERTEX_COORDINATES_SHAPE] = Vt.IntArray(list(vertex.shape))
+    values[FACE_COORDINATES] = Vt.FloatArray.FromNumpy(face.reshape(-1))
+    values[FACE_COORDINATES_SHAPE] = Vt.IntArray(list(face.shape))
+    for name, type_name in BIND_DATA.items():
+        set_value(prim_spec, name, type_name, True, values[name])
+
+    for name, entry in PARAMETERS_BY_ATTRIBUTE.items():
+        if name in explicit:
+            value = explicit[name]
+        elif name in item.authored:
+            continue  # keep the artist's (possibly animated) value
+        else:
+            value = entry.usd_fallback
+        set_value(prim_spec, name, value_type(entry), entry.uniform, value)
+
+
+def _refuse_stronger_opinions(stage: Usd.Stage, prims, layer: Sdf.Layer) -> None:
+    """Refuse to write bind data that a stronger layer of the stage would hide."""
+    stack = list(stage.GetLayerStack(includeSessionLayers=True))
+    if layer not in stack:
+        return
+    ours = stack.index(layer)
+    for prim in prims:
+        for name in (VERTEX_COORDINATES, REST_POINTS, CAGE_REST_POINTS):
+            attr = prim.GetAttribute(name)
+            if not attr:
+                continue
+            for spec in attr.GetPropertyStack(Usd.TimeCode.Default()):
+                if spec.layer in stack and stack.index(spec.layer) < ours:
+                    raise ValueError(
+                        f"{attr.GetPath()} has an opinion in the stronger layer "
+                        f"{spec.layer.identifier}, which would hide the new binding "
+                        f"authored in {layer.identifier}; bind into that layer or remove "
+                        f"the old binding from it")

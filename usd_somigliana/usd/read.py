@@ -1,0 +1,343 @@
+"""Reading bindings: the numpy binding, the rest of the bind data, the evaluation parameters.
+
+:func:`read_binding` rebuilds the numpy binding (float64 or float32) of a bound prim and a
+:class:`BindingInfo` with the rest of the bind data, after the structural checks of
+:mod:`usd_somigliana.usd.status`; :func:`read_parameters` reads the (animatable) evaluation
+parameters at a time code, with the schema fallbacks where nothing is authored, also without
+the schema plugin; :func:`binding_summary` describes a binding for ``usdsomigliana info``,
+broken or not; :func:`bound_prims` finds the bound prims of a stage.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, make_dataclass
+
+import numpy as np
+from pxr import Sdf, Usd
+
+from ..checks import ParameterError, check_dtype
+from ..kinds import kind
+from ..parameters import PARAMETERS, parameter
+from .schema import (
+    BIND_TIME,
+    CAGE,
+    CAGE_BIND_TRANSFORM,
+    CAGE_FACE_COUNT,
+    CAGE_TOPOLOGY_HASH,
+    COORDINATE_KINDS,
+    COORDINATES,
+    FACE_COORDINATES,
+    FACE_COORDINATES_SHAPE,
+    FORMAT_VERSION_ATTR,
+    GEOM_BIND_TRANSFORM,
+    REST_POINTS,
+    VERTEX_COORDINATES,
+    VERTEX_COORDINATES_SHAPE,
+    is_bound,
+)
+from .stage_geometry import DEFAULT_TIME, as_prim_path, as_time, describe_time, world_points
+from .status import binding_status, inspect_binding, weight_values
+
+__all__ = [
+    "BindingInfo",
+    "BindingParameters",
+    "binding_summary",
+    "bound_prims",
+    "read_binding",
+    "read_binding_info",
+    "read_parameters",
+]
+
+
+# --- evaluation parameters ---------------------------------------------------------------
+
+def _deform_arguments(self, entry) -> dict:
+    """The :func:`usd_somigliana.deform` keywords that the coordinate kind ``entry``
+    (:mod:`usd_somigliana.kinds`) reads, as Python values (tokens turned into choices)."""
+    return {p.name: p.from_usd(getattr(self, p.name)) for p in entry.deform_parameters}
+
+
+def _parameters_doc() -> str:
+    lines = ["Evaluation parameters of a binding at one time code (see docs/schema.md).",
+             "", "Values are as USD stores them (tokens for choices). One field per entry of",
+             ":data:`usd_somigliana.parameters.PARAMETERS`.", "", "Attributes", "----------"]
+    for p in PARAMETERS:
+        what = {"real": "float", "bool": "bool", "name": "str"}.get(p.value)
+        kind_text = (f"float in {p.range_text}" if p.value == "real"
+                     else "{" + ", ".join(f'"{t}"' for t in p.tokens) + "}" if p.tokens
+                     else what)
+        lines += [f"{p.name} : {kind_text}", f"    {p.doc[0].upper()}{p.doc[1:]}."]
+    return "\n".join(lines) + "\n"
+
+
+BindingParameters = make_dataclass(
+    "BindingParameters", [(p.name, object) for p in PARAMETERS], frozen=True,
+    namespace={"deform_arguments": _deform_arguments, "__module__": __name__})
+BindingParameters.__doc__ = _parameters_doc()
+
+
+def read_parameters(prim: Usd.Prim, time=DEFAULT_TIME) -> BindingParameters:
+    """The evaluation parameters of a bound prim at a time code.
+
+    Unauthored parameters take the schema fallbacks
+    (:data:`usd_somigliana.usd.PARAMETER_FALLBACKS`), also when the schema plugin is not
+    loaded.
+
+    Parameters
+    ----------
+    prim : Usd.Prim
+        A prim with SomiglianaBindingAPI applied.
+    time : Usd.TimeCode or float, optional
+        The time code (default: the default time); the parameters may be animated.
+
+    Returns
+    -------
+    BindingParameters
+
+    Raises
+    ------
+    ParameterError
+        If a value is out of its range or not an allowed token; the message names the
+        attribute and the time (``parameter`` is the attribute's path).
+    """
+    time = as_time(time)
+    values = {}
+    for entry in PARAMETERS:
+        attr = prim.GetAttribute(entry.attribute)
+        value = attr.Get(time) if attr else None
+        if value is None:
+            value = entry.usd_fallback
+        problem = entry.usd_problem(value)
+        if problem:
+            raise ParameterError(str(prim.GetPath().AppendProperty(entry.attribute)),
+                                 f"at {describe_time(time)} {problem}")
+        values[entry.name] = entry.to_usd(entry.from_usd(value))
+    return BindingParameters(**values)
+
+
+# --- bind data ---------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class BindingInfo:
+    """Everything of a stored binding except the coordinate arrays.
+
+    Attributes
+    ----------
+    prim : Usd.Prim
+        The bound prim.
+    cage : Usd.Prim
+        The cage Mesh (the target of ``somigliana:cage``).
+    coordinates : {"somigliana", "green", "meanValue"}
+    format_version : int
+    bind_time : Usd.TimeCode
+    cage_faces : (F, 3) int64 array
+        The cage triangles as used by the binding (see
+        :func:`usd_somigliana.usd.cage_triangles`).
+    cage_face_count : int
+    cage_topology_hash : str
+    cage_rest_points : (V, 3) float64 array
+        World space, at bind time.
+    geom_bind_transform, cage_bind_transform : (4, 4) float64 arrays
+        Local-to-world transforms at bind time (row-vector convention).
+    rest_points : (N, 3) float64 array
+        The bound points in world space at bind time.
+    """
+
+    prim: Usd.Prim
+    cage: Usd.Prim
+    coordinates: str
+    format_version: int
+    bind_time: Usd.TimeCode
+    cage_faces: np.ndarray
+    cage_face_count: int
+    cage_topology_hash: str
+    cage_rest_points: np.ndarray
+    geom_bind_transform: np.ndarray
+    cage_bind_transform: np.ndarray
+    rest_points: np.ndarray
+
+    @property
+    def path(self) -> Sdf.Path:
+        return self.prim.GetPath()
+
+    @property
+    def cage_path(self) -> Sdf.Path:
+        return self.cage.GetPath()
+
+    def coordinate_bytes(self, itemsize: int = 4) -> int:
+        """Size of the coordinate arrays, N (nv V + nf F) x ``itemsize`` bytes."""
+        nv, nf = kind(self.coordinates).field_counts(3)
+        return itemsize * len(self.rest_points) * (nv * len(self.cage_rest_points)
+                                                   + nf * self.cage_face_count)
+
+    def parameters(self, time=DEFAULT_TIME) -> BindingParameters:
+        """The evaluation parameters at ``time`` (see :func:`read_parameters`)."""
+        return read_parameters(self.prim, time)
+
+    def cage_points(self, time=DEFAULT_TIME) -> np.ndarray:
+        """(V, 3) float64 world-space cage points at ``time`` (same order as the rest)."""
+        return world_points(self.cage, time)
+
+    def points(self, time=DEFAULT_TIME) -> np.ndarray:
+        """(N, 3) float64 world-space points of the bound prim at ``time`` (additive mode)."""
+        return world_points(self.prim, time)
+
+    def weights(self, time=DEFAULT_TIME) -> np.ndarray | None:
+        """(N,) float64 per-point weight mask at ``time``, or None if weightPrimvar is empty.
+
+        Raises
+        ------
+        ValueError
+            If the named primvar is missing, not a float vertex primvar with one value per
+            point, or has values outside [0, 1].
+        """
+        time = as_time(time)
+        attr = self.prim.GetAttribute(_WEIGHT_PRIMVAR)      # uniform: no need to read the
+        name = str(attr.Get() or "") if attr else ""        # other parameters at ``time``
+        if not name:
+            return None
+        return weight_values(self.prim, name, len(self.rest_points), time)
+
+
+_WEIGHT_PRIMVAR = parameter("weight_primvar").attribute
+
+
+def read_binding(prim: Usd.Prim, *, dtype=np.float64):
+    """Rebuild the numpy binding of a bound prim from its stored data.
+
+    Parameters
+    ----------
+    prim : Usd.Prim
+        A prim bound by :func:`usd_somigliana.usd.bind` (the schema plugin need not be
+        loaded).
+    dtype : {numpy.float64, numpy.float32}, default numpy.float64
+        Precision of the coordinate arrays of the returned binding. float32 keeps the stored
+        values as they are (half the memory; :func:`usd_somigliana.deform` then evaluates in
+        float32 by default), float64 widens them once.
+
+    Returns
+    -------
+    binding : SomiglianaBinding, GreenBinding or MeanValueBinding
+        Coordinate arrays in ``dtype`` rebuilt from the stored float32 ones, with the cage
+        made of ``cageRestPoints`` and the cage's current triangles, and the points
+        ``restPoints``.
+    info : BindingInfo
+        The rest of the bind data.
+
+    Raises
+    ------
+    ValueError
+        If the binding cannot be used: any problem :func:`usd_somigliana.usd.binding_status`
+        reports except out-of-range parameters (those are checked by
+        :meth:`BindingInfo.parameters`); the message lists every problem.
+    """
+    dtype = check_dtype(dtype)
+    info, stored = _read_info(prim)
+    n = len(info.rest_points)
+    # float32 views of the stored arrays (no copy), converted once into the final arrays.
+    vertex = np.asarray(stored.values[VERTEX_COORDINATES]).reshape(n, -1)
+    face = np.asarray(stored.values[FACE_COORDINATES]).reshape(n, -1)
+    binding = kind(info.coordinates).binding.from_fields(stored.rest_cage, info.rest_points,
+                                                         vertex, face, dtype=dtype)
+    return binding, info
+
+
+def read_binding_info(prim: Usd.Prim) -> BindingInfo:
+    """The bind data of a bound prim except the coordinate arrays (checked as by
+    :func:`read_binding`, but nothing large is copied)."""
+    return _read_info(prim)[0]
+
+
+def _read_info(prim: Usd.Prim):
+    stored, problems = inspect_binding(prim)
+    if problems or stored is None:
+        raise ValueError(f"cannot read the binding of {prim.GetPath()}: "
+                         + "; ".join(problems))
+    values = stored.values
+    info = BindingInfo(
+        prim=prim, cage=stored.cage, coordinates=values[COORDINATES],
+        format_version=int(values[FORMAT_VERSION_ATTR]), bind_time=stored.bind_time,
+        cage_faces=stored.faces, cage_face_count=int(values[CAGE_FACE_COUNT]),
+        cage_topology_hash=str(values[CAGE_TOPOLOGY_HASH]),
+        cage_rest_points=stored.rest_cage.points,
+        geom_bind_transform=np.array(values[GEOM_BIND_TRANSFORM], dtype=np.float64),
+        cage_bind_transform=np.array(values[CAGE_BIND_TRANSFORM], dtype=np.float64),
+        rest_points=np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3))
+    return info, stored
+
+
+def bound_prims(stage: Usd.Stage, root=Sdf.Path.absoluteRootPath) -> list:
+    """Prims under ``root`` (default: the whole stage) with SomiglianaBindingAPI applied.
+
+    Works without the schema plugin (it reads the ``apiSchemas`` metadata); instance
+    proxies are included.
+    """
+    start = stage.GetPrimAtPath(as_prim_path(root, "root")
+                                if root != Sdf.Path.absoluteRootPath else root)
+    if not start:
+        raise ParameterError("root", f"{root} does not exist on the stage")
+    return [p for p in Usd.PrimRange(start, Usd.TraverseInstanceProxies()) if is_bound(p)]
+
+
+# --- description -------------------------------------------------------------------------
+
+def binding_summary(prim: Usd.Prim) -> dict:
+    """What ``usdsomigliana info`` says about one bound prim, as plain JSON values.
+
+    Read attribute by attribute, so that a broken binding is still described.
+
+    Returns
+    -------
+    dict
+        ``prim``, ``cage`` (a path, or the list of targets when there is not exactly one),
+        ``coordinates``, ``bindTime`` (None for the default time), ``N``, ``V``, ``F``,
+        ``MB`` (the stored coordinate arrays), ``parameters`` (USD name -> ``{"value",
+        "authored"[, "timeSamples"]}``, only the parameters the coordinate kind reads and
+        those of every kind) and ``problems`` (:func:`usd_somigliana.usd.binding_status`).
+    """
+    def get(name):
+        attr = prim.GetAttribute(name)
+        return attr.Get() if attr else None
+
+    rel = prim.GetRelationship(CAGE)
+    targets = [str(t) for t in rel.GetTargets()] if rel else []
+    vshape = list(get(VERTEX_COORDINATES_SHAPE) or [])
+    fshape = list(get(FACE_COORDINATES_SHAPE) or [])
+    n_values = (math.prod(vshape) if len(vshape) == 3 else 0) + \
+        (math.prod(fshape) if len(fshape) == 3 else 0)
+    bind_time = get(BIND_TIME)
+    name = get(COORDINATES)
+    used = set(kind(name).parameters) if name in COORDINATE_KINDS else None
+    parameters = {}
+    for entry in PARAMETERS:
+        if used is not None and entry.scope == "deform" and entry.name not in used:
+            continue  # authored on every binding, but this kind does not read it
+        attr = prim.GetAttribute(entry.attribute)
+        value = attr.Get() if attr and attr.HasAuthoredValue() else None
+        item = {"value": entry.usd_fallback if value is None else _plain(value),
+                "authored": value is not None}
+        if attr and attr.GetNumTimeSamples():
+            item["timeSamples"] = attr.GetNumTimeSamples()
+        parameters[entry.usd_name] = item
+    return {
+        "prim": str(prim.GetPath()),
+        "cage": targets[0] if len(targets) == 1 else targets,
+        "coordinates": name,
+        "bindTime": None if bind_time is None or math.isnan(bind_time) else bind_time,
+        "N": vshape[0] if vshape else None,
+        "V": vshape[1] if len(vshape) > 1 else None,
+        "F": fshape[1] if len(fshape) > 1 else None,
+        "MB": 4 * n_values / 1e6,
+        "parameters": parameters,
+        "problems": binding_status(prim),
+    }
+
+
+def _plain(value):
+    if isinstance(value, (bool, int, float, str)):
+        return value
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return str(value)
