@@ -21,7 +21,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdUtils
 import usd_somigliana
 import usd_somigliana.usd as su
 from usd_somigliana import demo
-from usd_somigliana import tolerances as tol
+import tolerances as tol
 from usd_somigliana.usd import validation
 
 IMPORT_ROOT = str(Path(usd_somigliana.__file__).resolve().parents[1])

@@ -22,7 +22,7 @@ from usd_somigliana import (
     somigliana_coordinates_2d,
     validate_polygon,
 )
-from usd_somigliana import tolerances as tol
+import tolerances as tol
 from usd_somigliana.bindings import SomiglianaBinding
 from usd_somigliana.reference2d import (
     reference_fields_2d,

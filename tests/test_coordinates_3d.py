@@ -11,7 +11,7 @@ from usd_somigliana import (
     somigliana_coordinates,
     validate_cage,
 )
-from usd_somigliana import tolerances as tol
+import tolerances as tol
 
 NUS = (-0.5, 0.0, 0.3, 0.45, 0.499)
 

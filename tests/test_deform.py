@@ -19,7 +19,7 @@ from numpy.testing import assert_allclose
 
 import usd_somigliana as us
 from usd_somigliana import deform
-from usd_somigliana import tolerances as tol
+import tolerances as tol
 from usd_somigliana.bindings import SomiglianaBinding
 from usd_somigliana.cage_motion import frame_quantities, swept_volumes, umeyama
 from usd_somigliana.deform import _evaluate

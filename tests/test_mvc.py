@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from usd_somigliana import mean_value_coordinates, validate_cage
-from usd_somigliana import tolerances as tol
+import tolerances as tol
 from usd_somigliana._mvc import mean_value_chunk_3d
 from usd_somigliana.reference import triangle_rule
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from usd_somigliana import tolerances as tol
+import tolerances as tol
 from usd_somigliana import validate_cage
 from usd_somigliana.reference import reference_green, reference_somigliana, triangle_rule
 

@@ -18,7 +18,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 import usd_somigliana
 import usd_somigliana.usd as su
 from usd_somigliana import green_coordinates, mean_value_coordinates, somigliana_coordinates
-from usd_somigliana import tolerances as tol
+import tolerances as tol
 
 BASELINES = Path(__file__).parent / "baselines"
 IMPORT_ROOT = str(Path(usd_somigliana.__file__).resolve().parents[1])

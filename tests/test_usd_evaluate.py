@@ -18,7 +18,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana.usd as su
 from usd_somigliana import deform
-from usd_somigliana import tolerances as tol
+import tolerances as tol
 
 CAGE = "/World/Rig/Cage"
 BODY = "/World/Body"
