@@ -4,7 +4,7 @@ Scene: 39,000 points inside a closed 94-vertex, 184-face cage (benchmarks/scene.
 bench_bind.py), the size of Chen et al. 2023. Measured, in one run:
 
 - the floor: one float32 (N x B) @ (B x 12) product with B = 10 V + 7 F, i.e. one read of
-  the float32 binding (SCIENCE.md section 6, "Per-frame cost");
+  the float32 binding (docs/theory.md section 6, "Per-frame cost");
 - ``deform`` for one frame, local variant with bulge (the paper's 156 ms case), float32
   and float64, and the global variant;
 - frames per second over a 100-frame batch (one call, frames batched into wide products).
@@ -127,7 +127,7 @@ def main(argv=None) -> int:
     t_floor_wide = best_of(lambda: data32 @ wide, 2)
     print(f"for comparison: one float32 product with 34 frames' columns   "
           f"{t_floor_wide / 34 * 1e3:.2f} ms/frame")
-    print("reference (SCIENCE.md 5): the authors' CPU code, 57 ms/frame global, 156 ms local "
+    print("reference (docs/theory.md 5): the authors' CPU code, 57 ms/frame global, 156 ms local "
           "with bulge, on a comparable 2-core machine")
     return 0
 

@@ -1,6 +1,6 @@
-"""An independent plain-numpy reference for SCIENCE.md section 6 (Somigliana deformation, 3D).
+"""An independent plain-numpy reference for docs/theory.md section 6 (Somigliana deformation, 3D).
 
-Written from the text of SCIENCE.md sections 2, 3 and 6 only, without reading
+Written from the text of docs/theory.md sections 2, 3 and 6 only, without reading
 ``usd_somigliana/deform.py``, so that ``tests/test_deform_independent.py`` compares two
 independent implementations. It is slow on purpose: every per-face and per-vertex quantity is
 an explicit loop, and the evaluation is an einsum over points and over the 3x3 weights
@@ -287,7 +287,7 @@ def _local_formula(T, K, deformed, sn0, R_faces, R_vertices):
 def reference_deform(binding, deformed, *, poisson_ratio=0.0, bulge=0.0, blend=1.0,
                      bulge_type="solid_angle", force_balance=True, face_rotation="polar",
                      rotation_blend="log", matrices=None, cache=None, return_parts=False):
-    """The whole of SCIENCE.md section 6 for one frame of a 3D Somigliana binding.
+    """The whole of docs/theory.md section 6 for one frame of a 3D Somigliana binding.
 
     Parameters
     ----------
@@ -352,7 +352,7 @@ def reference_deform(binding, deformed, *, poisson_ratio=0.0, bulge=0.0, blend=1
 
 # --- 2D ----------------------------------------------------------------------------------
 #
-# SCIENCE.md gives the 2D specifics only in passing ("in 2D both are the rotation of the edge",
+# docs/theory.md gives the 2D specifics only in passing ("in 2D both are the rotation of the edge",
 # the 2D bulge angle, d - 1 = 1 in s_k). Where it is silent this takes the analogue of the 3D
 # text, each named where it is used: the tangent stretch is |e~| / |e| (the 1x1 tangent
 # gradient), vertex normals are normalize(sum over the two edges of L0_e J^T e~_e) (the current
@@ -454,7 +454,7 @@ def _bulge_2d(rest, deformed, bulge_type, similarity):
 def reference_deform_2d(binding, deformed, *, poisson_ratio=0.0, bulge=0.0, blend=1.0,
                         bulge_type="solid_angle", force_balance=True, face_rotation="polar",
                         rotation_blend="log", matrices=None, cache=None, return_parts=False):
-    """SCIENCE.md section 6 for one frame of a 2D Somigliana binding (see the note above).
+    """docs/theory.md section 6 for one frame of a 2D Somigliana binding (see the note above).
 
     Parameters and Returns as :func:`reference_deform`, with (V, 2) cages and (N, 2) points;
     ``face_rotation`` is accepted and, as the text says, changes nothing in 2D.

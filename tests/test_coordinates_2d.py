@@ -222,7 +222,7 @@ def test_fields_match_quadrature_away_from_cage(name, inside):
 @pytest.mark.parametrize("nu", NUS)
 @pytest.mark.parametrize("name", NAMES)
 def test_matrices_match_kernel_quadrature(name, nu):
-    """The assembly of coordinates.py (2D layout) against the raw kernels of SCIENCE.md."""
+    """The assembly of coordinates.py (2D layout) against the raw kernels of docs/theory.md."""
     v = POLYGONS_2D[name]()
     poly = validate_polygon(v)
     x = _far_points(v, poly, np.random.default_rng(6), True, n=12)

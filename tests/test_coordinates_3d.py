@@ -1,4 +1,4 @@
-"""3D Somigliana and Green coordinates: identities of SCIENCE.md section 3, agreement with the
+"""3D Somigliana and Green coordinates: identities of docs/theory.md section 3, agreement with the
 reference quadrature, the trace identities, and refusal of bad cages and points."""
 
 import cages

@@ -125,7 +125,7 @@ def deformed_cage(v, rng, amount=0.15):
 @pytest.mark.parametrize("dim", [3, 2])
 @pytest.mark.parametrize("blend", [0.0, 0.4, 1.0])
 def test_coefficient_product_matches_explicit_evaluation(dim, blend):
-    """data @ C gives sum_i R_i T_i R_i^T and the right-hand side of SCIENCE.md 6.8 exactly as
+    """data @ C gives sum_i R_i T_i R_i^T and the right-hand side of docs/theory.md 6.8 exactly as
     the explicit matrices from vertex_matrices / face_matrices do (random binding numbers, so
     no identity of the coordinates is used)."""
     rng = np.random.default_rng(3)

@@ -1,6 +1,6 @@
-"""usd_somigliana.deform against an independent implementation of SCIENCE.md section 6.
+"""usd_somigliana.deform against an independent implementation of docs/theory.md section 6.
 
-The reference, tests/_section6.py, was written from SCIENCE.md sections 2, 3 and 6 without
+The reference, tests/_section6.py, was written from docs/theory.md sections 2, 3 and 6 without
 reading deform.py (only its public docstring): per point, an einsum over the 3x3 weights T_i and
 K_k of ``binding.vertex_matrices(nu)`` / ``binding.face_matrices(nu)``, with every per-face and
 per-vertex quantity (Umeyama similarity, face and vertex rotations, tangent stretches, bulge
@@ -43,7 +43,7 @@ FRAME_OPTIONS = list(itertools.product(
 
 
 def _redundant(face_rotation, rotation_blend, blend, bulge, bulge_type, force_balance, nu):
-    """Options that SCIENCE.md makes ineffective: bulge_type when bulge = 0 (exp(0 beta) = 1),
+    """Options that docs/theory.md makes ineffective: bulge_type when bulge = 0 (exp(0 beta) = 1),
     face_rotation and rotation_blend when blend = 0 (R_k = R_g, lambda_k = s_g)."""
     return ((bulge == 0 and bulge_type != "solid_angle")
             or (blend == 0 and (face_rotation, rotation_blend) != ("polar", "log")))

@@ -1,5 +1,5 @@
 """The paper's 3 n^2 Gauss-Legendre reference quadrature (usd_somigliana.reference): exactness
-of the rule, convergence, the identities of SCIENCE.md section 3 far from the cage, the trace
+of the rule, convergence, the identities of docs/theory.md section 3 far from the cage, the trace
 identities between its Somigliana and Green outputs, an exact single-layer integral, and its
 input checks."""
 
@@ -149,7 +149,7 @@ def test_linear_precision(big_cube, nu):
 
 @pytest.mark.parametrize("nu", NUS)
 def test_affine_precision(big_cube, nu):
-    # checks every sign and constant of both kernels at once (SCIENCE.md section 3)
+    # checks every sign and constant of both kernels at once (docs/theory.md section 3)
     v, _, cage, inside, _, size, res, _, _ = big_cube
     T, K = res[nu]
     ni = len(inside)
@@ -202,7 +202,7 @@ def test_identities_hold_on_a_non_convex_cage():
 # --- an exact integral ---------------------------------------------------------------------
 
 def _exact_single_layer(P, x):
-    """int_T 1/|y - x| dA in closed form: sum_e t_e f2_e - |h| |Omega| (SCIENCE.md sec. 4)."""
+    """int_T 1/|y - x| dA in closed form: sum_e t_e f2_e - |h| |Omega| (docs/theory.md sec. 4)."""
     n = np.cross(P[1] - P[0], P[2] - P[0])
     n /= np.linalg.norm(n)
     h = (x - P[0]) @ n

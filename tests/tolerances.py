@@ -98,8 +98,8 @@ UNIT_VECTOR_FLOAT32 = 2.0 ** -23
 # --- independent check of the deformer (test_deform_independent.py) -----------------------
 
 #: deform(..., dtype=float64) against the independent plain-numpy implementation of
-#: docs/theory.md section 6 in tests/_section6.py, relative to the cage size: the same formulas summed in a
-#: different order (one (N, B) x (B, 12) product about the cage centroid and a compiled 3x3
+#: docs/theory.md section 6 in tests/_section6.py, relative to the cage size: the same
+#: formulas summed in a different order (one (N, B) x (B, 12) product about the cage centroid and a compiled 3x3
 #: solve, against per-point einsums about the origin and numpy's solve). Measured at most
 #: 4e-15 in 3D (3 cages x 5 deformed cages x 288 option combinations, points down to 1e-6 of
 #: the size from the cage, nu up to 0.45 where 1/(1 - 2 nu) = 10 amplifies round-off), 3e-15
