@@ -5,8 +5,10 @@ bench_bind.py), the size of Chen et al. 2023. Measured, in one run:
 
 - the floor: one float32 (N x B) @ (B x 12) product with B = 10 V + 7 F, i.e. one read of
   the float32 binding (docs/theory.md section 6, "Per-frame cost");
-- ``deform`` for one frame, local variant with bulge (the paper's 156 ms case), float32
-  and float64, and the global variant;
+- ``deform`` for one frame, local variant with bulge (the paper's 156 ms case), on a float32
+  binding (as USD stores them) and on a float64 one, and the global variant;
+- the first frame of a fresh float64 binding: in its own precision (the default, which
+  follows numpy's convention) against a float32 product, which first converts the binding;
 - frames per second over a 100-frame batch (one call, frames batched into wide products).
 
 Run: ``python benchmarks/bench_deform.py [--points N] [--random-binding]``. Binding the real
@@ -86,34 +88,54 @@ def main(argv=None) -> int:
           f"float32 binding {N * B * 4 / 2**20:.0f} MB")
 
     if args.random_binding:
-        binding = SomiglianaBinding(cage=cage, points=pts, data=rng.standard_normal((N, B)))
+        binding64 = SomiglianaBinding(cage=cage, points=pts, data=rng.standard_normal((N, B)))
+        binding = SomiglianaBinding(cage=cage, points=pts,
+                                    data=binding64.data.astype(np.float32))
         print("binding: RANDOM numbers (--random-binding); timings only, results meaningless")
     else:
         somigliana_coordinates(v, f, pts[:100])           # compile / load the kernels
         t0 = time.perf_counter()
-        binding = somigliana_coordinates(v, f, pts)
-        print(f"binding: somigliana_coordinates {time.perf_counter() - t0:.2f} s")
+        binding64 = somigliana_coordinates(v, f, pts)
+        t_bind = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        binding = somigliana_coordinates(v, f, pts, dtype=np.float32)
+        print(f"binding: somigliana_coordinates {t_bind:.2f} s (float64), "
+              f"{time.perf_counter() - t0:.2f} s (float32)")
 
     frames = animated_cage(v, args.frames)
     one = frames[-1]
-    data32 = binding.stacked(np.float32)                 # cached float32 copy (one-off)
-    C = np.ascontiguousarray(rng.standard_normal((B, 12)), dtype=np.float32)
     kw = {"poisson_ratio": 0.3, "bulge": 1.0, "blend": 1.0}
     deform(binding, one, **kw)                           # compile / load the solve kernel
+
+    # The first frame of a fresh float64 binding (each call on a new binding object, so that
+    # no converted copy is cached): in its own precision, and as a float32 product.
+    def fresh():
+        return SomiglianaBinding(cage=cage, points=pts, data=binding64.data)
+
+    t_first64 = best_of(lambda: deform(fresh(), one, **kw), 2)
+    t_first32 = best_of(lambda: deform(fresh(), one, dtype=np.float32, **kw), 2)
+    print(f"first frame of a fresh float64 binding, default (float64)  {t_first64 * 1e3:8.1f} ms")
+    print(f"first frame of a fresh float64 binding, dtype=float32      {t_first32 * 1e3:8.1f} ms "
+          f"({t_first32 / t_first64:.1f} x: converts the binding first)")
+
+    data32 = binding.data
+    C = np.ascontiguousarray(rng.standard_normal((B, 12)), dtype=np.float32)
     # Interleaved, best of each: the machine may be shared, and load hits both alike.
     floor, t_local = best_of_pair(lambda: data32 @ C, lambda: deform(binding, one, **kw),
                                   args.repeat)
     print(f"floor: float32 ({N} x {B}) @ ({B} x 12) product       {floor * 1e3:8.2f} ms")
-    print(f"deform, 1 frame, local + bulge, float32           {t_local * 1e3:8.2f} ms "
+    print(f"deform, 1 frame, local + bulge, float32 binding   {t_local * 1e3:8.2f} ms "
           f"({t_local / floor:.2f} x floor)")
     fq_time = best_of(lambda: coefficient_matrix(
         cage, one[None], frame_quantities(cage, one[None], **kw), 0.3), args.repeat)
     print(f"  of which frame quantities + coefficient matrix  {fq_time * 1e3:8.2f} ms")
     t_glob = best_of(lambda: deform(binding, one, poisson_ratio=0.3, bulge=1.0, blend=0.0),
                      args.repeat)
-    print(f"deform, 1 frame, global + bulge, float32          {t_glob * 1e3:8.2f} ms")
-    t64 = best_of(lambda: deform(binding, one, dtype=np.float64, **kw), max(1, args.repeat // 2))
-    print(f"deform, 1 frame, local + bulge, float64           {t64 * 1e3:8.2f} ms")
+    print(f"deform, 1 frame, global + bulge, float32 binding  {t_glob * 1e3:8.2f} ms")
+    t64 = best_of(lambda: deform(binding64, one, **kw), max(1, args.repeat // 2))
+    print(f"deform, 1 frame, local + bulge, float64 binding   {t64 * 1e3:8.2f} ms "
+          f"({t64 / t_local:.2f} x float32)")
+    del binding64
 
     t_batch = best_of(lambda: deform(binding, frames, **kw), 1)
     print(f"deform, {args.frames}-frame batch, local + bulge, float32  {t_batch:8.2f} s = "
