@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     t64 = best_of(lambda: deform(binding64, one, **kw), max(1, args.repeat // 2))
     print(f"deform, 1 frame, local + bulge, float64 binding   {t64 * 1e3:8.2f} ms "
           f"({t64 / t_local:.2f} x float32)")
-    del binding64
+    binding64 = None                                      # free it before the batches
 
     t_batch = best_of(lambda: deform(binding, frames, **kw), 1)
     print(f"deform, {args.frames}-frame batch, local + bulge, float32  {t_batch:8.2f} s = "

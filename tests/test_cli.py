@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tolerances as tol
 from numpy.testing import assert_allclose
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdUtils
 
 import usd_somigliana
 import usd_somigliana.usd as su
 from usd_somigliana import demo
-import tolerances as tol
 from usd_somigliana.usd import validation
 
 IMPORT_ROOT = str(Path(usd_somigliana.__file__).resolve().parents[1])

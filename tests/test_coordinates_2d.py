@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+import tolerances as tol
 from cages import POLYGONS_2D
 from numpy.testing import assert_allclose
 
@@ -22,7 +23,6 @@ from usd_somigliana import (
     somigliana_coordinates_2d,
     validate_polygon,
 )
-import tolerances as tol
 from usd_somigliana.bindings import SomiglianaBinding
 from usd_somigliana.reference2d import (
     reference_fields_2d,

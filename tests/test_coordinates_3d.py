@@ -4,6 +4,7 @@ reference quadrature, the trace identities, and refusal of bad cages and points.
 import cages
 import numpy as np
 import pytest
+import tolerances as tol
 from numpy.testing import assert_allclose
 
 from usd_somigliana import (
@@ -11,7 +12,6 @@ from usd_somigliana import (
     somigliana_coordinates,
     validate_cage,
 )
-import tolerances as tol
 
 NUS = (-0.5, 0.0, 0.3, 0.45, 0.499)
 

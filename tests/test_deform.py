@@ -14,12 +14,12 @@ from functools import cache
 
 import numpy as np
 import pytest
+import tolerances as tol
 from cages import CAGES_3D, POLYGONS_2D, icosphere, inside_points_3d
 from numpy.testing import assert_allclose
 
 import usd_somigliana as us
 from usd_somigliana import deform
-import tolerances as tol
 from usd_somigliana.bindings import SomiglianaBinding
 from usd_somigliana.cage_motion import frame_quantities, swept_volumes, umeyama
 from usd_somigliana.deform import _evaluate

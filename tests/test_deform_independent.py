@@ -23,11 +23,11 @@ from functools import cache
 import _section6 as ref
 import numpy as np
 import pytest
+import tolerances as tol
 from cages import CAGES_3D, POLYGONS_2D, inside_points_3d
 from numpy.testing import assert_allclose
 
 from usd_somigliana import deform, somigliana_coordinates, somigliana_coordinates_2d
-import tolerances as tol
 
 CAGE_NAMES = ("cube", "icosphere", "l_prism")
 FRAME_NAMES = ("smooth_a", "smooth_b", "bend", "twist", "similarity")

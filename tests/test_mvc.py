@@ -6,10 +6,10 @@ degenerate points of the kernel, and refusals of the public function."""
 import cages
 import numpy as np
 import pytest
+import tolerances as tol
 from numpy.testing import assert_allclose
 
 from usd_somigliana import mean_value_coordinates, validate_cage
-import tolerances as tol
 from usd_somigliana._mvc import mean_value_chunk_3d
 from usd_somigliana.reference import triangle_rule
 

@@ -9,9 +9,9 @@ from math import factorial
 import cages
 import numpy as np
 import pytest
+import tolerances as tol
 from numpy.testing import assert_allclose
 
-import tolerances as tol
 from usd_somigliana import validate_cage
 from usd_somigliana.reference import reference_green, reference_somigliana, triangle_rule
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tolerances as tol
 from cages import clothing_asset, cube
 from numpy.testing import assert_allclose
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
@@ -18,7 +19,6 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 import usd_somigliana
 import usd_somigliana.usd as su
 from usd_somigliana import green_coordinates, mean_value_coordinates, somigliana_coordinates
-import tolerances as tol
 
 BASELINES = Path(__file__).parent / "baselines"
 IMPORT_ROOT = str(Path(usd_somigliana.__file__).resolve().parents[1])

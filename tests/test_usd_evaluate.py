@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tolerances as tol
 from cages import cube
 from numpy.testing import assert_allclose, assert_array_equal
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana.usd as su
 from usd_somigliana import deform
-import tolerances as tol
 
 CAGE = "/World/Rig/Cage"
 BODY = "/World/Body"
