@@ -1,0 +1,123 @@
+"""The shared helpers: atomic output, the cage's cached rest-shape quantities, mesh normals
+and incidences, and the words of messages."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+import tolerances as tol
+from cages import CAGES_3D, POLYGONS_2D
+from numpy.testing import assert_allclose
+
+import usd_somigliana as us
+from usd_somigliana.atomic import atomic_output, write_atomically
+from usd_somigliana.mesh import (
+    normal_solid_angles,
+    polygon_topology,
+    vertex_face_average,
+    vertex_normals,
+)
+from usd_somigliana.text import join_words, plural
+
+# --- atomic output -----------------------------------------------------------------------
+
+def test_atomic_output_replaces_the_target_only_when_complete(tmp_path):
+    target = tmp_path / "out.usda"
+    target.write_text("old")
+    with atomic_output(target) as temp:
+        assert os.path.dirname(temp) == str(tmp_path) and temp.endswith(".usda")
+        assert target.read_text() == "old"              # untouched while writing
+        with open(temp, "w") as fh:
+            fh.write("new")
+    assert target.read_text() == "new" and sorted(tmp_path.iterdir()) == [target]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+@pytest.mark.parametrize("error", [ValueError("bad"), KeyboardInterrupt()])
+def test_atomic_output_leaves_nothing_behind_on_failure(tmp_path, error):
+    target = tmp_path / "out.png"
+    target.write_text("old")
+    with pytest.raises(type(error)):
+        with atomic_output(target) as temp:
+            with open(temp, "w") as fh:
+                fh.write("half")
+            raise error
+    assert target.read_text() == "old" and sorted(tmp_path.iterdir()) == [target]
+
+
+def test_write_atomically_creates_the_folder(tmp_path):
+    target = tmp_path / "a" / "b" / "note.txt"
+    write_atomically(target, lambda temp: open(temp, "w").write("x"))
+    assert target.read_text() == "x" and len(list(target.parent.iterdir())) == 1
+
+
+# --- cached rest-shape quantities of the cage ----------------------------------------------
+
+def test_rest_shape_quantities_are_cached_properties_of_the_cage():
+    v, f = CAGES_3D["icosphere"]()
+    cage = us.validate_cage(v, f)
+    assert cage.rest_frame_inverse is cage.rest_frame_inverse      # computed once
+    assert cage.vertex_face_average is cage.vertex_face_average
+    E1, E2 = v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+    frame = np.stack([E1, E2, cage.normals], axis=-1)
+    assert_allclose(frame @ cage.rest_frame_inverse, np.broadcast_to(np.eye(3), frame.shape),
+                    atol=tol.IDENTITY_RTOL)
+    rows = np.asarray(cage.vertex_face_average.sum(axis=1)).ravel()
+    assert_allclose(rows, 1.0, rtol=tol.IDENTITY_RTOL)
+    # A convex closed surface: every vertex-normal triangle is a small positive solid angle,
+    # and they are what normal_solid_angles gives for the rest points.
+    assert np.all(cage.rest_normal_angles > 0.0)
+    assert_allclose(cage.rest_normal_angles,
+                    normal_solid_angles(f, cage.vertex_face_measures, v[None])[0], rtol=0)
+
+
+def test_polygon_caches_its_edge_averages():
+    poly = us.validate_polygon(POLYGONS_2D["square"]())
+    assert poly.vertex_face_average is poly.vertex_face_average
+    # Each vertex normal of the square lies along its diagonal, so the two endpoint normals
+    # of an edge are 90 degrees apart.
+    assert_allclose(np.abs(poly.rest_normal_angles), np.pi / 2, rtol=tol.IDENTITY_RTOL)
+
+
+# --- mesh normals and incidences --------------------------------------------------------
+
+def test_vertex_normals_of_a_cube_point_along_the_diagonals():
+    v, _ = CAGES_3D["cube"]()
+    quads = np.array([[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4],
+                      [1, 5, 7, 3]])
+    topo = polygon_topology(np.full(6, 4), quads, 8)
+    normals = vertex_normals(v, topo)
+    expect = (v - 0.5) / np.linalg.norm(v - 0.5, axis=1)[:, None]
+    assert_allclose(normals, expect, atol=tol.IDENTITY_RTOL)
+    # Left-handed winding flips them; a hole face stops counting.
+    flipped = vertex_normals(v, polygon_topology(np.full(6, 4), quads, 8, left_handed=True))
+    assert_allclose(flipped, -expect, atol=tol.IDENTITY_RTOL)
+    holed = vertex_normals(v, polygon_topology(np.full(6, 4), quads, 8, holes=[0, 99]))
+    assert not np.allclose(holed[0], expect[0])
+
+
+@pytest.mark.parametrize("counts, indices, match", [
+    ([], [], "no faces"), ([3, 2], [0, 1, 2, 0, 1], "fewer than 3"),
+    ([3], [0, 1], "do not match"), ([3], [0, 1, 9], "index point 9")])
+def test_polygon_topology_says_why_it_cannot_be_used(counts, indices, match):
+    with pytest.raises(ValueError, match=match):
+        polygon_topology(counts, indices, 4)
+
+
+def test_vertex_face_average_is_the_weighted_mean_over_the_faces_around_a_vertex():
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    W = vertex_face_average(faces, np.array([1.0, 3.0]), 4)
+    assert_allclose(W.toarray(), [[0.25, 0.75], [1, 0], [0.25, 0.75], [0, 1]])
+
+
+# --- words -------------------------------------------------------------------------------
+
+def test_plural_and_join_words():
+    assert plural(1, "frame") == "1 frame" and plural(0, "frame") == "0 frames"
+    assert plural(2, "somigliana:* property") == "2 somigliana:* properties"
+    assert plural(3, "key") == "3 keys" and plural(2, "time sample") == "2 time samples"
+    assert join_words(["a"]) == "a" and join_words(["a", "b", "c"]) == "a, b and c"

@@ -1,0 +1,177 @@
+"""The two tables (evaluation parameters, coordinate kinds) against every layer that reads them.
+
+Each entry is defined once (usd_somigliana/parameters.py, usd_somigliana/kinds.py); these
+tests check that the numpy API, the USD schema, the USD reader and writer, the status
+checkers and the command line agree with the table, and that errors carry the parameter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tolerances as tol
+from cages import CAGES_3D, POLYGONS_2D, inside_points_3d
+from numpy.testing import assert_allclose, assert_array_equal
+from pxr import Sdf, Usd, UsdGeom
+
+import usd_somigliana as us
+import usd_somigliana.usd as su
+from usd_somigliana.cli import build_parser
+from usd_somigliana.kinds import KIND_NAMES, KINDS, kind, kind_of
+from usd_somigliana.parameters import DEFORM_PARAMETERS, OVERRIDABLE, PARAMETERS, parameter
+from usd_somigliana.usd.schema import PARAMETERS_BY_ATTRIBUTE, value_type
+from usd_somigliana.usd.status import CHECKERS, PROBLEM_KINDS
+
+# --- the parameter table -----------------------------------------------------------------
+
+@pytest.mark.parametrize("entry", PARAMETERS, ids=lambda p: p.name)
+def test_every_fallback_is_valid_in_both_vocabularies(entry):
+    assert entry.check(entry.fallback) == entry.fallback
+    assert entry.usd_problem(entry.usd_fallback) is None
+    assert entry.from_usd(entry.usd_fallback) == entry.fallback
+    if entry.value == "choice":
+        for python, token in entry.choices:
+            assert entry.to_usd(python) == token and entry.from_usd(token) == python
+        assert entry.usd_problem("no such token") is not None
+
+
+@pytest.mark.parametrize("entry", [p for p in PARAMETERS if p.value == "real"],
+                         ids=lambda p: p.name)
+def test_real_parameters_refuse_the_same_values_everywhere(entry):
+    lo, hi, lo_open, hi_open = entry.interval
+    outside = [np.nan, lo - 1.0] + ([hi + 1.0] if np.isfinite(hi) else [np.inf])
+    if lo_open:
+        outside.append(lo)
+    if hi_open and np.isfinite(hi):
+        outside.append(hi)
+    for value in outside:
+        with pytest.raises(us.ParameterError, match=f"^{entry.name} must be") as info:
+            entry.check(value)
+        assert info.value.parameter == entry.name
+        assert entry.usd_problem(value) is not None
+    with pytest.raises(us.ParameterError, match="must be a number"):
+        entry.check("0.3")
+
+
+def test_the_schema_declares_every_parameter_of_the_table():
+    definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(su.SCHEMA_NAME)
+    names = {n for n in definition.GetPropertyNames() if n in PARAMETERS_BY_ATTRIBUTE}
+    assert names == set(PARAMETERS_BY_ATTRIBUTE)
+    for name, entry in PARAMETERS_BY_ATTRIBUTE.items():
+        spec = definition.GetAttributeDefinition(name)
+        assert spec.GetTypeName() == value_type(entry), name
+        assert (spec.GetVariability() == Sdf.VariabilityUniform) == entry.uniform, name
+        if entry.tokens:
+            assert list(spec.GetMetadata("allowedTokens") or []) == list(entry.tokens)
+    kinds = definition.GetAttributeDefinition("somigliana:coordinates")
+    assert list(kinds.GetMetadata("allowedTokens")) == list(KIND_NAMES)
+
+
+def test_binding_parameters_has_one_field_per_entry_and_converts_for_deform():
+    stage = Usd.Stage.CreateInMemory()
+    prim = UsdGeom.Points.Define(stage, "/P").GetPrim()
+    prim.AddAppliedSchema(su.SCHEMA_NAME)
+    prim.CreateAttribute("somigliana:bulgeType", Sdf.ValueTypeNames.Token).Set("sweptVolume")
+    params = su.read_parameters(prim)
+    assert [f for f in params.__dataclass_fields__] == [p.name for p in PARAMETERS]
+    assert params.bulge_type == "sweptVolume"                # USD tokens, as stored
+    kwargs = params.deform_arguments(kind("somigliana"))
+    assert kwargs["bulge_type"] == "swept_volume"            # deform's vocabulary
+    assert list(kwargs) == [p.name for p in DEFORM_PARAMETERS]
+    assert params.deform_arguments(kind("green")) == {}
+    for entry in DEFORM_PARAMETERS:                          # every keyword exists on deform
+        assert entry.name in us.deform.__code__.co_varnames
+
+
+def test_command_line_options_come_from_the_table():
+    parser = build_parser()
+    for command in ("bind", "deform"):
+        sub = parser._subparsers._group_actions[0].choices[command]
+        flags = {a.option_strings[0]: a for a in sub._actions if a.option_strings}
+        for entry in OVERRIDABLE:
+            action = flags[entry.flag]
+            assert action.dest == entry.name and entry.range_text in action.help
+    args = parser.parse_args(["deform", "x.usda", "--frames", "1", "-o", "y.usdc",
+                              "--bulge", "2"])
+    assert args.bulge == 2.0 and args.poisson_ratio is None
+
+
+# --- the kind table ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("entry", KINDS, ids=lambda k: k.name)
+@pytest.mark.parametrize("dim", [3, 2])
+def test_each_kind_stores_the_fields_the_table_says(entry, dim):
+    if dim == 3:
+        v, f = CAGES_3D["cube"]()
+        pts = inside_points_3d(v, f, 5, np.random.default_rng(0))
+        binding = entry.compute(v, f, pts)
+    else:
+        poly = POLYGONS_2D["square"]()
+        binding = entry.compute_2d(poly, [[0.3, 0.4], [0.6, 0.5]])
+    assert kind_of(binding) is entry and binding.kind == entry.name
+    vertex, face = binding.fields()
+    n, V, F = binding.n_points, binding.cage.n_vertices, binding.cage.n_faces
+    nv, nf = entry.field_counts(dim)
+    assert vertex.shape == (n, V, nv) and face.shape == (n, F, nf)
+    # The stored layout comes back as the same binding, in either precision.
+    again = entry.binding.from_fields(binding.cage, binding.points, vertex, face,
+                                      dtype=np.float32)
+    assert again.dtype == np.float32
+    assert_allclose(again.fields()[0], vertex, rtol=tol.FLOAT32_STORAGE)
+    both = entry.binding.concatenate([binding, binding])
+    assert_array_equal(both.fields()[0], np.concatenate([vertex, vertex]))
+    assert both.n_points == 2 * n
+
+
+def test_unknown_kinds_and_bindings_are_refused_naming_the_parameter():
+    with pytest.raises(us.ParameterError, match="coordinates must be one of") as info:
+        kind("harmonic")
+    assert info.value.parameter == "coordinates"
+    assert ", ".join(KIND_NAMES) in str(info.value)
+    with pytest.raises(us.ParameterError, match="binding must be a") as info:
+        us.deform(object(), np.zeros((4, 3)))
+    assert info.value.parameter == "binding"
+
+
+def test_deform_follows_the_bindings_precision():
+    """numpy's convention: a float64 binding is evaluated in float64 (exactly what
+    dtype=np.float64 gives), a float32 binding in float32; dtype= still overrides."""
+    v, f = CAGES_3D["cube"]()
+    pts = inside_points_3d(v, f, 20, np.random.default_rng(1))
+    moved = v * [1.2, 0.9, 1.0] + [0.1, 0.0, -0.2]
+    b64 = us.somigliana_coordinates(v, f, pts)
+    b32 = us.somigliana_coordinates(v, f, pts, dtype=np.float32)
+    kw = {"poisson_ratio": 0.3, "bulge": 1.0, "blend": 0.5}
+    assert_array_equal(us.deform(b64, moved, **kw), us.deform(b64, moved, dtype=np.float64, **kw))
+    assert_array_equal(us.deform(b32, moved, **kw), us.deform(b32, moved, dtype=np.float32, **kw))
+    exact = us.deform(b64, moved, **kw)
+    f32 = us.deform(b64, moved, dtype=np.float32, **kw)
+    size = b64.cage.size
+    assert np.abs(f32 - exact).max() > 0.0                   # the override really applies
+    assert_allclose(f32, exact, rtol=0, atol=tol.FLOAT32_EVAL * size)
+    # The rest pose comes back to float64 round-off by default.
+    assert_allclose(us.deform(b64, v, **kw), pts, rtol=0, atol=tol.FLOAT64_EVAL * size)
+
+
+# --- problem kinds -----------------------------------------------------------------------
+
+def test_each_problem_kind_has_one_checker_and_a_description():
+    kinds = [c.kind for c in CHECKERS]
+    assert len(set(kinds)) == len(kinds)
+    assert set(PROBLEM_KINDS) == set(kinds) | {"InvalidBinding"}
+    assert all(PROBLEM_KINDS[k] for k in PROBLEM_KINDS)
+
+
+def test_usd_errors_name_the_parameter():
+    stage = Usd.Stage.CreateInMemory()
+    with pytest.raises(us.ParameterError) as info:
+        su.bind(stage, "/Cage", [])
+    assert info.value.parameter == "mesh_paths"
+    with pytest.raises(us.ParameterError) as info:
+        su.deform_stage(stage, "1:2", Sdf.Layer.CreateAnonymous(), prims=["/Nowhere"])
+    assert info.value.parameter == "prims" and info.value.renamed("--mask").startswith(
+        "--mask: /Nowhere")
+    with pytest.raises(us.ParameterError) as info:
+        su.deform_stage(stage, "1:2", Sdf.Layer.CreateAnonymous(), prims=["/P"],
+                        poisson_ratio=0.5)
+    assert info.value.parameter == "poisson_ratio"
