@@ -134,7 +134,7 @@ def field_bases(dim: int, poisson_ratio: float) -> tuple[np.ndarray, np.ndarray]
     """The constant matrices that turn the stored fields into T_i and K_k.
 
     T_i = sum_j data_vertex[i, j] Gv[j] and K_k = sum_j data_face[k, j] Gf[j] for the stored
-    layout of :mod:`usd_somigliana.coordinates`.
+    layout of :mod:`usd_somigliana.bindings`.
 
     Returns
     -------

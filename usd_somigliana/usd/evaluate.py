@@ -447,7 +447,8 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
     end values); the report notes it. Prims on one cage with the same rest cage, coordinate
     kind and parameters are deformed together, in batches of frames of bounded size
     (:data:`BATCH_BYTES`), one deform call per group of frames with equal parameters. The
-    product precision is float32 (``usd_somigliana.deform``'s default), like USD's points.
+    bindings are read as stored, in float32, so the product is float32 too (the precision
+    :func:`usd_somigliana.deform` follows), like USD's points.
     """
     if not isinstance(stage, Usd.Stage):
         raise ParameterError("stage", f"must be a Usd.Stage; got {type(stage).__name__}")

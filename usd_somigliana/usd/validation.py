@@ -7,9 +7,10 @@ bindings the way ``usdchecker`` checks core schemas:
 
 ``usdSomigliana:BindingValidator`` (errors)
     Everything :func:`usd_somigliana.usd.binding_status` finds on a bound prim, one error each,
-    named by kind: ``BindDataMissing``, ``CageMissing``, ``CageNotClosedTriangleMesh``,
-    ``CageTopologyChanged``, ``PointCountChanged``, ``ArrayShape``, ``ParameterOutOfRange``
-    (``InvalidBinding`` for anything else).
+    named by the kind of the checker that found it (:data:`usd_somigliana.usd.status.CHECKERS`:
+    ``BindDataMissing``, ``ArrayShape``, ``CageMissing``, ``CageNotClosedTriangleMesh``,
+    ``CageTopologyChanged``, ``PointCountChanged``, ``ParameterOutOfRange``; ``InvalidBinding``
+    for a prim that is not a readable binding).
 ``usdSomigliana:CageAnimationValidator`` (time dependent)
     Errors ``PointCountChanged`` and ``NonFinitePoints`` for a cage time sample (in the
     validated time range) whose point count differs from the binding's or that holds NaN or
