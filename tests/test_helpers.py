@@ -4,6 +4,7 @@ and incidences, and the words of messages."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,17 +42,16 @@ def test_atomic_output_replaces_the_target_only_when_complete(tmp_path):
 def test_atomic_output_leaves_nothing_behind_on_failure(tmp_path, error):
     target = tmp_path / "out.png"
     target.write_text("old")
-    with pytest.raises(type(error)):
-        with atomic_output(target) as temp:
-            with open(temp, "w") as fh:
-                fh.write("half")
-            raise error
+    with pytest.raises(type(error)), atomic_output(target) as temp:
+        with open(temp, "w") as fh:
+            fh.write("half")
+        raise error
     assert target.read_text() == "old" and sorted(tmp_path.iterdir()) == [target]
 
 
 def test_write_atomically_creates_the_folder(tmp_path):
     target = tmp_path / "a" / "b" / "note.txt"
-    write_atomically(target, lambda temp: open(temp, "w").write("x"))
+    write_atomically(target, lambda temp: Path(temp).write_text("x"))
     assert target.read_text() == "x" and len(list(target.parent.iterdir())) == 1
 
 

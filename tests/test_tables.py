@@ -18,7 +18,7 @@ import usd_somigliana as us
 import usd_somigliana.usd as su
 from usd_somigliana.cli import build_parser
 from usd_somigliana.kinds import KIND_NAMES, KINDS, kind, kind_of
-from usd_somigliana.parameters import DEFORM_PARAMETERS, OVERRIDABLE, PARAMETERS, parameter
+from usd_somigliana.parameters import DEFORM_PARAMETERS, OVERRIDABLE, PARAMETERS
 from usd_somigliana.usd.schema import PARAMETERS_BY_ATTRIBUTE, value_type
 from usd_somigliana.usd.status import CHECKERS, PROBLEM_KINDS
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import csr_matrix, diags
 
 __all__ = [
     "PolygonTopology",
@@ -46,7 +45,7 @@ def unit(x: np.ndarray) -> np.ndarray:
 
 # --- vertex-face incidence ---------------------------------------------------------------
 
-def vertex_face_matrix(faces: np.ndarray, weights: np.ndarray, n_vertices: int) -> csr_matrix:
+def vertex_face_matrix(faces: np.ndarray, weights: np.ndarray, n_vertices: int):
     """Sparse (V, F) incidence with entry ``weights[f]`` where face f uses vertex i.
 
     Parameters
@@ -57,14 +56,18 @@ def vertex_face_matrix(faces: np.ndarray, weights: np.ndarray, n_vertices: int) 
         For example the rest areas (or edge lengths).
     n_vertices : int
     """
+    from scipy.sparse import csr_matrix  # scipy on first use: importing the package stays light
+
     F, k = faces.shape
     return csr_matrix((np.repeat(weights, k), (faces.ravel(), np.repeat(np.arange(F), k))),
                       shape=(n_vertices, F))
 
 
-def vertex_face_average(faces: np.ndarray, weights: np.ndarray, n_vertices: int) -> csr_matrix:
+def vertex_face_average(faces: np.ndarray, weights: np.ndarray, n_vertices: int):
     """Row-normalised :func:`vertex_face_matrix`: the weighted average over the faces around
     each vertex."""
+    from scipy.sparse import diags
+
     inc = vertex_face_matrix(faces, weights, n_vertices)
     return diags(1.0 / np.asarray(inc.sum(axis=1)).ravel()) @ inc
 
@@ -149,9 +152,11 @@ class PolygonTopology:
     n_points: int
     holes: np.ndarray
     left_handed: bool
-    point_faces: csr_matrix = field(init=False)
+    point_faces: object = field(init=False)
 
     def __post_init__(self):
+        from scipy.sparse import csr_matrix
+
         self.point_faces = csr_matrix(
             (np.ones(self.indices.size), (self.indices, self.face)),
             shape=(self.n_points, self.n_faces))
@@ -226,14 +231,15 @@ def vertex_normals(points: np.ndarray, topo: PolygonTopology) -> np.ndarray:
     return unit(np.asarray(topo.point_faces @ face_area_vectors(points, topo)))
 
 
-def corner_groups(topo: PolygonTopology, corner_normals: np.ndarray,
-                  smooth_cos: float) -> csr_matrix:
+def corner_groups(topo: PolygonTopology, corner_normals: np.ndarray, smooth_cos: float):
     """Sparse (C, C) matrix joining the corners that share a point and a smooth normal.
 
     Corners c and c' are joined when they use the same point and their (input) normals make
     an angle whose cosine is at least ``smooth_cos``; every corner is joined to itself. Hard
     edges (corners of one point with different normals) stay split.
     """
+    from scipy.sparse import csr_matrix
+
     C = topo.indices.size
     u = unit(np.asarray(corner_normals, dtype=np.float64).reshape(C, 3))
     incidence = csr_matrix((np.ones(C), (np.arange(C), topo.indices)), shape=(C, topo.n_points))
