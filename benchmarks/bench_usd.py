@@ -92,7 +92,9 @@ def main() -> int:
 
         v, f = paper_cage()
         x = paper_points(v, f, args.points)
-        b = us.somigliana_coordinates(v, f, x)
+        # float32 storage, as the bind layer stores it: deform then evaluates in float32,
+        # like the CLI
+        b = us.somigliana_coordinates(v, f, x, dtype=np.float32)
         frames = np.stack([posed(v, (k - 1) / max(args.frames - 1, 1))
                            for k in range(1, args.frames + 1)])
         us.deform(b, frames[:2])
@@ -107,7 +109,7 @@ def main() -> int:
           f"incl. start-up and file I/O, peak RSS {rss_def:6.0f} MiB, "
           f"deformed.usdc {size['deformed.usdc']:.0f} MiB")
     print(f"numpy deform of the same frames {t_np:7.2f} s = "
-          f"{t_np / args.frames * 1e3:.1f} ms/frame (in process)")
+          f"{t_np / args.frames * 1e3:.1f} ms/frame (in process, float32 binding)")
     return 0
 
 

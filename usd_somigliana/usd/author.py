@@ -18,7 +18,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 from ..cage import validate_cage
 from ..checks import ParameterError, check_chunk_size
 from ..kinds import kind
-from ..parameters import parameter
+from ..parameters import OVERRIDABLE
 from ._registration import SCHEMA_NAME, require_schema
 from .schema import (
     BIND_DATA,
@@ -153,12 +153,12 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     """
     require_schema()
     if not isinstance(stage, Usd.Stage):
-        raise ValueError(f"stage must be a Usd.Stage; got {type(stage).__name__}")
+        raise ParameterError("stage", f"must be a Usd.Stage; got {type(stage).__name__}")
     time = as_time(time)
     entry = kind(coordinates)
     given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend}
-    explicit = {parameter(name).attribute: parameter(name).to_usd(parameter(name).check(value))
-                for name, value in given.items() if value is not None}
+    explicit = {p.attribute: p.to_usd(p.check(given[p.name])) for p in OVERRIDABLE
+                if given[p.name] is not None}
     check_chunk_size(chunk_size)
     if not (progress is None or isinstance(progress, bool) or callable(progress)):
         raise ParameterError("progress", f"must be a bool, a callable(done, total) or None; "

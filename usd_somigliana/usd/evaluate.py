@@ -34,7 +34,7 @@ from .._progress import make_progress
 from ..checks import ParameterError
 from ..deform import deform
 from ..kinds import kind
-from ..parameters import OVERRIDABLE, parameter
+from ..parameters import OVERRIDABLE
 from ..text import join_words
 from .bake import (
     Outputs,
@@ -463,8 +463,7 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
         raise ValueError(f"layer {layer.identifier} does not permit edits")
     frames = as_frames(frames)
     given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend}
-    overrides = {name: parameter(name).check(value) for name, value in given.items()
-                 if value is not None}
+    overrides = {p.name: p.check(given[p.name]) for p in OVERRIDABLE if given[p.name] is not None}
     if save_every is not None and (isinstance(save_every, bool)
                                    or not isinstance(save_every, (int, np.integer))
                                    or save_every < 1):
