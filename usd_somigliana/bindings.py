@@ -111,6 +111,20 @@ class _BindingBase:
         """The storage precision of the coordinate arrays (float64 or float32)."""
         return self.fields()[0].dtype
 
+    @property
+    def n_columns(self) -> int:
+        """B, the numbers per point: nv V + nf F (see :meth:`fields`)."""
+        vertex, face = self.fields()
+        return vertex.shape[1] * vertex.shape[2] + face.shape[1] * face.shape[2]
+
+    def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
+        """The binding rows times coefficients: (N, B) @ (B, k) -> (N, k) in ``dtype``.
+
+        ``coefficients`` follow the stored layout: per vertex its fields, then per face its
+        fields. This is the one product of a batch of frames (:mod:`usd_somigliana.evaluation`).
+        """
+        raise NotImplementedError
+
     def fields(self) -> tuple[np.ndarray, np.ndarray]:
         """The coordinates as per-vertex and per-face fields, in the storage precision.
 
@@ -261,6 +275,13 @@ class SomiglianaBinding(_BindingBase):
     def fields(self) -> tuple[np.ndarray, np.ndarray]:
         return self.vertex_data, self.face_data
 
+    @property
+    def n_columns(self) -> int:
+        return self.data.shape[1]
+
+    def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
+        return self.stacked(dtype) @ coefficients.astype(dtype, copy=False)
+
     @classmethod
     def from_fields(cls, cage, points, vertex, face, dtype=np.float64) -> SomiglianaBinding:
         """A binding from stored fields: ``vertex`` (N, V, nv) and ``face`` (N, F, nf) (or
@@ -316,6 +337,13 @@ class GreenBinding(_BindingBase):
     def fields(self) -> tuple[np.ndarray, np.ndarray]:
         return self.vertex_weights[:, :, None], self.face_weights[:, :, None]
 
+    def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
+        V = self.vertex_weights.shape[1]
+        c = coefficients.astype(dtype, copy=False)
+        out = self.as_dtype("vertex_weights", dtype) @ c[:V]
+        out += self.as_dtype("face_weights", dtype) @ c[V:]
+        return out
+
     @classmethod
     def from_fields(cls, cage, points, vertex, face, dtype=np.float64) -> GreenBinding:
         """A binding from stored (N, V, 1) phi and (N, F, 1) psi fields."""
@@ -355,6 +383,9 @@ class MeanValueBinding(_BindingBase):
     def fields(self) -> tuple[np.ndarray, np.ndarray]:
         w = self.vertex_weights
         return w[:, :, None], np.empty((w.shape[0], self.cage.n_faces, 0), dtype=w.dtype)
+
+    def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
+        return self.as_dtype("vertex_weights", dtype) @ coefficients.astype(dtype, copy=False)
 
     @classmethod
     def from_fields(cls, cage, points, vertex, face=None, dtype=np.float64) -> MeanValueBinding:

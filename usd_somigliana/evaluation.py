@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
 from .cage_motion import FrameQuantities, frame_quantities, green_face_terms
 from .rotations import skew
 
@@ -36,7 +35,7 @@ __all__ = [
 PRODUCT_BYTES = 64 * 2 ** 20
 
 
-def evaluate_somigliana(binding: SomiglianaBinding, frames: np.ndarray, *,
+def evaluate_somigliana(binding, frames: np.ndarray, *,
                         poisson_ratio: float, bulge: float, blend: float, bulge_type: str,
                         force_balance: bool, face_rotation: str, rotation_blend: str,
                         dtype: np.dtype, product_bytes: int = PRODUCT_BYTES) -> np.ndarray:
@@ -56,11 +55,10 @@ def evaluate_somigliana(binding: SomiglianaBinding, frames: np.ndarray, *,
     local = blend > 0.0
     d = binding.dim
     ncol = d * d + d if local else d
-    data = binding.stacked(dtype)
     # per frame: the product's columns, and ~32 doubles per binding column of scratch
     # for the coefficient matrix (R_i G_j R_i^T for every vertex field)
     step = _frames_per_product(binding.n_points * ncol * dtype.itemsize,
-                               32 * 8 * data.shape[1], product_bytes)
+                               32 * 8 * binding.n_columns, product_bytes)
     for a in range(0, n_frames, step):
         b = min(n_frames, a + step)
         fq = frame_quantities(binding.cage, frames[a:b], poisson_ratio=poisson_ratio,
@@ -68,7 +66,7 @@ def evaluate_somigliana(binding: SomiglianaBinding, frames: np.ndarray, *,
                               force_balance=force_balance, face_rotation=face_rotation,
                               rotation_blend=rotation_blend)
         C = coefficient_matrix(binding.cage, frames[a:b], fq, poisson_ratio)
-        P = data @ C.astype(dtype)                    # the one product of this batch
+        P = binding.product(C, dtype)                 # the one product of this batch
         if not local:
             dk.rotate_frames(P, np.ascontiguousarray(fq.Rg), fq.center, out[a:b])
         elif d == 3:
@@ -84,7 +82,7 @@ def _frames_per_product(result_bytes: int, scratch_bytes: int, product_bytes: in
     return max(1, int(product_bytes) // max(1, result_bytes, scratch_bytes))
 
 
-def evaluate_green(binding: GreenBinding, frames: np.ndarray, *, dtype: np.dtype,
+def evaluate_green(binding, frames: np.ndarray, *, dtype: np.dtype,
                    product_bytes: int = PRODUCT_BYTES) -> np.ndarray:
     """Green deformation x~ = sum_i phi_i v~_i + sum_t psi_t s_t n~_t of (f, V, d) frames
     (validated inputs); (f, N, d) float64."""
@@ -92,40 +90,34 @@ def evaluate_green(binding: GreenBinding, frames: np.ndarray, *, dtype: np.dtype
     normals, stretch = green_face_terms(binding.cage, frames)
     cv = frames - center[:, None, :]                       # (f, V, d)
     cf = stretch[..., None] * normals                      # (f, F, d)
-    phi = binding.as_dtype("vertex_weights", dtype)
-    psi = binding.as_dtype("face_weights", dtype)
-    return _linear_products([phi, psi], [cv, cf], center, dtype, product_bytes)
+    return _linear_products(binding, [cv, cf], center, dtype, product_bytes)
 
 
-def evaluate_mean_value(binding: MeanValueBinding, frames: np.ndarray, *, dtype: np.dtype,
+def evaluate_mean_value(binding, frames: np.ndarray, *, dtype: np.dtype,
                         product_bytes: int = PRODUCT_BYTES) -> np.ndarray:
     """Mean value deformation x~ = sum_i w_i v~_i of (f, V, d) frames (validated inputs);
     (f, N, d) float64."""
     center = frames.mean(axis=1)
-    w = binding.as_dtype("vertex_weights", dtype)
-    return _linear_products([w], [frames - center[:, None, :]], center, dtype, product_bytes)
+    return _linear_products(binding, [frames - center[:, None, :]], center, dtype,
+                            product_bytes)
 
 
-def _linear_products(weights, coefs, center, dtype, product_bytes) -> np.ndarray:
-    """center + sum_j weights[j] @ coefs[j], batched over frames: (frames, N, d)."""
+def _linear_products(binding, coefs, center, dtype, product_bytes) -> np.ndarray:
+    """center + the binding's rows times the stacked coefficients, batched over frames:
+    (frames, N, d). ``coefs`` are (f, V, d) vertex and (f, F, d) face coefficients, in the
+    order of the stored fields."""
     from . import _deform_kernels as dk
 
     n_frames, d = center.shape
-    n = weights[0].shape[0]
+    n = binding.n_points
     out = np.empty((n_frames, n, d))
     rows = sum(c.shape[1] for c in coefs)
     step = _frames_per_product(n * d * dtype.itemsize, 4 * 8 * rows * d, product_bytes)
     eye = np.broadcast_to(np.eye(d), (n_frames, d, d))
     for a in range(0, n_frames, step):
         b = min(n_frames, a + step)
-        acc = None
-        for w, c in zip(weights, coefs):
-            cols = np.ascontiguousarray(c[a:b].transpose(1, 0, 2).reshape(c.shape[1], -1),
-                                        dtype=dtype)
-            if acc is None:
-                acc = w @ cols
-            else:
-                acc += w @ cols
+        C = np.concatenate([c[a:b].transpose(1, 0, 2).reshape(c.shape[1], -1) for c in coefs])
+        acc = binding.product(C, dtype)
         dk.rotate_frames(acc, np.ascontiguousarray(eye[a:b]), center[a:b], out[a:b])
     return out
 
