@@ -150,12 +150,21 @@ class _BindingBase:
         return copies[name, dtype]
 
 
-@dataclass(eq=False, repr=False)
 class SomiglianaBinding(_BindingBase):
     """Somigliana coordinates of N points with respect to one cage, nu-independent.
 
     Do not construct directly: use :func:`somigliana_coordinates` or
-    :func:`somigliana_coordinates_2d`.
+    :func:`somigliana_coordinates_2d` (or :func:`usd_somigliana.usd.read_binding`).
+
+    Parameters
+    ----------
+    cage : Cage or Polygon
+    points : (N, d) float64 array
+    data : (N, B) float array, optional
+        The rows, vertex fields first (see :attr:`data`).
+    vertex_rows, face_rows : (N, nv V) and (N, nf F) float arrays, optional
+        The same rows stored as two arrays (instead of ``data``), as files store them: no
+        (N, B) copy is made until :attr:`data` is asked for.
 
     Attributes
     ----------
@@ -168,13 +177,43 @@ class SomiglianaBinding(_BindingBase):
         face; B = 10 V + 7 F in 3D and 5 V + 4 F in 2D (see the module docstring). float32
         when made with ``dtype=np.float32`` (as :func:`usd_somigliana.usd.bind` does) or
         read from a USD file that way: half the memory; the matrices are still assembled
-        in float64.
+        in float64. For a binding stored as two arrays, the first access concatenates
+        them into one (N, B) array, kept with the binding (twice the memory).
+    vertex_rows : (N, nv V) array
+    face_rows : (N, nf F) array
+        The vertex and face parts of the rows (views into :attr:`data` when it is stored).
     """
 
-    cage: Cage | Polygon
-    points: np.ndarray
-    data: np.ndarray
-    kind: str = field(default="somigliana", init=False)
+    kind = "somigliana"
+
+    def __init__(self, cage, points, data=None, *, vertex_rows=None, face_rows=None):
+        self.cage, self.points = cage, points
+        nv = len(VERTEX_FIELDS_3D if points.shape[1] == 3 else VERTEX_FIELDS_2D)
+        width = nv * cage.n_vertices
+        if data is not None:
+            if vertex_rows is not None or face_rows is not None:
+                raise ValueError("give data or vertex_rows and face_rows, not both")
+            self._data = data
+            self.vertex_rows, self.face_rows = data[:, :width], data[:, width:]
+        else:
+            if vertex_rows is None or face_rows is None:
+                raise ValueError("give data, or both vertex_rows and face_rows")
+            if vertex_rows.shape != (len(points), width) or \
+                    face_rows.shape[0] != len(points) or vertex_rows.dtype != face_rows.dtype:
+                raise ValueError(f"vertex_rows and face_rows must be ({len(points)}, {width}) "
+                                 f"and ({len(points)}, nf F) of one dtype; got "
+                                 f"{vertex_rows.shape} {vertex_rows.dtype} and "
+                                 f"{face_rows.shape} {face_rows.dtype}")
+            self._data = None
+            self.vertex_rows, self.face_rows = vertex_rows, face_rows
+
+    @property
+    def data(self) -> np.ndarray:
+        if self._data is None:
+            self._data = np.concatenate([self.vertex_rows, self.face_rows], axis=1)
+            width = self.vertex_rows.shape[1]
+            self.vertex_rows, self.face_rows = self._data[:, :width], self._data[:, width:]
+        return self._data
 
     @property
     def vertex_fields(self) -> tuple[str, ...]:
@@ -186,17 +225,14 @@ class SomiglianaBinding(_BindingBase):
 
     @property
     def vertex_data(self) -> np.ndarray:
-        """(N, V, 10) in 3D, (N, V, 5) in 2D: a view into :attr:`data`."""
-        nv = len(self.vertex_fields)
-        V = self.cage.n_vertices
-        return self.data[:, : nv * V].reshape(self.n_points, V, nv)
+        """(N, V, 10) in 3D, (N, V, 5) in 2D: a view into the stored rows."""
+        return self.vertex_rows.reshape(self.n_points, self.cage.n_vertices,
+                                        len(self.vertex_fields))
 
     @property
     def face_data(self) -> np.ndarray:
-        """(N, F, 7) in 3D, (N, F, 4) in 2D: a view into :attr:`data`."""
-        nv, nf = len(self.vertex_fields), len(self.face_fields)
-        V, F = self.cage.n_vertices, self.cage.n_faces
-        return self.data[:, nv * V:].reshape(self.n_points, F, nf)
+        """(N, F, 7) in 3D, (N, F, 4) in 2D: a view into the stored rows."""
+        return self.face_rows.reshape(self.n_points, self.cage.n_faces, len(self.face_fields))
 
     def stacked(self, dtype=np.float64) -> np.ndarray:
         """The (N, B) binding rows in ``dtype``, C-contiguous: :attr:`data` itself when it
@@ -276,28 +312,38 @@ class SomiglianaBinding(_BindingBase):
         return self.vertex_data, self.face_data
 
     @property
+    def dtype(self) -> np.dtype:
+        return self.vertex_rows.dtype
+
+    @property
     def n_columns(self) -> int:
-        return self.data.shape[1]
+        return self.vertex_rows.shape[1] + self.face_rows.shape[1]
 
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
-        return self.stacked(dtype) @ coefficients.astype(dtype, copy=False)
+        c = coefficients.astype(dtype, copy=False)
+        if self._data is not None:
+            return self.stacked(dtype) @ c
+        width = self.vertex_rows.shape[1]     # two arrays: two products, no (N, B) copy
+        out = self.as_dtype("vertex_rows", dtype) @ c[:width]
+        out += self.as_dtype("face_rows", dtype) @ c[width:]
+        return out
 
     @classmethod
     def from_fields(cls, cage, points, vertex, face, dtype=np.float64) -> SomiglianaBinding:
         """A binding from stored fields: ``vertex`` (N, V, nv) and ``face`` (N, F, nf) (or
-        their (N, V nv) and (N, F nf) rows), converted once into one (N, B) array."""
+        their (N, V nv) and (N, F nf) rows), kept as two arrays: the given ones themselves
+        (no copy) when they already are C-contiguous arrays of ``dtype``."""
         n = len(points)
-        vertex, face = np.asarray(vertex).reshape(n, -1), np.asarray(face).reshape(n, -1)
-        data = np.empty((n, vertex.shape[1] + face.shape[1]), dtype=dtype)
-        data[:, :vertex.shape[1]] = vertex
-        data[:, vertex.shape[1]:] = face
-        return cls(cage=cage, points=points, data=data)
+        rows = [np.ascontiguousarray(np.asarray(a).reshape(n, -1), dtype=dtype)
+                for a in (vertex, face)]
+        return cls(cage=cage, points=points, vertex_rows=rows[0], face_rows=rows[1])
 
     @classmethod
     def concatenate(cls, bindings) -> SomiglianaBinding:
         """One binding of the points of several bindings on the same cage, rows stacked."""
         return cls(cage=bindings[0].cage, points=np.concatenate([b.points for b in bindings]),
-                   data=np.concatenate([b.data for b in bindings]))
+                   vertex_rows=np.concatenate([b.vertex_rows for b in bindings]),
+                   face_rows=np.concatenate([b.face_rows for b in bindings]))
 
     def green(self) -> GreenBinding:
         """The Green coordinates of the same points (phi and psi are part of the binding)."""
@@ -307,7 +353,9 @@ class SomiglianaBinding(_BindingBase):
 
     @property
     def nbytes(self) -> int:
-        return int(self.data.nbytes)
+        if self._data is not None:
+            return int(self._data.nbytes)
+        return int(self.vertex_rows.nbytes + self.face_rows.nbytes)
 
 
 @dataclass(eq=False, repr=False)
@@ -346,11 +394,14 @@ class GreenBinding(_BindingBase):
 
     @classmethod
     def from_fields(cls, cage, points, vertex, face, dtype=np.float64) -> GreenBinding:
-        """A binding from stored (N, V, 1) phi and (N, F, 1) psi fields."""
+        """A binding from stored (N, V, 1) phi and (N, F, 1) psi fields (no copy when they
+        already are C-contiguous arrays of ``dtype``)."""
         n = len(points)
         return cls(cage=cage, points=points,
-                   vertex_weights=np.asarray(vertex).reshape(n, -1).astype(dtype),
-                   face_weights=np.asarray(face).reshape(n, -1).astype(dtype))
+                   vertex_weights=np.ascontiguousarray(np.asarray(vertex).reshape(n, -1),
+                                                       dtype=dtype),
+                   face_weights=np.ascontiguousarray(np.asarray(face).reshape(n, -1),
+                                                     dtype=dtype))
 
     @classmethod
     def concatenate(cls, bindings) -> GreenBinding:
@@ -391,7 +442,8 @@ class MeanValueBinding(_BindingBase):
     def from_fields(cls, cage, points, vertex, face=None, dtype=np.float64) -> MeanValueBinding:
         """A binding from stored (N, V, 1) weights (there are no face fields)."""
         return cls(cage=cage, points=points,
-                   vertex_weights=np.asarray(vertex).reshape(len(points), -1).astype(dtype))
+                   vertex_weights=np.ascontiguousarray(
+                       np.asarray(vertex).reshape(len(points), -1), dtype=dtype))
 
     @classmethod
     def concatenate(cls, bindings) -> MeanValueBinding:
