@@ -60,7 +60,7 @@ def write_shot(path: Path, n_points: int, n_frames: int) -> None:
 def run(cmd: list[str]) -> tuple[float, float]:
     """(wall seconds, peak RSS MiB of that child alone) of a subprocess; raises on failure."""
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -80,6 +80,8 @@ def main() -> int:
         write_shot(d / "shot.usdc", args.points, args.frames)
         # warm the numba cache so the figures are the steady state of a farm task
         subprocess.run(exe + ["demo", str(d / "warm")], check=True, capture_output=True)
+        # the process floor: the CLI with USD and the package imported, reading the shot
+        _, rss_floor = run(exe + ["info", str(d / "shot.usdc")])
         t_bind, rss_bind = run(exe + ["bind", str(d / "shot.usdc"), "--cage", "/World/Cage",
                                       "--meshes", "/World/Body", "--time", "1",
                                       "-o", str(d / "bind.usdc")])
@@ -105,6 +107,10 @@ def main() -> int:
           f"{args.frames} frames")
     print(f"bind   (CLI, subprocess) {t_bind:7.2f} s, peak RSS {rss_bind:6.0f} MiB, "
           f"bind.usdc {size['bind.usdc']:.0f} MiB")
+    binding = size["bind.usdc"]
+    print(f"memory: process floor {rss_floor:.0f} MiB (info); above it, bind "
+          f"{(rss_bind - rss_floor) / binding:.2f} x and deform "
+          f"{(rss_def - rss_floor) / binding:.2f} x the binding")
     print(f"deform (CLI, subprocess) {t_def:7.2f} s = {t_def / args.frames * 1e3:.1f} ms/frame "
           f"incl. start-up and file I/O, peak RSS {rss_def:6.0f} MiB, "
           f"deformed.usdc {size['deformed.usdc']:.0f} MiB")

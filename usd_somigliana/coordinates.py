@@ -25,11 +25,15 @@ __all__ = [
     "GreenBinding",
     "MeanValueBinding",
     "SomiglianaBinding",
+    "coordinate_chunks",
     "fill_chunks",
     "green_coordinates",
+    "green_rows",
     "mean_value_coordinates",
+    "mean_value_rows",
     "refuse_outside",
     "somigliana_coordinates",
+    "somigliana_rows",
 ]
 
 #: Default number of points computed per chunk: bounds the working set (the kernels write
@@ -64,6 +68,73 @@ def _prepare_3d(cage_points, cage_faces, points, chunk_size):
     geo = k3.face_geometry(cage)
     refuse_outside(*k3.classify(cage, geo, pts))
     return cage, geo, pts
+
+
+def somigliana_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
+    """Write the (m, 10 V + 7 F) float64 Somigliana rows of ``points`` into ``out``."""
+    from . import _kernels3d as k3
+
+    k3.somigliana_chunk(cage, geo, points, out)
+
+
+def green_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
+    """Write the (m, V + F) float64 Green rows (phi then psi) of ``points`` into ``out``."""
+    from . import _kernels3d as k3
+
+    V = cage.n_vertices
+    phi, psi = np.empty((len(points), V)), np.empty((len(points), cage.n_faces))
+    k3.green_chunk(cage, geo, points, phi, psi)
+    out[:, :V], out[:, V:] = phi, psi
+
+
+def mean_value_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
+    """Write the (m, V) float64 mean value rows of ``points`` into ``out``."""
+    from . import _mvc
+
+    _mvc.mean_value_chunk_3d(cage.points, cage.faces, points, out)
+
+
+def coordinate_chunks(rows, width: int, cage_points, cage_faces, points, *,
+                      chunk_size: int | None = None, progress=None, label: str = "bind"):
+    """Validate as the coordinate functions do, then yield the rows chunk by chunk.
+
+    For writers that store the rows elsewhere (a USD layer's arrays) without ever holding
+    them twice.
+
+    Parameters
+    ----------
+    rows : callable(cage, geometry, points (m, 3), out (m, width))
+        A kind's row kernel (``somigliana_rows``, ``green_rows``, ``mean_value_rows``; the
+        ``rows`` of :mod:`usd_somigliana.kinds`).
+    width : int
+        B, the numbers per point.
+    cage_points, cage_faces, points, chunk_size, progress
+        As in :func:`somigliana_coordinates`.
+
+    Yields
+    ------
+    start, stop : int
+    rows : (stop - start, width) float64 array
+        One reused buffer: copy what you keep before the next chunk.
+
+    Raises
+    ------
+    ValueError
+        As :func:`somigliana_coordinates`, before anything is yielded.
+    """
+    cage, geo, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
+    n = pts.shape[0]
+    step = DEFAULT_CHUNK if chunk_size is None else int(chunk_size)
+    buffer = np.empty((min(step, n), width))
+    report = make_progress(progress, n, label)
+    try:
+        for a, b in _chunks(n, chunk_size):
+            out = buffer[: b - a]
+            rows(cage, geo, pts[a:b], out)
+            yield a, b, out
+            report(b)
+    finally:
+        report.close()
 
 
 def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel):

@@ -25,7 +25,14 @@ from .bindings import (
     SomiglianaBinding,
 )
 from .checks import ParameterError
-from .coordinates import green_coordinates, mean_value_coordinates, somigliana_coordinates
+from .coordinates import (
+    green_coordinates,
+    green_rows,
+    mean_value_coordinates,
+    mean_value_rows,
+    somigliana_coordinates,
+    somigliana_rows,
+)
 from .coordinates2d import (
     green_coordinates_2d,
     mean_value_coordinates_2d,
@@ -51,6 +58,9 @@ class CoordinateKind:
     compute, compute_2d : callable
         The coordinate functions, ``compute(cage_points, cage_faces, points, **options)``
         and ``compute_2d(cage_points, points, **options)``.
+    rows : callable
+        The 3D row kernel, ``rows(cage, geometry, points, out)``: the float64 rows in the
+        stored layout (for :func:`usd_somigliana.coordinates.coordinate_chunks`).
     fields_3d, fields_2d : (int, int)
         Numbers stored per (point, cage vertex) and per (point, cage face).
     parameters : tuple of str
@@ -67,6 +77,7 @@ class CoordinateKind:
     binding: type
     compute: Callable
     compute_2d: Callable
+    rows: Callable
     fields_3d: tuple[int, int]
     fields_2d: tuple[int, int]
     parameters: tuple[str, ...]
@@ -87,18 +98,20 @@ class CoordinateKind:
 KINDS: tuple[CoordinateKind, ...] = (
     CoordinateKind(
         "somigliana", SomiglianaBinding, somigliana_coordinates, somigliana_coordinates_2d,
+        somigliana_rows,
         (len(VERTEX_FIELDS_3D), len(FACE_FIELDS_3D)),
         (len(VERTEX_FIELDS_2D), len(FACE_FIELDS_2D)),
         tuple(p.name for p in DEFORM_PARAMETERS), evaluate_somigliana,
         "Somigliana coordinates: 3x3 matrix weights from linear elasticity "
         "(Chen, de Goes, Desbrun 2023)"),
     CoordinateKind(
-        "green", GreenBinding, green_coordinates, green_coordinates_2d, (1, 1), (1, 1), (),
+        "green", GreenBinding, green_coordinates, green_coordinates_2d, green_rows,
+        (1, 1), (1, 1), (),
         evaluate_green,
         "Green coordinates: vertex weights and face-normal weights (Lipman et al. 2008)"),
     CoordinateKind(
         "meanValue", MeanValueBinding, mean_value_coordinates, mean_value_coordinates_2d,
-        (1, 0), (1, 0), (), evaluate_mean_value,
+        mean_value_rows, (1, 0), (1, 0), (), evaluate_mean_value,
         "mean value coordinates: vertex weights, linear in the cage (Ju et al. 2005)"),
 )
 

@@ -17,6 +17,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from ..cage import validate_cage
 from ..checks import ParameterError, check_chunk_size
+from ..coordinates import coordinate_chunks
 from ..kinds import kind
 from ..parameters import OVERRIDABLE
 from ._registration import SCHEMA_NAME, require_schema
@@ -63,6 +64,7 @@ class _Prepared:
     matrix: np.ndarray
     rest: np.ndarray
     binding: object
+    arrays: tuple         # (vertex, face) Vt.FloatArray and their shapes, as authored
     authored: frozenset  # evaluation parameters that already have a value on the stage
 
 
@@ -111,7 +113,9 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     -------
     dict of Sdf.Path to SomiglianaBinding, GreenBinding or MeanValueBinding
         The binding of every prim, in world space, in the order of ``mesh_paths``, with
-        float32 coordinate arrays (the values written to the layer).
+        float32 coordinate arrays: read-only views of the values written to the layer (the
+        rows are computed chunk by chunk into the layer's arrays, so the binding is held
+        once, not twice).
 
     Raises
     ------
@@ -233,9 +237,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
             def report(d, _t, _offset=done):
                 progress(_offset + d, total)
         try:
-            # float32 storage, as the file stores it: half the memory of a float64 binding
-            binding = entry.compute(rest_cage.points, rest_cage.faces, x, chunk_size=chunk_size,
-                              progress=report, dtype=np.float32)
+            arrays, binding = _coordinate_arrays(entry, rest_cage, x, chunk_size, report)
         except ValueError as exc:
             raise ValueError(f"{prim.GetPath()}: {exc}") from exc
         done += len(x)
@@ -243,7 +245,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
                              if prim.GetAttribute(name)
                              and prim.GetAttribute(name).HasAuthoredValue())
         prepared.append(_Prepared(prim=prim, spec_path=map_path(prim.GetPath()),
-                                  matrix=matrix, rest=x, binding=binding, authored=authored))
+                                  matrix=matrix, rest=x, binding=binding, arrays=arrays,
+                                  authored=authored))
 
     common = {
         FORMAT_VERSION_ATTR: FORMAT_VERSION,
@@ -261,6 +264,27 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         for item in prepared:
             _author(layer, item, cage_target, common, explicit)
     return {item.prim.GetPath(): item.binding for item in prepared}
+
+
+def _coordinate_arrays(entry, cage, points: np.ndarray, chunk_size, progress):
+    """The float32 coordinate arrays of one prim, computed chunk by chunk straight into the
+    Vt arrays the layer stores, and the numpy binding viewing them (read only): the binding
+    is held once, not as a numpy array and its copy."""
+    nv, nf = entry.field_counts(3)
+    n, V, F = len(points), cage.n_vertices, cage.n_faces
+    vw, fw = nv * V, nf * F
+    vertex, face = Vt.FloatArray(n * vw), Vt.FloatArray(n * fw)
+    for a, b, rows in coordinate_chunks(entry.rows, vw + fw, cage.points, cage.faces, points,
+                                        chunk_size=chunk_size, progress=progress,
+                                        label=f"{entry.name} bind"):
+        vertex[a * vw:b * vw] = Vt.FloatArray.FromNumpy(
+            np.ascontiguousarray(rows[:, :vw], dtype=np.float32).ravel())
+        if fw:
+            face[a * fw:b * fw] = Vt.FloatArray.FromNumpy(
+                np.ascontiguousarray(rows[:, vw:], dtype=np.float32).ravel())
+    binding = entry.binding.from_fields(cage, points, np.asarray(vertex).reshape(n, vw),
+                                        np.asarray(face).reshape(n, fw), dtype=np.float32)
+    return ((vertex, [n, V, nv]), (face, [n, F, nf])), binding
 
 
 def _apply_schema(prim_spec: Sdf.PrimSpec) -> None:
@@ -293,15 +317,15 @@ def _author(layer: Sdf.Layer, item: _Prepared, cage_target: Sdf.Path, common: di
     rel.targetPathList.ClearEdits()
     rel.targetPathList.explicitItems = [cage_target]
 
-    vertex, face = (np.ascontiguousarray(a, dtype=np.float32) for a in item.binding.fields())
+    (vertex, vertex_shape), (face, face_shape) = item.arrays
     values = dict(common)
     values[GEOM_BIND_TRANSFORM] = Gf.Matrix4d(item.matrix.tolist())
     values[REST_POINTS] = Vt.Vec3fArray.FromNumpy(
         np.ascontiguousarray(item.rest, dtype=np.float32))
-    values[VERTEX_COORDINATES] = Vt.FloatArray.FromNumpy(vertex.reshape(-1))
-    values[VERTEX_COORDINATES_SHAPE] = Vt.IntArray(list(vertex.shape))
-    values[FACE_COORDINATES] = Vt.FloatArray.FromNumpy(face.reshape(-1))
-    values[FACE_COORDINATES_SHAPE] = Vt.IntArray(list(face.shape))
+    values[VERTEX_COORDINATES] = vertex
+    values[VERTEX_COORDINATES_SHAPE] = Vt.IntArray(vertex_shape)
+    values[FACE_COORDINATES] = face
+    values[FACE_COORDINATES_SHAPE] = Vt.IntArray(face_shape)
     for name, type_name in BIND_DATA.items():
         set_value(prim_spec, name, type_name, True, values[name])
 
