@@ -16,6 +16,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 import usd_somigliana as us
 import usd_somigliana.usd as su
+from usd_somigliana.bindings import SomiglianaBinding
 from usd_somigliana.cli import build_parser
 from usd_somigliana.kinds import KIND_NAMES, KINDS, kind, kind_of
 from usd_somigliana.parameters import DEFORM_PARAMETERS, OVERRIDABLE, PARAMETERS
@@ -175,3 +176,40 @@ def test_usd_errors_name_the_parameter():
         su.deform_stage(stage, "1:2", Sdf.Layer.CreateAnonymous(), prims=["/P"],
                         poisson_ratio=0.5)
     assert info.value.parameter == "poisson_ratio"
+
+
+def test_a_binding_kept_as_two_arrays_deforms_like_one_array():
+    """Files store the vertex and face fields as two arrays; a binding read that way is
+    evaluated on both without an (N, B) copy, and gives what the one-array binding gives."""
+    v, f = CAGES_3D["icosphere"]()
+    pts = inside_points_3d(v, f, 30, np.random.default_rng(2))
+    one = us.somigliana_coordinates(v, f, pts)
+    two = SomiglianaBinding.from_fields(one.cage, one.points, one.vertex_data, one.face_data)
+    assert two.nbytes == one.nbytes and two.n_columns == one.n_columns
+    moved = v * [1.1, 0.9, 1.2]
+    for kw in ({"blend": 0.0}, {"blend": 1.0, "bulge": 1.0, "poisson_ratio": 0.3}):
+        assert_allclose(us.deform(two, moved, **kw), us.deform(one, moved, **kw), rtol=0,
+                        atol=tol.FLOAT64_EVAL * one.cage.size)
+    assert_array_equal(two.data, one.data)                    # joined on request
+    assert_array_equal(two.vertex_data, one.vertex_data)
+
+
+def test_bind_and_read_keep_the_stored_arrays_without_copies():
+    from cages import cube
+
+    v, f = cube()
+    stage = Usd.Stage.CreateInMemory()
+    cage = UsdGeom.Mesh.Define(stage, "/Cage")
+    cage.CreatePointsAttr(v.tolist())
+    cage.CreateFaceVertexCountsAttr([3] * len(f))
+    cage.CreateFaceVertexIndicesAttr(f.ravel().tolist())
+    UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr([(0.3, 0.4, 0.5), (0.6, 0.5, 0.4)])
+    bound = su.bind(stage, "/Cage", "/Body")[Sdf.Path("/Body")]
+    read, _ = su.read_binding(stage.GetPrimAtPath("/Body"), dtype=np.float32)
+    for binding in (bound, read):
+        assert binding.dtype == np.float32
+        assert not binding.vertex_rows.flags.writeable        # views of the layer's arrays
+        assert not binding.vertex_rows.flags.owndata
+    assert_array_equal(read.data, bound.data)
+    exact = us.somigliana_coordinates(v, f, [(0.3, 0.4, 0.5), (0.6, 0.5, 0.4)])
+    assert_allclose(bound.data, exact.data, rtol=tol.FLOAT32_STORAGE, atol=0)   # rounded once

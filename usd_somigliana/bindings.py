@@ -79,6 +79,20 @@ def _sym2(s: np.ndarray) -> np.ndarray:
     return out
 
 
+def _two_part_product(left: np.ndarray, right: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """[left right] @ c for rows stored as two arrays, accumulated in one BLAS output (no
+    (N, B) copy of the rows and no (N, k) temporary): (N, k) C-contiguous."""
+    from scipy.linalg.blas import get_blas_funcs
+
+    width = left.shape[1]
+    gemm = get_blas_funcs("gemm", dtype=c.dtype)
+    # Row-major arrays are column-major transposes: out^T = c_l^T left^T + c_r^T right^T.
+    out = np.empty((c.shape[1], left.shape[0]), dtype=c.dtype, order="F")
+    out = gemm(1.0, c[:width].T, left.T, beta=0.0, c=out, overwrite_c=1)
+    out = gemm(1.0, c[width:].T, right.T, beta=1.0, c=out, overwrite_c=1)
+    return out.T
+
+
 class _BindingBase:
     """What every binding kind shares: the cage, the points, and cached precision copies."""
 
@@ -323,10 +337,8 @@ class SomiglianaBinding(_BindingBase):
         c = coefficients.astype(dtype, copy=False)
         if self._data is not None:
             return self.stacked(dtype) @ c
-        width = self.vertex_rows.shape[1]     # two arrays: two products, no (N, B) copy
-        out = self.as_dtype("vertex_rows", dtype) @ c[:width]
-        out += self.as_dtype("face_rows", dtype) @ c[width:]
-        return out
+        return _two_part_product(self.as_dtype("vertex_rows", dtype),
+                                 self.as_dtype("face_rows", dtype), c)
 
     @classmethod
     def from_fields(cls, cage, points, vertex, face, dtype=np.float64) -> SomiglianaBinding:
