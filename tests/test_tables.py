@@ -211,5 +211,6 @@ def test_bind_and_read_keep_the_stored_arrays_without_copies():
         assert not binding.vertex_rows.flags.writeable        # views of the layer's arrays
         assert not binding.vertex_rows.flags.owndata
     assert_array_equal(read.data, bound.data)
-    exact = us.somigliana_coordinates(v, f, [(0.3, 0.4, 0.5), (0.6, 0.5, 0.4)])
-    assert_allclose(bound.data, exact.data, rtol=tol.FLOAT32_STORAGE, atol=0)   # rounded once
+    # the coordinates of the points the layer holds (float32 inputs), rounded once to float32
+    exact = us.somigliana_coordinates(bound.cage.points, bound.cage.faces, bound.points)
+    assert_allclose(bound.data, exact.data, rtol=tol.FLOAT32_STORAGE, atol=0)
