@@ -36,14 +36,25 @@ __all__ = [
     "somigliana_rows",
 ]
 
-#: Default number of points computed per chunk: bounds the working set (the kernels write
-#: straight into the binding, so a chunk costs only per-thread scratch of size O(V + F)).
+#: Default number of points computed per chunk, at most: bounds the working set (the kernels
+#: write straight into the binding, so a chunk costs only per-thread scratch of size
+#: O(V + F), plus a float64 chunk buffer where the rows are stored elsewhere).
 DEFAULT_CHUNK = 4096
 
+#: ... and the default chunk's float64 rows stay within this many bytes, so that the working
+#: set does not grow with the cage (a 1,000-face cage has B = 12,000 numbers per point).
+CHUNK_BYTES = 64 * 2 ** 20
 
-def _chunks(n: int, chunk_size: int | None):
-    """(start, stop) ranges of at most ``chunk_size`` points (validated by check_chunk_size)."""
-    step = DEFAULT_CHUNK if chunk_size is None else int(chunk_size)
+
+def _step(chunk_size: int | None, width: int) -> int:
+    """Points per chunk: ``chunk_size``, or the default bounded by :data:`CHUNK_BYTES`."""
+    if chunk_size is not None:
+        return int(chunk_size)
+    return max(64, min(DEFAULT_CHUNK, CHUNK_BYTES // max(1, 8 * width)))
+
+
+def _chunks(n: int, step: int):
+    """(start, stop) ranges of at most ``step`` points."""
     for start in range(0, n, step):
         yield start, min(n, start + step)
 
@@ -124,11 +135,11 @@ def coordinate_chunks(rows, width: int, cage_points, cage_faces, points, *,
     """
     cage, geo, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
     n = pts.shape[0]
-    step = DEFAULT_CHUNK if chunk_size is None else int(chunk_size)
+    step = _step(chunk_size, width)
     buffer = np.empty((min(step, n), width))
     report = make_progress(progress, n, label)
     try:
-        for a, b in _chunks(n, chunk_size):
+        for a, b in _chunks(n, step):
             out = buffer[: b - a]
             rows(cage, geo, pts[a:b], out)
             yield a, b, out
@@ -148,10 +159,10 @@ def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel)
     chunk.
     """
     outs = [np.empty((n, w), dtype=dtype) for w in widths]
-    step = DEFAULT_CHUNK if chunk_size is None else int(chunk_size)
+    step = _step(chunk_size, sum(widths))
     scratch = None if dtype == np.float64 else [np.empty((min(step, n), w)) for w in widths]
     report = make_progress(progress, n, label)
-    for a, b in _chunks(n, chunk_size):
+    for a, b in _chunks(n, step):
         if scratch is None:
             kernel(a, b, *(o[a:b] for o in outs))
         else:
@@ -178,9 +189,9 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     points : (N, 3) float array
         Query points, all strictly inside the cage.
     chunk_size : int > 0, optional
-        Points computed per chunk (default 4096). The working set is O(chunk) scratch; the
-        binding, N x (10 V + 7 F) numbers of ``dtype``, is the only allocation that grows
-        with N.
+        Points computed per chunk (default 4096, fewer for large cages, so that a chunk's
+        float64 rows stay within 64 MiB). The working set is O(chunk) scratch; the binding,
+        N x (10 V + 7 F) numbers of ``dtype``, is the only allocation that grows with N.
     progress : bool or callable(done, total), optional
         ``True`` draws a progress bar on stderr when it is a terminal; a callable is called
         after every chunk with the number of points done and the total.

@@ -1,0 +1,107 @@
+"""Peak memory of the dense bind and deform against the binding's size (prints, never asserts).
+
+The production-size case of the scale issue: by default 200,000 points on a closed, bumpy
+surface inside a 252-vertex, 500-face cage (the convex hull of a Fibonacci lattice on an
+ellipsoid), a 4.8 GB float32 binding. Runs ``usdsomigliana bind`` and ``usdsomigliana deform``
+(--frames frames) in subprocesses, as a farm task would, and prints for each the wall time and
+the peak RSS of the child, the same above the process floor (``usdsomigliana info`` of the
+shot), and that as a multiple of the binding's size. Before the chunked bind and the
+two-array read, this scene peaked at 14.4 GB (bind) and 9.9 GB (deform, 10 frames).
+
+Run: python benchmarks/bench_memory.py [--points 200000] [--cage-vertices 252] [--frames 10]
+(``--points 30000`` for a quick look; the default needs about 6 GB of memory and of disk).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_usd import posed, run
+
+
+def hull_cage(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) points of a Fibonacci lattice on an ellipsoid and their (2n - 4, 3) outward
+    hull triangles."""
+    from scipy.spatial import ConvexHull
+
+    i = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / n)
+    azim = np.pi * (1.0 + 5.0 ** 0.5) * i
+    p = np.c_[np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)]
+    p *= [1.0, 0.7, 1.3]
+    faces = ConvexHull(p).simplices.copy()
+    for k, (a, b, c) in enumerate(faces):
+        if np.dot(np.cross(p[b] - p[a], p[c] - p[a]), p[a]) < 0:
+            faces[k] = [a, c, b]
+    return p, faces
+
+
+def bumpy_surface(n: int) -> np.ndarray:
+    """(n, 3) points on a closed bumpy surface well inside the hull cage."""
+    i = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / n)
+    azim = np.pi * (1.0 + 5.0 ** 0.5) * i
+    r = 0.8 * (1.0 + 0.05 * np.sin(5.0 * polar) * np.sin(3.0 * azim))
+    return (r[:, None] * np.c_[np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar),
+                               np.cos(polar)]) * [1.0, 0.7, 1.3]
+
+
+def write_shot(path: Path, n_points: int, n_cage: int, n_frames: int) -> tuple[int, int]:
+    from pxr import Usd, UsdGeom, Vt
+
+    v, f = hull_cage(n_cage)
+    x = bumpy_surface(n_points)
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(n_frames)
+    UsdGeom.Xform.Define(stage, "/World")
+    cage = UsdGeom.Mesh.Define(stage, "/World/Cage")
+    cage.GetFaceVertexCountsAttr().Set([3] * len(f))
+    cage.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(f.ravel().astype(np.int32)))
+    pts = cage.GetPointsAttr()
+    for k in range(1, n_frames + 1):
+        pts.Set(Vt.Vec3fArray.FromNumpy(posed(v, (k - 1) / max(n_frames - 1, 1))
+                                        .astype(np.float32)), k)
+    UsdGeom.Points.Define(stage, "/World/Body").GetPointsAttr().Set(
+        Vt.Vec3fArray.FromNumpy(x.astype(np.float32)))
+    stage.GetRootLayer().Save()
+    return len(v), len(f)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=200_000)
+    ap.add_argument("--cage-vertices", type=int, default=252)
+    ap.add_argument("--frames", type=int, default=10)
+    args = ap.parse_args(argv)
+    exe = [sys.executable, "-m", "usd_somigliana.cli"]
+    with tempfile.TemporaryDirectory(prefix="somigliana-bench-memory-") as tmp:
+        d = Path(tmp)
+        V, F = write_shot(d / "shot.usdc", args.points, args.cage_vertices, args.frames)
+        binding = 4 * args.points * (10 * V + 7 * F) / 2**20
+        print(f"scene: {args.points} points on a bumpy surface, cage {V} vertices / {F} faces, "
+              f"{args.frames} frames; dense float32 binding {binding:.0f} MiB")
+        _, floor = run(exe + ["info", str(d / "shot.usdc")])
+        t_bind, rss_bind = run(exe + ["bind", str(d / "shot.usdc"), "--cage", "/World/Cage",
+                                      "--meshes", "/World/Body", "--time", "1",
+                                      "-o", str(d / "bind.usdc")])
+        stored = os.path.getsize(d / "bind.usdc") / 2**20
+        t_def, rss_def = run(exe + ["deform", str(d / "bind.usdc"), "--frames",
+                                    f"1:{args.frames}", "-o", str(d / "deformed.usdc")])
+    print(f"process floor (info of the shot)  {floor:7.0f} MiB")
+    for what, t, rss in (("bind  ", t_bind, rss_bind), ("deform", t_def, rss_def)):
+        print(f"{what} {t:7.1f} s, peak RSS {rss:7.0f} MiB = floor + {rss - floor:7.0f} MiB "
+              f"= floor + {(rss - floor) / binding:.2f} x the binding")
+    print(f"bind.usdc {stored:.0f} MiB")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
