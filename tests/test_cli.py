@@ -102,6 +102,8 @@ def _override(base: Path, out: Path, edit) -> Path:
       r"singular\); got 0.5")),
     (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--blend", "2"],
      r"argument --blend: blend must be in \[0, 1\]"),
+    (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--bulge", "1e9"],
+     r"argument --bulge: gamma must be in \[0, 100\]"),
     (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--saveEvery", "0"],
      "--saveEvery must be an integer >= 1"),
     (["deform", "x.usda", "--frames", "10:1x", "-o", "o.usdc"], "--frames"),

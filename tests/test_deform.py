@@ -787,3 +787,23 @@ def test_parameters_are_numbers_in_every_api():
     with pytest.raises(ValueError, match="poisson_ratio must be a number in"):
         b.vertex_matrices("0.3")
     assert deform(b, v, poisson_ratio=np.float32(0.2), bulge=1, blend=np.int64(0)).shape == (1, 3)
+
+
+def test_a_bulge_that_would_overflow_is_refused_with_its_name():
+    """--bulge 1e9 used to print numpy's overflow warning and then blame the cage: now the
+    range is [0, 100], and a normal stretch that still overflows is refused naming bulge,
+    with no warning reaching the terminal."""
+    import warnings
+
+    v, f = CAGES_3D["cube"]()
+    b = us.somigliana_coordinates(v, f, [[0.5, 0.5, 0.5]])
+    with pytest.raises(us.ParameterError, match=r"bulge must be in \[0, 100\]; got 1000000000"):
+        deform(b, v, bulge=1e9)
+    assert deform(b, v, bulge=100.0).shape == (1, 3)          # the bound itself is accepted
+    # A swept volume many times the cage's: exp(gamma beta) overflows even at gamma = 100.
+    squashed = v.copy()
+    squashed[v[:, 2] > 0.5, 2] = 40.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="bulge 100 makes the normal stretch of face"):
+            deform(b, squashed, bulge=100.0, bulge_type="swept_volume")

@@ -124,7 +124,13 @@ def frame_quantities(cage, frames: np.ndarray, *, poisson_ratio: float, bulge: f
             beta = _solid_angle_change(cage, frames)
         else:
             beta = _normal_angle_change(cage, frames)
-        eta = lam * np.exp(bulge * beta)
+        with np.errstate(over="ignore"):
+            eta = lam * np.exp(bulge * beta)
+        if not np.isfinite(eta).all():
+            fr, k = (int(i) for i in np.argwhere(~np.isfinite(eta))[0])
+            raise ValueError(f"bulge {bulge:g} makes the normal stretch of face {k} overflow at "
+                             f"frame {fr} (gamma beta = {bulge * beta[fr, k]:.3g}, beta from "
+                             f"the {bulge_type} measure); use a smaller bulge")
     else:
         beta = np.zeros((n_frames, nf))
         eta = lam.copy()

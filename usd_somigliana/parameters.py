@@ -204,6 +204,12 @@ def _range_words(interval: tuple) -> str:
     return f"in {interval_text(*interval)}"
 
 
+#: The largest bulge factor: the normal stretch lambda exp(gamma beta) has |beta| <= 1/2 with
+#: the solid-angle measure, so gamma = 100 already scales a bent face's traction by up to
+#: e^50; far beyond any useful look, and short of float32's range (e^88) that the product
+#: would overflow. Larger values are refused rather than turned into infinities.
+BULGE_MAX = 100.0
+
 #: Every evaluation parameter, in the order the schema lists them.
 PARAMETERS: tuple[Parameter, ...] = (
     Parameter("poisson_ratio", "poissonRatio", "real", 0.0,
@@ -212,7 +218,7 @@ PARAMETERS: tuple[Parameter, ...] = (
               metavar="NU", singular="(0.5, incompressible, is singular)"),
     Parameter("bulge", "bulge", "real", 0.0,
               "bulge factor gamma (0: no bulge)",
-              interval=(0.0, math.inf, False, True), flag="--bulge", symbol="gamma",
+              interval=(0.0, BULGE_MAX, False, False), flag="--bulge", symbol="gamma",
               metavar="G"),
     Parameter("blend", "blend", "real", 1.0,
               "0 global (similarity), 1 local (corotational)",
