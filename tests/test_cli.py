@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import tolerances as tol
 from numpy.testing import assert_allclose
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdUtils
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdUtils, Vt
 
 import usd_somigliana
 import usd_somigliana.usd as su
@@ -168,6 +168,29 @@ def test_deform_of_a_damaged_binding_fails_without_output(tmp_path, bound):
     assert result.returncode == 1
     _one_error_line(result, "/World/Gone")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usda"]
+
+
+def test_nan_in_a_stored_binding_is_reported_and_blamed_on_the_binding(tmp_path, bound):
+    """check and info report non-finite stored coordinates; deform names the binding, not
+    the cage, and writes nothing."""
+    def poison(stage):
+        attr = stage.GetPrimAtPath(LIMB).GetAttribute("somigliana:vertexCoordinates")
+        values = np.array(attr.Get(), dtype=np.float32)
+        values[7] = np.nan
+        attr.Set(Vt.FloatArray.FromNumpy(values))
+
+    broken = _override(bound, tmp_path / "nan.usda", poison)
+    result = run("check", broken)
+    assert result.returncode == 1
+    assert "BindingValidator.NonFiniteCoordinates)" in result.stdout
+    assert "point 0, cage point 7" in result.stdout
+    info = run("info", broken)
+    assert info.returncode == 0 and "non-finite" in info.stdout
+    result = run("deform", broken, "--frames", "1:3", "-o", tmp_path / "out.usdc")
+    assert result.returncode == 1
+    _one_error_line(result, f"the binding of {LIMB} holds non-finite numbers")
+    assert "cage" not in result.stderr.split("numbers")[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["nan.usda"]
 
 
 # --- bind and deform ---------------------------------------------------------------------

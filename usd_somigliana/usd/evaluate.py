@@ -333,6 +333,21 @@ def _frame_groups(keys: list) -> list:
     return list(groups.items())
 
 
+def _raise_not_finite(unit: list, binding, offsets, cage: _Cage, t: float) -> None:
+    """Say why a deformation is not finite: a binding holding non-finite numbers (named), or
+    else the cage at that frame."""
+    vertex, face = binding.fields()
+    for plan, lo, hi in zip(unit, offsets[:-1], offsets[1:]):
+        for what, array in (("vertexCoordinates", vertex), ("faceCoordinates", face)):
+            if not np.isfinite(array[lo:hi]).all():
+                raise ValueError(f"the binding of {plan.path} holds non-finite numbers in "
+                                 f"somigliana:{what}, so its deformed points are not finite; "
+                                 f"rebind it ('usdsomigliana check' reports the binding)")
+    raise ValueError(f"the deformation of {', '.join(str(p.path) for p in unit)} by cage "
+                     f"{cage.prim.GetPath()} is not finite at {describe_time(t)} (is the cage "
+                     f"degenerate there?)")
+
+
 def _finish_prim(plan: _Plan, world: np.ndarray, rest: np.ndarray, frames: list, a: int):
     """(m, n, 3) float32 local output points of one prim for frames a .. a + m - 1.
 
@@ -556,9 +571,7 @@ def _deform_unit(unit: list, cage: _Cage, frames: list, layer: Sdf.Layer, specs:
         bad = ~np.isfinite(world).all(axis=(1, 2))
         if bad.any():
             t = frames[a + int(np.flatnonzero(bad)[0])]
-            raise ValueError(f"the deformation of {', '.join(str(p.path) for p in unit)} by "
-                             f"cage {cage.prim.GetPath()} is not finite at {describe_time(t)} "
-                             f"(is the cage degenerate there?)")
+            _raise_not_finite(unit, binding, offsets, cage, t)
         samples = []  # (path, time, value): built with Usd reads, written with Sdf only
         for plan, lo, hi in zip(unit, offsets[:-1], offsets[1:]):
             local = _finish_prim(plan, world[:, lo:hi], binding.points[lo:hi], frames, a)

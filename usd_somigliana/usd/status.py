@@ -10,6 +10,7 @@ these; every problem is a :class:`Problem`, a ``str`` carrying its kind.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Self
@@ -333,6 +334,42 @@ class PointCountChanged(Checker):
         return problems
 
 
+class NonFiniteCoordinates(Checker):
+    kind = "NonFiniteCoordinates"
+    description = ("the stored coordinate arrays hold finite numbers only (a NaN or an "
+                   "infinity there makes every deformed point of the prim non-finite)")
+    structural = False    # a scan of the whole binding: check and info run it, reads do not
+
+    #: Values scanned at a time (bounds the scan's memory on multi-gigabyte bindings).
+    SLICE = 1 << 24
+
+    def check(self, stored):
+        problems = []
+        for name, shape_name in ((VERTEX_COORDINATES, VERTEX_COORDINATES_SHAPE),
+                                 (FACE_COORDINATES, FACE_COORDINATES_SHAPE)):
+            if name not in stored.values:
+                continue
+            values = np.asarray(stored.values[name]).ravel()
+            count, first = 0, None
+            for start in range(0, values.size, self.SLICE):
+                bad = np.flatnonzero(~np.isfinite(values[start:start + self.SLICE]))
+                if bad.size and first is None:
+                    first = start + int(bad[0])
+                count += bad.size
+            if count:
+                where = f"value {first}"
+                shape = list(stored.values.get(shape_name) or [])
+                if len(shape) == 3 and math.prod(shape) == values.size:
+                    point, rest = divmod(first, shape[1] * shape[2])
+                    element, field_index = divmod(rest, shape[2])
+                    what = "cage point" if name == VERTEX_COORDINATES else "cage face"
+                    where = f"point {point}, {what} {element}, field {field_index}"
+                problems.append(self.problem(
+                    f"{stored.attr_path(name)} holds {count} non-finite values (first: {where});"
+                    f" rebind"))
+        return problems
+
+
 class ParameterOutOfRange(Checker):
     kind = "ParameterOutOfRange"
     description = ("every authored evaluation parameter (default and time samples) is in its "
@@ -369,7 +406,8 @@ class ParameterOutOfRange(Checker):
 #: Every checker, in the order problems are reported.
 CHECKERS: tuple[Checker, ...] = (BindDataMissing(), ArrayShape(), CageMissing(),
                                  CageNotClosedTriangleMesh(), CageTopologyChanged(),
-                                 PointCountChanged(), ParameterOutOfRange())
+                                 PointCountChanged(), NonFiniteCoordinates(),
+                                 ParameterOutOfRange())
 
 #: Problem kind -> description, for the validators (``InvalidBinding``: not a bound prim,
 #: or a binding of another format version).
