@@ -562,3 +562,43 @@ def test_clothing_asset_round_trip_through_a_crate_file(tmp_path):
     assert binding.data.shape == (len(garment), 10 * len(cage_points) + 7 * len(cage_faces))
     _float32_close(binding.data, ref.data)
     assert_allclose(info.rest_points, world, rtol=0, atol=0)
+
+
+def _sliver_cage_stage():
+    """A unit cube whose face (0, 1, 3) is split at a vertex 1.4e-7 off the edge (0, 1),
+    adding a sliver face (0, 1, 8): closed, consistently oriented, of nonzero area in
+    float64, and degenerate at float32 precision."""
+    from cages import cube
+
+    v, f = cube()
+    v = np.vstack([v, [[-1e-7, -1e-7, 0.5]]])
+    keep = [tuple(x) != (0, 1, 3) for x in f.tolist()]
+    f = np.vstack([f[keep], [[0, 8, 3], [8, 1, 3], [0, 1, 8]]])
+    us = usd_somigliana
+    us.validate_cage(v, f)                          # float64 checks accept it
+    stage = Usd.Stage.CreateInMemory()
+    cage = UsdGeom.Mesh.Define(stage, "/Cage")
+    cage.CreatePointsAttr(v.tolist())
+    cage.CreateFaceVertexCountsAttr([3] * len(f))
+    cage.CreateFaceVertexIndicesAttr(f.ravel().tolist())
+    UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr([(0.5, 0.5, 0.5)])
+    return stage, len(f) - 1
+
+
+def test_bind_refuses_a_face_too_thin_for_float32_and_check_reports_it(monkeypatch):
+    stage, sliver = _sliver_cage_stage()
+    with pytest.raises(ValueError, match=rf"1 faces too thin for float32 points \(face {sliver} "
+                                         r"\[0, 1, 8\]"):
+        su.bind(stage, "/Cage", "/Body")
+    assert not stage.GetPrimAtPath("/Body").HasAPI(su.SCHEMA_NAME)   # nothing authored
+    # A binding made before the check (threshold off) reads and deforms, and check says why
+    # it should be rebound.
+    from usd_somigliana import tolerances
+
+    monkeypatch.setattr(tolerances, "THIN_FACE", 0.0)
+    su.bind(stage, "/Cage", "/Body")
+    monkeypatch.undo()
+    problems = su.binding_status(stage.GetPrimAtPath("/Body"))
+    assert [p.kind for p in problems] == ["CageThinFaces"]
+    assert f"(face {sliver}: height" in problems[0]
+    su.read_binding(stage.GetPrimAtPath("/Body"))                   # not a structural problem

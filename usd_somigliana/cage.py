@@ -16,7 +16,7 @@ import numpy as np
 from . import mesh
 from . import tolerances as tol
 
-__all__ = ["Cage", "Polygon", "validate_cage", "validate_polygon"]
+__all__ = ["Cage", "Polygon", "thin_faces", "validate_cage", "validate_polygon"]
 
 
 @dataclass(frozen=True, repr=False, eq=False)
@@ -338,3 +338,27 @@ def validate_polygon(cage_points) -> Polygon:
     normals = np.stack([edge[:, 1], -edge[:, 0]], axis=1) / lengths[:, None]
     return Polygon(points=points, faces=faces, normals=normals, lengths=lengths, area=area,
                    size=size)
+
+
+def thin_faces(cage: Cage, relative_height: float) -> tuple[np.ndarray, np.ndarray]:
+    """Faces whose height is below ``relative_height`` times the cage size.
+
+    Parameters
+    ----------
+    cage : Cage
+    relative_height : float >= 0
+        For example ``tolerances.THIN_FACE``, the limit of float32 points.
+
+    Returns
+    -------
+    faces : (k,) int64 array
+        Their indices, thinnest first.
+    heights : (k,) float64 array
+        Their heights, twice the area over the longest edge, in cage units.
+    """
+    p = cage.points[cage.faces]
+    longest = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).max(axis=1)
+    heights = 2.0 * cage.areas / longest
+    thin = np.flatnonzero(heights < relative_height * cage.size)
+    thin = thin[np.argsort(heights[thin])]
+    return thin.astype(np.int64), heights[thin]

@@ -23,6 +23,15 @@ ON_CAGE = 1e-10
 #: Anything in between (0.25 < w < 0.75 etc.) means a point on the cage or a broken cage.
 INSIDE_WINDING = 0.25
 
+#: A cage face whose height (twice its area over its longest edge) is below this fraction of
+#: the cage size is degenerate at float32 precision, the precision USD stores points in:
+#: rounding moves a vertex by up to 6e-8 of its coordinates, so such a face's normal is known
+#: to no better than about 6e-8 / 1e-5 rad (0.3 degrees) and its integrals are made of
+#: round-off. ZERO_AREA (float64 round-off) can never catch it on float32 points. The USD
+#: bind refuses such cages and ``check`` reports them (a face collapsed onto a line, of area
+#: 7.5e-9 against a median of 0.28, passed every earlier check).
+THIN_FACE = 1e-5
+
 # --- mean value coordinates (_mvc.py) -----------------------------------------------------
 
 #: A query point closer than this fraction of the cage size to a cage vertex gets that

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
-from ..cage import validate_cage
+from .. import tolerances as tol
+from ..cage import thin_faces, validate_cage
 from ..checks import ParameterError, check_chunk_size
 from ..coordinates import coordinate_chunks
 from ..kinds import kind
@@ -205,6 +206,13 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     except ValueError as exc:
         raise ValueError(f"cage {cage_path} (in world space at {describe_time(time)}): "
                          f"{exc}") from exc
+    thin, heights = thin_faces(rest_cage, tol.THIN_FACE)
+    if thin.size:
+        k = int(thin[0])
+        raise ValueError(f"cage {cage_path} has {thin.size} faces too thin for float32 points "
+                         f"(face {k} {faces[k].tolist()}: height {heights[0]:.3g}, "
+                         f"{heights[0] / rest_cage.size:.2g} of the cage size; the least "
+                         f"accepted is {tol.THIN_FACE:g}); merge or move their vertices")
 
     prims = []
     for p in paths:

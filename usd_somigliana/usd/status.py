@@ -18,7 +18,8 @@ from typing import Self
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from ..cage import validate_cage
+from .. import tolerances as tol
+from ..cage import thin_faces, validate_cage
 from ..checks import ParameterError
 from ..kinds import kind
 from ..parameters import parameter
@@ -302,6 +303,26 @@ class CageNotClosedTriangleMesh(Checker):
         return []
 
 
+class CageThinFaces(Checker):
+    kind = "CageThinFaces"
+    description = ("no face of the rest cage is too thin for float32 points (height below "
+                   "THIN_FACE of the cage size): such a face's normal is made of round-off")
+    structural = False    # bindings made before the check still read and deform
+
+    def check(self, stored):
+        if stored.rest_cage is None:
+            return []
+        thin, heights = thin_faces(stored.rest_cage, tol.THIN_FACE)
+        if not thin.size:
+            return []
+        k = int(thin[0])
+        return [self.problem(
+            f"cage {stored.cage.GetPath()} with {CAGE_REST_POINTS} has {thin.size} faces too "
+            f"thin for float32 points (face {k}: height {heights[0]:.3g}, "
+            f"{heights[0] / stored.rest_cage.size:.2g} of the cage size; the least accepted is "
+            f"{tol.THIN_FACE:g})")]
+
+
 class CageTopologyChanged(Checker):
     kind = "CageTopologyChanged"
     description = ("the cage's triangle count and cageTopologyHash still match the binding "
@@ -405,9 +426,9 @@ class ParameterOutOfRange(Checker):
 
 #: Every checker, in the order problems are reported.
 CHECKERS: tuple[Checker, ...] = (BindDataMissing(), ArrayShape(), CageMissing(),
-                                 CageNotClosedTriangleMesh(), CageTopologyChanged(),
-                                 PointCountChanged(), NonFiniteCoordinates(),
-                                 ParameterOutOfRange())
+                                 CageNotClosedTriangleMesh(), CageThinFaces(),
+                                 CageTopologyChanged(), PointCountChanged(),
+                                 NonFiniteCoordinates(), ParameterOutOfRange())
 
 #: Problem kind -> description, for the validators (``InvalidBinding``: not a bound prim,
 #: or a binding of another format version).
@@ -415,7 +436,8 @@ PROBLEM_KINDS = {"InvalidBinding": "the prim exists and has SomiglianaBindingAPI
                  **{c.kind: c.description for c in CHECKERS}}
 
 #: The checkers that need the cage (skipped when CageMissing reports a problem).
-_NEEDS_CAGE = ("CageNotClosedTriangleMesh", "CageTopologyChanged", "PointCountChanged")
+_NEEDS_CAGE = ("CageNotClosedTriangleMesh", "CageThinFaces", "CageTopologyChanged",
+               "PointCountChanged")
 
 
 class _Unreadable(Exception):
