@@ -193,6 +193,31 @@ def test_nan_in_a_stored_binding_is_reported_and_blamed_on_the_binding(tmp_path,
     assert sorted(p.name for p in tmp_path.iterdir()) == ["nan.usda"]
 
 
+def test_bind_of_a_time_sampled_cage_without_time_binds_at_the_start_and_notes_it(tmp_path):
+    """Every cage a DCC exports is only time sampled: bind no longer fails without --time."""
+    from cages import cube
+
+    v, f = cube()
+    stage = Usd.Stage.CreateNew(str(tmp_path / "shot.usda"))
+    stage.SetStartTimeCode(3)
+    stage.SetEndTimeCode(6)
+    cage = UsdGeom.Mesh.Define(stage, "/Cage")
+    cage.CreateFaceVertexCountsAttr([3] * len(f))
+    cage.CreateFaceVertexIndicesAttr(f.ravel().tolist())
+    for t in range(3, 7):
+        cage.GetPointsAttr().Set((v * (1 + 0.1 * t)).tolist(), t)
+    UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr([(0.5, 0.5, 0.5)])
+    stage.GetRootLayer().Save()
+    out = tmp_path / "bind.usdc"
+    result = run("bind", tmp_path / "shot.usda", "--cage", "/Cage", "--meshes", "/Body",
+                 "-o", out)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.startswith("note: cage /Cage has no points at the default time")
+    assert "bound at time 3, the stage's start time code" in result.stderr
+    assert Usd.Stage.Open(str(out)).GetPrimAtPath("/Body").GetAttribute(
+        "somigliana:bindTime").Get() == 3.0
+
+
 # --- bind and deform ---------------------------------------------------------------------
 
 def test_bind_then_deform_bakes_every_frame(tmp_path, scene):

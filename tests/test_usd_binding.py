@@ -602,3 +602,43 @@ def test_bind_refuses_a_face_too_thin_for_float32_and_check_reports_it(monkeypat
     assert [p.kind for p in problems] == ["CageThinFaces"]
     assert f"(face {sliver}: height" in problems[0]
     su.read_binding(stage.GetPrimAtPath("/Body"))                   # not a structural problem
+
+
+def _sampled_cage_stage(start=None, x=7.5):
+    """A cube cage whose points exist only as time samples at frames 5 to 10 (as DCCs export
+    them), translated by the frame along x, and a point at ``x`` (inside at frame x - 0.5)."""
+    from cages import cube
+
+    v, f = cube()
+    stage = Usd.Stage.CreateInMemory()
+    if start is not None:
+        stage.SetStartTimeCode(start)
+        stage.SetEndTimeCode(10)
+    cage = UsdGeom.Mesh.Define(stage, "/Cage")
+    cage.CreateFaceVertexCountsAttr([3] * len(f))
+    cage.CreateFaceVertexIndicesAttr(f.ravel().tolist())
+    for t in range(5, 11):
+        cage.GetPointsAttr().Set((v + [t, 0, 0]).tolist(), t)
+    UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr([(x, 0.5, 0.5)])
+    return stage
+
+
+@pytest.mark.parametrize("start, expected, why", [(7, 7.0, "the stage's start time code"),
+                                                   (None, 5.0, "the cage's first sample")])
+def test_a_time_sampled_cage_binds_at_the_start_and_says_so(start, expected, why):
+    stage = _sampled_cage_stage(start, x=expected + 0.5)
+    result = su.bind(stage, "/Cage", "/Body")
+    assert result.time == Usd.TimeCode(expected)
+    assert len(result.notes) == 1 and why in result.notes[0] and "--time" in result.notes[0]
+    prim = stage.GetPrimAtPath("/Body")
+    assert prim.GetAttribute("somigliana:bindTime").Get() == expected
+    _, info = su.read_binding(prim)
+    assert_allclose(info.cage_rest_points.min(axis=0), [expected, 0, 0])   # the cage then
+
+
+def test_binding_outside_the_cage_samples_notes_the_held_pose():
+    stage = _sampled_cage_stage(5, x=10.5)
+    result = su.bind(stage, "/Cage", "/Body", time=9999)
+    assert result.notes and "outside the samples" in result.notes[0]
+    assert "holds the sample at 10" in result.notes[0]
+    assert su.bind(stage, "/Cage", "/Body", time=10).notes == []

@@ -149,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--meshes", required=True, type=_prim_paths, metavar="PRIM[,PRIM...]",
                    help="the point-based prims to bind")
     p.add_argument("--time", type=_time_code, metavar="T",
-                   help="time code of the rest pose (default: the default time)")
+                   help="time code of the rest pose (default: the default time, or the "
+                        "stage's start time code when the cage is only time sampled)")
     p.add_argument("--coordinates", choices=KIND_NAMES, default=KIND_NAMES[0],
                    help=f"kind of coordinates (default: {KIND_NAMES[0]})")
     _add_parameters(p, "stored on the binding", stored=False)
@@ -256,6 +257,8 @@ def _cmd_bind(args) -> int:
                       coordinates=args.coordinates, progress=_progress(), **_parameters(args))
     _say(args, f"bound {', '.join(str(p) for p in bound)} to {args.cage} "
                f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
+    for line in bound.notes:
+        print(f"note: {line}", file=sys.stderr)
     return 0
 
 

@@ -24,9 +24,9 @@ try:
 except SchemaRegistrationError as _exc:
     warnings.warn(str(_exc), SchemaRegistrationWarning, stacklevel=2)
 
-from .author import bind
+from .author import BindResult, bind, resolve_bind_time
 from .evaluate import DeformReport, deform_stage
-from .files import bind_file, deform_file
+from .files import BoundPrims, bind_file, deform_file
 from .frames import parse_frames
 from .read import (
     BindingInfo,
@@ -47,8 +47,10 @@ __all__ = [
     "PARAMETER_FALLBACKS",
     "PLUGIN_NAME",
     "SCHEMA_NAME",
+    "BindResult",
     "BindingInfo",
     "BindingParameters",
+    "BoundPrims",
     "DeformReport",
     "Problem",
     "SchemaRegistrationError",
@@ -66,6 +68,7 @@ __all__ = [
     "read_binding_info",
     "read_parameters",
     "register_schema",
+    "resolve_bind_time",
     "schema_is_registered",
     "topology_hash",
     "world_points",

@@ -55,7 +55,7 @@ from .stage_geometry import (
     world_transform,
 )
 
-__all__ = ["bind"]
+__all__ = ["BindResult", "bind", "resolve_bind_time"]
 
 
 @dataclass
@@ -89,7 +89,9 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         cage.
     time : Usd.TimeCode or float, optional
         Time code at which the cage, the points and the transforms are read (default: the
-        default time); stored in ``somigliana:bindTime``.
+        default time, or, when the cage's points are only time sampled, the stage's start
+        time code or the cage's first sample: :func:`resolve_bind_time`); stored in
+        ``somigliana:bindTime``.
     coordinates : {"somigliana", "green", "meanValue"}, optional
         The kind of coordinates to compute (default "somigliana").
     layer : Sdf.Layer, optional
@@ -112,7 +114,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
 
     Returns
     -------
-    dict of Sdf.Path to SomiglianaBinding, GreenBinding or MeanValueBinding
+    BindResult: dict of Sdf.Path to SomiglianaBinding, GreenBinding or MeanValueBinding
         The binding of every prim, in world space, in the order of ``mesh_paths``, with
         float32 coordinate arrays: read-only views of the values written to the layer (the
         rows are computed chunk by chunk into the layer's arrays, so the binding is held
@@ -198,6 +200,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         raise ValueError(f"cage {cage_path} does not exist on the stage")
     if not cage.IsA(UsdGeom.Mesh):
         raise ValueError(f"cage {cage_path} is not a Mesh (type {cage.GetTypeName()!r})")
+    time, time_note = resolve_bind_time(stage, cage, time)
     cage_matrix = world_transform(cage, time)
     faces = cage_triangles(cage, time, mirrored=is_mirror(cage_matrix))
     cage_points = world_points(cage, time)
@@ -271,7 +274,58 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     with Sdf.ChangeBlock():
         for item in prepared:
             _author(layer, item, cage_target, common, explicit)
-    return {item.prim.GetPath(): item.binding for item in prepared}
+    result = BindResult((item.prim.GetPath(), item.binding) for item in prepared)
+    result.time = time
+    result.notes = [time_note] if time_note else []
+    return result
+
+
+class BindResult(dict):
+    """What :func:`bind` returns: a dict of prim path to binding, plus :attr:`time` (the
+    time code bound at) and :attr:`notes` (what the user should know, as ``str``)."""
+
+    time: Usd.TimeCode
+    notes: list
+
+
+def resolve_bind_time(stage: Usd.Stage, cage: Usd.Prim, time) -> tuple[Usd.TimeCode, str | None]:
+    """The time code a bind reads the rest pose at, and a note when it is not the obvious one.
+
+    The default time stays the default time when the cage's points have a default value.
+    When they are only time sampled (every cage exported from a DCC), the bind happens at the
+    stage's start time code if it has one, else at the cage's first sample, and the note says
+    so. A time code outside the cage's samples binds to a held value (USD holds the first or
+    last sample there): the note says that too.
+
+    Returns
+    -------
+    time : Usd.TimeCode
+    note : str or None
+    """
+    time = as_time(time)
+    points = UsdGeom.Mesh(cage).GetPointsAttr()
+    samples = points.GetTimeSamples()
+    if not samples:
+        return time, None
+    path = cage.GetPath()
+    if time.IsDefault():
+        if points.Get(time) is not None:
+            return time, None
+        if stage.HasAuthoredTimeCodeRange():
+            chosen, why = stage.GetStartTimeCode(), "the stage's start time code"
+        else:
+            chosen, why = samples[0], "the cage's first sample"
+        note = (f"cage {path} has no points at the default time (only time samples, from "
+                f"{samples[0]:g} to {samples[-1]:g}): bound at {describe_time(chosen)}, {why}; "
+                f"give --time (time=) to bind at another frame")
+        return Usd.TimeCode(chosen), note
+    t = time.GetValue()
+    if t < samples[0] or t > samples[-1]:
+        held = samples[0] if t < samples[0] else samples[-1]
+        return time, (f"{describe_time(time)} is outside the samples of cage {path}'s points "
+                      f"({samples[0]:g} to {samples[-1]:g}): USD holds the sample at "
+                      f"{held:g} there, so that is the rest pose bound")
+    return time, None
 
 
 def _coordinate_arrays(entry, cage, points: np.ndarray, chunk_size, progress):

@@ -197,7 +197,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
     meshes : str, Sdf.Path or iterable of them
         The point-based prims to bind.
     time : float or Usd.TimeCode, optional
-        The bind time (default: the default time).
+        The bind time (default: as :func:`usd_somigliana.usd.bind`).
     coordinates : {"somigliana", "green", "meanValue"}, default "somigliana"
     poisson_ratio, bulge, blend : float, optional
         Authored as the evaluation parameters (see :func:`usd_somigliana.usd.bind`).
@@ -206,8 +206,9 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
 
     Returns
     -------
-    list of Sdf.Path
-        The bound prims, in the order of ``meshes``.
+    BoundPrims: list of Sdf.Path
+        The bound prims, in the order of ``meshes``, with ``.time`` and ``.notes`` (for
+        example the time a time-sampled-only cage was bound at).
 
     Raises
     ------
@@ -231,4 +232,14 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
                           bulge=bulge, blend=blend, progress=progress)
         finally:
             del stage
-    return list(result)
+    bound = BoundPrims(result)
+    bound.time, bound.notes = result.time, result.notes
+    return bound
+
+
+class BoundPrims(list):
+    """What :func:`bind_file` returns: the bound prim paths, plus :attr:`time` (the time code
+    bound at) and :attr:`notes` (as :class:`usd_somigliana.usd.BindResult`)."""
+
+    time: Usd.TimeCode
+    notes: list
