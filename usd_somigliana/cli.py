@@ -5,10 +5,11 @@ manner of OpenUSD's own tools (usdchecker, usdrecord): positional inputs, ``-o/-
 specs such as ``1001:1100x2``, ``--mask PRIM[,PRIM...]``, ``--strict``.
 
 Exit codes: 0 success, 1 a data error (a missing or unreadable file, a prim that is not
-there or not usable, a failed check; one line ``error: ...`` on stderr), 2 a usage error
-(argparse). Outputs are written to a temporary file and moved into place, so a failure never
-leaves a partial file behind. Progress bars appear on long work only when stderr is a
-terminal.
+there or not usable, a failed check, an output another process is writing; one line
+``error: ...`` on stderr), 2 a usage error (argparse), 130 on SIGINT, 143 on SIGTERM and 129
+on SIGHUP (no temporary file is left behind). Outputs are written to a temporary file and
+moved into place, so a failure never leaves a partial file behind. Progress bars appear on
+long work only when stderr is a terminal.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from pathlib import Path
 from .checks import ParameterError
 from .kinds import KIND_NAMES
 from .parameters import OVERRIDABLE
+from .signals import Terminated, terminate_on_signals
 from .text import plural
 
 __all__ = ["build_parser", "main"]
@@ -426,7 +428,13 @@ def main(argv=None) -> int:
     except SystemExit as exc:  # --help, --version and usage errors (argparse exits 2)
         return exc.code if isinstance(exc.code, int) else 2
     try:
-        return args.func(args)
+        with terminate_on_signals():
+            return args.func(args)
+    except Terminated as exc:
+        # A farm scheduler's pre-emption (SIGTERM) or a closed terminal (SIGHUP): the
+        # writers have removed their temporary files on the way out.
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code
     except BrokenPipeError:
         # The reader of our output went away (`usdsomigliana info x | head -1`): not an error
         # of ours, and nothing more can be printed; keep Python from complaining at exit.

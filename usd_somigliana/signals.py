@@ -1,0 +1,59 @@
+"""Termination signals as exceptions, so that every cleanup runs as for Ctrl-C.
+
+Farm schedulers pre-empt tasks with SIGTERM, and a closed terminal sends SIGHUP. Python's
+default for both is to die on the spot, leaving temporary files behind. Inside
+:func:`terminate_on_signals` they raise :class:`Terminated` instead (a ``BaseException``,
+like ``KeyboardInterrupt``), so the ``finally`` and ``except BaseException`` blocks of the
+writers (:func:`usd_somigliana.atomic.atomic_output`) remove what they started; the command
+line then exits with 128 + the signal number (143 for SIGTERM, 129 for SIGHUP), as shells do.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+__all__ = ["SIGNALS", "Terminated", "terminate_on_signals"]
+
+#: The signals turned into :class:`Terminated` (SIGINT stays KeyboardInterrupt).
+SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+class Terminated(BaseException):
+    """The process received a termination signal (``signum``)."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"terminated by {signal.Signals(signum).name}")
+        self.signum = signum
+
+    def __reduce__(self):
+        return type(self), (self.signum,)
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal number, the exit status shells report for it."""
+        return 128 + self.signum
+
+
+def _raise(signum, _frame):
+    raise Terminated(signum)
+
+
+@contextmanager
+def terminate_on_signals() -> Iterator[None]:
+    """Within the block, SIGTERM and SIGHUP raise :class:`Terminated` in the main thread.
+
+    The previous handlers come back afterwards. Outside the main thread (where Python cannot
+    install handlers) the block runs unchanged.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, _raise) for s in SIGNALS}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
