@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import tolerances as tol
 from cages import clothing_asset, cube
-from numpy.testing import assert_allclose
+from numpy.testing import assert_allclose, assert_array_equal
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana
@@ -335,16 +335,18 @@ def _unchanged(stage):
     (None, ("/World/Cage", "/World/Rig"), "cannot be applied to /World/Rig.*PointBased"),
     (None, ("/World/Cage", ["/World/Rig/Body", "/World/Rig/Body"]), "/World/Rig/Body more"),
     (None, ("/World/Cage", "/World/Cage"), "the cage /World/Cage itself"),
-    ("quads", ("/World/Cage", "/World/Rig/Body"), "cage /World/Cage is not a triangle mesh"),
+    ("quads", ("/World/Cage", "/World/Rig/Body"),
+     "cage /World/Cage face 5 cannot be triangulated: it repeats a vertex"),
     ("open", ("/World/Cage", "/World/Rig/Body"), "cage /World/Cage.*not closed"),
     ("outside", ("/World/Cage", "/World/Rig/Body"),
-     "/World/Rig/Body: 1 of 3 points are not strictly inside"),
+     (r"/World/Rig/Body \(bound to cage /World/Cage\): 1 of 3 points are not strictly "
+      r"inside")),
 ])
 def test_bad_input_raises_naming_the_prim_and_authors_nothing(edit, args, match):
     stage = cube_scene(animate=False)
     if edit == "quads":
         quads = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4],
-                 [1, 5, 7, 3]]
+                 [1, 5, 1, 3]]       # quads bind (fan-triangulated); a self-touching one not
         _mesh(stage, "/World/Cage", cube(2.0)[0] - 1.0, quads)
     elif edit == "open":
         _mesh(stage, "/World/Cage", cube(2.0)[0] - 1.0, cube(2.0)[1][:-1])
@@ -436,7 +438,7 @@ def _missing_data(stage, body, cage):
     (_short_array, "faceCoordinates has 35 values"),
     (_no_target, "somigliana:cage has 0 targets"),
     (_cage_removed, "cage /World/Cage does not exist"),
-    (_quad_cage, "/World/Cage is not a triangle mesh"),
+    (_quad_cage, "/World/Cage has 1 faces with fewer than 3 vertices \\(face 1 has 2\\)"),
     (_missing_data, "somigliana:restPoints is not authored"),
 ])
 def test_status_reports_each_problem_and_read_refuses(damage, match):
@@ -642,3 +644,69 @@ def test_binding_outside_the_cage_samples_notes_the_held_pose():
     assert result.notes and "outside the samples" in result.notes[0]
     assert "holds the sample at 10" in result.notes[0]
     assert su.bind(stage, "/Cage", "/Body", time=10).notes == []
+
+
+_CUBE_QUADS = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4],
+               [1, 5, 7, 3]]
+
+
+def _quad_cube_stage(v, quads, points=((0.3, 0.4, 0.5), (0.7, 0.6, 0.2))):
+    stage = Usd.Stage.CreateInMemory()
+    cage = UsdGeom.Mesh.Define(stage, "/Cage")
+    cage.CreatePointsAttr(np.asarray(v, float).tolist())
+    cage.CreateFaceVertexCountsAttr([len(q) for q in quads])
+    cage.CreateFaceVertexIndicesAttr([i for q in quads for i in q])
+    UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr(list(points))
+    return stage
+
+
+def test_a_quad_cage_binds_and_deforms_like_its_triangulated_copy():
+    from cages import cube
+
+    v, _ = cube()
+    quads = _quad_cube_stage(v, _CUBE_QUADS)
+    fans = [[q[0], q[j], q[j + 1]] for q in _CUBE_QUADS for j in (1, 2)]
+    tris = _quad_cube_stage(v, fans)
+    result = su.bind(quads, "/Cage", "/Body")
+    assert any("triangulated by fans" in n for n in result.notes)
+    su.bind(tris, "/Cage", "/Body")
+    a, _ = su.read_binding(quads.GetPrimAtPath("/Body"))
+    b, _ = su.read_binding(tris.GetPrimAtPath("/Body"))
+    assert_array_equal(a.cage.faces, b.cage.faces)
+    assert_array_equal(a.data, b.data)
+    frames = Sdf.Layer.CreateAnonymous()
+    moved = (v * [1.3, 0.8, 1.0]).tolist()
+    for stage in (quads, tris):
+        UsdGeom.Mesh(stage.GetPrimAtPath("/Cage")).GetPointsAttr().Set(moved, 1.0)
+    out_q, out_t = Sdf.Layer.CreateAnonymous(), Sdf.Layer.CreateAnonymous()
+    su.deform_stage(quads, [1.0], out_q)
+    su.deform_stage(tris, [1.0], out_t)
+    path = Sdf.Path("/Body.points")
+    assert_array_equal(np.asarray(out_q.QueryTimeSample(path, 1.0)),
+                       np.asarray(out_t.QueryTimeSample(path, 1.0)))
+    del frames
+
+
+def test_concave_and_self_touching_cage_polygons_are_refused_with_their_index():
+    from cages import cube
+
+    v, _ = cube()
+    bent = v.copy()
+    bent[3] = [0.0, 0.3, 0.3]        # vertex 3 pushed into face 0 (0, 1, 3, 2): concave there
+    with pytest.raises(ValueError, match=r"face 0 cannot be triangulated: it is not convex "
+                                         r"\(at vertex 3\)"):
+        su.bind(_quad_cube_stage(bent, _CUBE_QUADS), "/Cage", "/Body")
+    touching = [list(q) for q in _CUBE_QUADS]
+    touching[5] = [1, 5, 1, 3]
+    with pytest.raises(ValueError, match="face 5 cannot be triangulated: it repeats a vertex"):
+        su.bind(_quad_cube_stage(v, touching), "/Cage", "/Body")
+
+
+def test_a_non_planar_cage_quad_gets_a_note():
+    from cages import cube
+
+    v, _ = cube()
+    twisted = v.copy()
+    twisted[7] += [0.0, 0.0, 0.3]    # the top-right corner lifted: faces 1, 3, 5 bend
+    result = su.bind(_quad_cube_stage(twisted, _CUBE_QUADS), "/Cage", "/Body")
+    assert any("non-planar faces" in n for n in result.notes)

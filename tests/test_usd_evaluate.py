@@ -588,7 +588,8 @@ def _bad_parameter(stage):
 
 @pytest.mark.parametrize("damage, match", [
     (_remove_cage, f"{BODY}.*cage {CAGE} does not exist"),
-    (_quad_cage, f"{BODY}.*cage {CAGE} is not a triangle mesh"),
+    # quads are fan-triangulated now, so these (of another topology) no longer match the binding
+    (_quad_cage, f"{BODY}.*cage {CAGE} topology changed since bind"),
     (_renumbered_cage, f"{BODY}.*cage {CAGE} topology changed since bind"),
     (_extra_cage_point, f"cage {CAGE} has 9 points at time 7, the binding of {BODY} has 8"),
     (_nan_cage_point, f"cage {CAGE} has non-finite points .* at time 7 \\(point 3"),

@@ -22,6 +22,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from .signals import check_terminated
+
 try:
     import fcntl
 except ImportError:        # not POSIX: writes stay atomic, concurrent writers are not refused
@@ -124,6 +126,7 @@ def atomic_output(path) -> Iterator[str]:
         temp = temporary_name(target)
         try:
             yield str(temp)
+            check_terminated()            # never publish after a termination signal
             umask = os.umask(0)
             os.umask(umask)
             os.chmod(temp, 0o666 & ~umask)

@@ -19,6 +19,7 @@ from ._progress import make_progress
 from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
 from .cage import as_query_points, validate_cage
 from .checks import check_chunk_size, check_dtype
+from .signals import check_terminated
 
 __all__ = [
     "DEFAULT_CHUNK",
@@ -140,6 +141,7 @@ def coordinate_chunks(rows, width: int, cage_points, cage_faces, points, *,
     report = make_progress(progress, n, label)
     try:
         for a, b in _chunks(n, step):
+            check_terminated()
             out = buffer[: b - a]
             rows(cage, geo, pts[a:b], out)
             yield a, b, out
@@ -163,6 +165,7 @@ def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel)
     scratch = None if dtype == np.float64 else [np.empty((min(step, n), w)) for w in widths]
     report = make_progress(progress, n, label)
     for a, b in _chunks(n, step):
+        check_terminated()
         if scratch is None:
             kernel(a, b, *(o[a:b] for o in outs))
         else:

@@ -18,6 +18,7 @@ import numpy as np
 
 from .cage_motion import FrameQuantities, frame_quantities, green_face_terms
 from .rotations import skew
+from .signals import check_terminated
 
 __all__ = [
     "PRODUCT_BYTES",
@@ -60,6 +61,7 @@ def evaluate_somigliana(binding, frames: np.ndarray, *,
     step = _frames_per_product(binding.n_points * ncol * dtype.itemsize,
                                32 * 8 * binding.n_columns, product_bytes)
     for a in range(0, n_frames, step):
+        check_terminated()
         b = min(n_frames, a + step)
         fq = frame_quantities(binding.cage, frames[a:b], poisson_ratio=poisson_ratio,
                               bulge=bulge, blend=blend, bulge_type=bulge_type,
@@ -115,6 +117,7 @@ def _linear_products(binding, coefs, center, dtype, product_bytes) -> np.ndarray
     step = _frames_per_product(n * d * dtype.itemsize, 4 * 8 * rows * d, product_bytes)
     eye = np.broadcast_to(np.eye(d), (n_frames, d, d))
     for a in range(0, n_frames, step):
+        check_terminated()
         b = min(n_frames, a + step)
         C = np.concatenate([c[a:b].transpose(1, 0, 2).reshape(c.shape[1], -1) for c in coefs])
         acc = binding.product(C, dtype)

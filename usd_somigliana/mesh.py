@@ -20,8 +20,10 @@ __all__ = [
     "dot",
     "face_area_vectors",
     "face_varying_normals",
+    "fan_triangles",
     "normal_angles_2d",
     "normal_solid_angles",
+    "polygon_shape_problems",
     "polygon_topology",
     "unit",
     "vertex_face_average",
@@ -253,3 +255,83 @@ def face_varying_normals(points: np.ndarray, topo: PolygonTopology, groups) -> n
     """(C, 3) unit normals per corner: the area-weighted face normals of its group."""
     per_corner = face_area_vectors(points, topo)[topo.face]
     return unit(np.asarray(groups @ per_corner))
+
+
+# --- triangulating polygons --------------------------------------------------------------
+
+def fan_triangles(counts, indices) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate polygons by fans from their first vertex (a rule of the topology alone, so
+    an animated polygon mesh is triangulated the same way at every frame).
+
+    Parameters
+    ----------
+    counts : (F,) int array
+        Vertices per face, each >= 3 (checked by the caller).
+    indices : (sum(counts),) int array
+
+    Returns
+    -------
+    triangles : (T, 3) int64 array
+        Face k with n vertices (v0 .. v_{n-1}) gives (v0, v_j, v_{j+1}) for j = 1 .. n - 2, in
+        face order; triangles keep the faces' winding.
+    source : (T,) int64 array
+        The face of each triangle.
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    starts = np.cumsum(counts) - counts
+    n_tri = counts - 2
+    source = np.repeat(np.arange(counts.size), n_tri)
+    j = np.arange(n_tri.sum()) - np.repeat(np.cumsum(n_tri) - n_tri, n_tri) + 1
+    first = starts[source]
+    triangles = np.stack([indices[first], indices[first + j], indices[first + j + 1]], axis=1)
+    return triangles, source
+
+
+def polygon_shape_problems(counts, indices, points: np.ndarray, nonplanar: float):
+    """The faces of 4 or more vertices that cannot be fan-triangulated, and the non-planar ones.
+
+    Parameters
+    ----------
+    counts, indices
+        As :func:`fan_triangles`.
+    points : (V, 3) float array
+    nonplanar : float
+        A face whose vertices stray from its best-fit plane (Newell normal through the
+        centroid) by more than this times its diameter is non-planar.
+
+    Returns
+    -------
+    refused : list of (face, why)
+        Faces that repeat a vertex (self-touching) or are not strictly convex in their plane
+        (a fan of a concave polygon folds over itself).
+    nonplanar_faces : list of (face, relative deviation)
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    starts = np.cumsum(counts) - counts
+    refused, bent = [], []
+    for k in np.flatnonzero(counts > 3):
+        ids = indices[starts[k]:starts[k] + counts[k]]
+        if np.unique(ids).size != ids.size:
+            refused.append((int(k), "it repeats a vertex (a self-touching polygon)"))
+            continue
+        p = points[ids]
+        nxt, prv = np.roll(p, -1, axis=0), np.roll(p, 1, axis=0)
+        normal = np.cross(p, nxt).sum(axis=0)
+        norm = np.linalg.norm(normal)
+        diameter = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
+        if norm <= 0.0 or diameter <= 0.0:
+            refused.append((int(k), "it has no area"))
+            continue
+        normal /= norm
+        turns = np.cross(p - prv, nxt - p) @ normal
+        if np.any(turns <= 1e-12 * diameter * diameter):
+            corner = int(ids[int(np.argmin(turns))])
+            why = f"it is not convex (at vertex {corner}): a fan of it would fold over itself"
+            refused.append((int(k), why))
+            continue
+        deviation = float(np.abs((p - p.mean(axis=0)) @ normal).max()) / diameter
+        if deviation > nonplanar:
+            bent.append((int(k), deviation))
+    return refused, bent

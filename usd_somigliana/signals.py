@@ -2,10 +2,11 @@
 
 Farm schedulers pre-empt tasks with SIGTERM, and a closed terminal sends SIGHUP. Python's
 default for both is to die on the spot, leaving temporary files behind. Inside
-:func:`terminate_on_signals` they raise :class:`Terminated` instead (a ``BaseException``,
-like ``KeyboardInterrupt``), so the ``finally`` and ``except BaseException`` blocks of the
-writers (:func:`usd_somigliana.atomic.atomic_output`) remove what they started; the command
-line then exits with 128 + the signal number (143 for SIGTERM, 129 for SIGHUP), as shells do.
+:func:`terminate_on_signals` the long loops raise :class:`Terminated` at their next check
+point (:func:`check_terminated`) instead, a ``BaseException`` like ``KeyboardInterrupt``, so
+the ``finally`` and ``except BaseException`` blocks of the writers
+(:func:`usd_somigliana.atomic.atomic_output`) remove what they started; the command line then
+exits with 128 + the signal number (143 for SIGTERM, 129 for SIGHUP), as shells do.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["SIGNALS", "Terminated", "terminate_on_signals"]
+__all__ = ["SIGNALS", "Terminated", "check_terminated", "terminate_on_signals"]
 
 #: The signals turned into :class:`Terminated` (SIGINT stays KeyboardInterrupt).
 SIGNALS = (signal.SIGTERM, signal.SIGHUP)
@@ -37,8 +38,29 @@ class Terminated(BaseException):
         return 128 + self.signum
 
 
-def _raise(signum, _frame):
+#: The signal received inside :func:`terminate_on_signals`, if any.
+_received: int | None = None
+
+
+def _on_signal(signum, _frame):
+    """The first signal is noted, and the run stops at its next check point (the handler
+    raising where the signal lands could be inside C++ calling Python, which would print the
+    exception and go on); a second one raises at once."""
+    global _received
+    if _received is None:
+        _received = signum
+        return
     raise Terminated(signum)
+
+
+def check_terminated() -> None:
+    """Raise :class:`Terminated` if a termination signal has arrived.
+
+    The check points: every chunk of a bind, every batch of frames and every baked frame of
+    a deformation, and the writers' final move (so nothing is published after a signal).
+    """
+    if _received is not None:
+        raise Terminated(_received)
 
 
 @contextmanager
@@ -51,9 +73,11 @@ def terminate_on_signals() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {s: signal.signal(s, _raise) for s in SIGNALS}
+    global _received
+    previous = {s: signal.signal(s, _on_signal) for s in SIGNALS}
     try:
         yield
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+        _received = None

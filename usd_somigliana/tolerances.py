@@ -32,6 +32,12 @@ INSIDE_WINDING = 0.25
 #: 7.5e-9 against a median of 0.28, passed every earlier check).
 THIN_FACE = 1e-5
 
+#: A cage quad or n-gon whose vertices stray from its best-fit plane by more than this
+#: fraction of its diameter gets a note at bind: it is triangulated by a fan from its first
+#: vertex, and the fan's fold then shapes the deformation noticeably (choosing the other
+#: diagonal of a quad bent by 5% moves the surface by about 5% of the quad's size there).
+NONPLANAR_FACE = 0.05
+
 # --- mean value coordinates (_mvc.py) -----------------------------------------------------
 
 #: A query point closer than this fraction of the cage size to a cage vertex gets that

@@ -20,6 +20,7 @@ from ..cage import thin_faces, validate_cage
 from ..checks import ParameterError, check_chunk_size
 from ..coordinates import coordinate_chunks
 from ..kinds import kind
+from ..mesh import polygon_shape_problems
 from ..parameters import OVERRIDABLE
 from ._registration import SCHEMA_NAME, require_schema
 from .schema import (
@@ -47,6 +48,7 @@ from .stage_geometry import (
     DEFAULT_TIME,
     as_prim_path,
     as_time,
+    cage_polygons,
     cage_triangles,
     describe_time,
     is_mirror,
@@ -204,6 +206,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     cage_matrix = world_transform(cage, time)
     faces = cage_triangles(cage, time, mirrored=is_mirror(cage_matrix))
     cage_points = world_points(cage, time)
+    notes = [time_note] if time_note else []
+    notes += _polygon_notes(cage, time, cage_points)
     try:
         rest_cage = validate_cage(cage_points, faces)
     except ValueError as exc:
@@ -250,7 +254,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         try:
             arrays, binding = _coordinate_arrays(entry, rest_cage, x, chunk_size, report)
         except ValueError as exc:
-            raise ValueError(f"{prim.GetPath()}: {exc}") from exc
+            raise ValueError(f"{prim.GetPath()} (bound to cage {cage_path}): {exc}") from exc
         done += len(x)
         authored = frozenset(name for name in PARAMETERS_BY_ATTRIBUTE
                              if prim.GetAttribute(name)
@@ -276,8 +280,29 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
             _author(layer, item, cage_target, common, explicit)
     result = BindResult((item.prim.GetPath(), item.binding) for item in prepared)
     result.time = time
-    result.notes = [time_note] if time_note else []
+    result.notes = notes
     return result
+
+
+def _polygon_notes(cage: Usd.Prim, time, points: np.ndarray) -> list:
+    """Refuse cage polygons a fan cannot triangulate; notes for the non-planar ones."""
+    counts, indices = cage_polygons(cage, time)
+    if not np.any(counts > 3):
+        return []
+    refused, bent = polygon_shape_problems(counts, indices, points, tol.NONPLANAR_FACE)
+    if refused:
+        k, why = refused[0]
+        raise ValueError(f"cage {cage.GetPath()} face {k} cannot be triangulated: {why} "
+                         f"({len(refused)} such faces); split it into convex faces")
+    n_poly = int(np.count_nonzero(counts > 3))
+    notes = [(f"cage {cage.GetPath()} has {n_poly} faces of 4 or more vertices: triangulated "
+              f"by fans from each face's first vertex (the same at every frame)")]
+    if bent:
+        k, deviation = max(bent, key=lambda item: item[1])
+        notes.append(f"cage {cage.GetPath()} has {len(bent)} non-planar faces (face {k} "
+                     f"strays {deviation:.0%} of its size from its plane): the fan's fold "
+                     f"shapes the deformation there; split them as you want them bent")
+    return notes
 
 
 class BindResult(dict):

@@ -31,6 +31,7 @@ from ..mesh import (
     polygon_topology,
     vertex_normals,
 )
+from ..signals import check_terminated
 from .specs import attribute_spec, block_value
 
 __all__ = [
@@ -267,6 +268,7 @@ def prim_samples(outputs: Outputs, paths: dict, local: np.ndarray, frames: list,
     """
     samples = []
     for j in range(local.shape[0]):
+        check_terminated()
         i, t = a + j, frames[a + j]
         vt_points = vt_array(outputs.points_type, local[j])
         samples.append((paths["points"], t, vt_points))

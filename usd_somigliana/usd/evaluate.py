@@ -35,6 +35,7 @@ from ..checks import ParameterError
 from ..deform import deform
 from ..kinds import kind
 from ..parameters import OVERRIDABLE
+from ..signals import check_terminated
 from ..text import join_words
 from .bake import (
     Outputs,
@@ -560,6 +561,7 @@ def _deform_unit(unit: list, cage: _Cage, frames: list, layer: Sdf.Layer, specs:
     keys = unit[0].keys
     unsaved = 0
     for a in range(0, len(frames), step):
+        check_terminated()
         b = min(len(frames), a + step)
         world = np.empty((b - a, n_total, 3))
         for key, idx in _frame_groups(keys[a:b]):

@@ -18,11 +18,13 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from ..checks import ParameterError
+from ..mesh import fan_triangles
 
 __all__ = [
     "DEFAULT_TIME",
     "as_prim_path",
     "as_time",
+    "cage_polygons",
     "cage_triangles",
     "describe_time",
     "is_mirror",
@@ -129,10 +131,14 @@ def cage_triangles(cage: Usd.Prim, time=DEFAULT_TIME, *,
                    mirrored: bool = False) -> np.ndarray:
     """The triangles of a cage Mesh, counter-clockwise seen from outside in world space.
 
+    Quads and n-gons are triangulated by fans from their first vertex
+    (:func:`usd_somigliana.mesh.fan_triangles`), a rule of the topology alone, so the animated
+    cage is read the same way at every frame.
+
     Parameters
     ----------
     cage : Usd.Prim
-        A Mesh whose faces are all triangles.
+        A Mesh of polygons (triangles, quads, n-gons).
     time : Usd.TimeCode or float, optional
         The time code at which the topology is read (default: the default time).
     mirrored : bool, optional
@@ -142,38 +148,53 @@ def cage_triangles(cage: Usd.Prim, time=DEFAULT_TIME, *,
     Returns
     -------
     (F, 3) int64 array
-        The faceVertexIndices as triangles, reversed (``[:, ::-1]``) when the cage is
-        ``leftHanded`` xor ``mirrored``.
+        The triangles, reversed (``[:, ::-1]``) when the cage is ``leftHanded`` xor
+        ``mirrored``.
 
     Raises
     ------
     ValueError
-        If the prim is not a Mesh, has no faces, a face is not a triangle, or the number
-        of indices does not match the face counts; the message names the prim.
+        If the prim is not a Mesh, has no faces, a face has fewer than 3 vertices, or the
+        number of indices does not match the face counts; the message names the prim.
     """
     time = as_time(time)
     path = cage.GetPath()
-    if not cage.IsA(UsdGeom.Mesh):
-        raise ValueError(f"cage {path} is not a Mesh (type {cage.GetTypeName()!r})")
+    counts, indices = cage_polygons(cage, time)
     mesh = UsdGeom.Mesh(cage)
-    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(time) or [], dtype=np.int64)
-    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(time) or [], dtype=np.int64)
     if counts.size == 0:
         raise ValueError(f"cage {path} has no faces at {describe_time(time)}")
-    bad = np.flatnonzero(counts != 3)
+    bad = np.flatnonzero(counts < 3)
     if bad.size:
         f = int(bad[0])
-        raise ValueError(f"cage {path} is not a triangle mesh: {bad.size} of {counts.size} "
-                         f"faces do not have 3 vertices (face {f} has {int(counts[f])}); "
-                         f"triangulate it")
-    if indices.size != 3 * counts.size:
-        raise ValueError(f"cage {path} has {indices.size} faceVertexIndices for "
-                         f"{counts.size} triangles (expected {3 * counts.size})")
-    faces = indices.reshape(-1, 3)
+        raise ValueError(f"cage {path} has {bad.size} faces with fewer than 3 vertices (face "
+                         f"{f} has {int(counts[f])})")
+    if indices.size != int(counts.sum()):
+        raise ValueError(f"cage {path} has {indices.size} faceVertexIndices for faces of "
+                         f"{int(counts.sum())} vertices in all")
+    if np.all(counts == 3):
+        faces = indices.reshape(-1, 3)
+    else:
+        faces, _ = fan_triangles(counts, indices)   # quads and n-gons: fans, by topology
     left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
     if left != bool(mirrored):
         faces = faces[:, ::-1]
     return np.ascontiguousarray(faces)
+
+
+def cage_polygons(cage: Usd.Prim, time=DEFAULT_TIME) -> tuple[np.ndarray, np.ndarray]:
+    """(faceVertexCounts, faceVertexIndices) of a cage Mesh at a time, as int64 arrays.
+
+    Raises
+    ------
+    ValueError
+        If the prim is not a Mesh.
+    """
+    if not cage.IsA(UsdGeom.Mesh):
+        raise ValueError(f"cage {cage.GetPath()} is not a Mesh (type {cage.GetTypeName()!r})")
+    mesh = UsdGeom.Mesh(cage)
+    time = as_time(time)
+    return (np.asarray(mesh.GetFaceVertexCountsAttr().Get(time) or [], dtype=np.int64),
+            np.asarray(mesh.GetFaceVertexIndicesAttr().Get(time) or [], dtype=np.int64))
 
 
 def topology_hash(faces: np.ndarray) -> str:
