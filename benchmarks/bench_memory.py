@@ -23,56 +23,16 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_usd import posed, run
-
-
-def hull_cage(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 3) points of a Fibonacci lattice on an ellipsoid and their (2n - 4, 3) outward
-    hull triangles."""
-    from scipy.spatial import ConvexHull
-
-    i = np.arange(n) + 0.5
-    polar = np.arccos(1.0 - 2.0 * i / n)
-    azim = np.pi * (1.0 + 5.0 ** 0.5) * i
-    p = np.c_[np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)]
-    p *= [1.0, 0.7, 1.3]
-    faces = ConvexHull(p).simplices.copy()
-    for k, (a, b, c) in enumerate(faces):
-        if np.dot(np.cross(p[b] - p[a], p[c] - p[a]), p[a]) < 0:
-            faces[k] = [a, c, b]
-    return p, faces
+from bench_usd import run, write_shot
+from scene import fibonacci_directions, hull_cage
 
 
 def bumpy_surface(n: int) -> np.ndarray:
     """(n, 3) points on a closed bumpy surface well inside the hull cage."""
-    i = np.arange(n) + 0.5
-    polar = np.arccos(1.0 - 2.0 * i / n)
-    azim = np.pi * (1.0 + 5.0 ** 0.5) * i
+    d = fibonacci_directions(n)
+    polar, azim = np.arccos(d[:, 2]), np.arctan2(d[:, 1], d[:, 0])
     r = 0.8 * (1.0 + 0.05 * np.sin(5.0 * polar) * np.sin(3.0 * azim))
-    return (r[:, None] * np.c_[np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar),
-                               np.cos(polar)]) * [1.0, 0.7, 1.3]
-
-
-def write_shot(path: Path, n_points: int, n_cage: int, n_frames: int) -> tuple[int, int]:
-    from pxr import Usd, UsdGeom, Vt
-
-    v, f = hull_cage(n_cage)
-    x = bumpy_surface(n_points)
-    stage = Usd.Stage.CreateNew(str(path))
-    stage.SetStartTimeCode(1)
-    stage.SetEndTimeCode(n_frames)
-    UsdGeom.Xform.Define(stage, "/World")
-    cage = UsdGeom.Mesh.Define(stage, "/World/Cage")
-    cage.GetFaceVertexCountsAttr().Set([3] * len(f))
-    cage.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(f.ravel().astype(np.int32)))
-    pts = cage.GetPointsAttr()
-    for k in range(1, n_frames + 1):
-        pts.Set(Vt.Vec3fArray.FromNumpy(posed(v, (k - 1) / max(n_frames - 1, 1))
-                                        .astype(np.float32)), k)
-    UsdGeom.Points.Define(stage, "/World/Body").GetPointsAttr().Set(
-        Vt.Vec3fArray.FromNumpy(x.astype(np.float32)))
-    stage.GetRootLayer().Save()
-    return len(v), len(f)
+    return r[:, None] * d * [1.0, 0.7, 1.3]
 
 
 def main(argv=None) -> int:
@@ -84,7 +44,10 @@ def main(argv=None) -> int:
     exe = [sys.executable, "-m", "usd_somigliana.cli"]
     with tempfile.TemporaryDirectory(prefix="somigliana-bench-memory-") as tmp:
         d = Path(tmp)
-        V, F = write_shot(d / "shot.usdc", args.points, args.cage_vertices, args.frames)
+        v, f = hull_cage(args.cage_vertices)
+        write_shot(d / "shot.usdc", args.points, args.frames, cage=(v, f),
+                   points=bumpy_surface(args.points))
+        V, F = len(v), len(f)
         binding = 4 * args.points * (10 * V + 7 * F) / 2**20
         print(f"scene: {args.points} points on a bumpy surface, cage {V} vertices / {F} faces, "
               f"{args.frames} frames; dense float32 binding {binding:.0f} MiB")

@@ -35,19 +35,22 @@ def posed(v: np.ndarray, t: float) -> np.ndarray:
     return np.c_[out[:, 0], cb * out[:, 1] - sb * out[:, 2], sb * out[:, 1] + cb * out[:, 2]]
 
 
-def write_shot(path: Path, n_points: int, n_frames: int) -> None:
+def write_shot(path: Path, n_points: int, n_frames: int, cage=None, points=None) -> None:
+    """A shot: the cage (default: the paper-size benchmark cage) animated by :func:`posed`
+    over ``n_frames`` frames (time samples only, as DCCs export cages) and a Points prim
+    (default: ``n_points`` points inside the cage)."""
     from pxr import Usd, UsdGeom, Vt
 
-    v, f = paper_cage()
-    x = paper_points(v, f, n_points)
+    v, f = paper_cage() if cage is None else cage
+    x = paper_points(v, f, n_points) if points is None else points
     stage = Usd.Stage.CreateNew(str(path))
     stage.SetStartTimeCode(1)
     stage.SetEndTimeCode(n_frames)
     UsdGeom.Xform.Define(stage, "/World")
-    cage = UsdGeom.Mesh.Define(stage, "/World/Cage")
-    cage.GetFaceVertexCountsAttr().Set([3] * len(f))
-    cage.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(f.ravel().astype(np.int32)))
-    pts = cage.GetPointsAttr()
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Cage")
+    mesh.GetFaceVertexCountsAttr().Set([3] * len(f))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(f.ravel().astype(np.int32)))
+    pts = mesh.GetPointsAttr()
     for k in range(1, n_frames + 1):
         pts.Set(Vt.Vec3fArray.FromNumpy(posed(v, (k - 1) / max(n_frames - 1, 1))
                                         .astype(np.float32)), k)

@@ -13,21 +13,31 @@ N_POINTS = 39_000
 N_CAGE_VERTICES = 94
 
 
-def paper_cage() -> tuple[np.ndarray, np.ndarray]:
-    """(94, 3) points and (184, 3) outward triangles."""
-    from scipy.spatial import ConvexHull
-
-    n = N_CAGE_VERTICES
+def fibonacci_directions(n: int) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
     i = np.arange(n) + 0.5
     polar = np.arccos(1.0 - 2.0 * i / n)
     azim = np.pi * (1.0 + 5.0 ** 0.5) * i
-    p = np.c_[np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)]
-    p *= [1.0, 0.7, 1.3]
+    return np.c_[np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)]
+
+
+def hull_cage(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) lattice points on a 1 x 0.7 x 1.3 ellipsoid and their (2n - 4, 3) outward hull
+    triangles."""
+    from scipy.spatial import ConvexHull
+
+    p = fibonacci_directions(n) * [1.0, 0.7, 1.3]
     faces = ConvexHull(p).simplices.copy()
     centre = p.mean(axis=0)
     for k, (a, b, c) in enumerate(faces):
         if np.dot(np.cross(p[b] - p[a], p[c] - p[a]), p[a] - centre) < 0:
             faces[k] = [a, c, b]
+    return p, faces
+
+
+def paper_cage() -> tuple[np.ndarray, np.ndarray]:
+    """(94, 3) points and (184, 3) outward triangles."""
+    p, faces = hull_cage(N_CAGE_VERTICES)
     # dent every 9th vertex inward by 15%: a non-convex cage with reflex edges
     p[::9] *= 0.85
     return p, faces
