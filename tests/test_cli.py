@@ -271,6 +271,15 @@ def test_deform_overrides_and_mask(tmp_path, scene):
         assert not masked.exists()
 
 
+def test_deform_stretch_primvars_flag(tmp_path, bound):
+    out = tmp_path / "stretch.usdc"
+    result = run("deform", bound, "--frames", "1:3", "--stretchPrimvars", "-o", out)
+    assert result.returncode == 0, result.stderr
+    stage = Usd.Stage.Open(str(out))
+    stretch = stage.GetPrimAtPath(LIMB).GetAttribute("primvars:somigliana:stretch")
+    assert stretch.GetTimeSamples() == [1.0, 2.0, 3.0]
+
+
 # --- info --------------------------------------------------------------------------------
 
 def test_info_lists_the_binding(bound, scene):
@@ -293,7 +302,7 @@ def test_info_lists_the_binding(bound, scene):
     assert (entry["prim"], entry["cage"], entry["N"], entry["V"], entry["F"]) == (
         LIMB, CAGE, n, v, f)
     assert entry["problems"] == []
-    assert set(entry["parameters"]) == {"envelope", "weightPrimvar", "mode"}
+    assert set(entry["parameters"]) == {"envelope", "weightPrimvar", "mode", "stretchPrimvars"}
 
     result = run("info", scene)
     assert result.returncode == 0 and "0 bound prims" in result.stdout

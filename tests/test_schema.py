@@ -50,6 +50,7 @@ EXPECTED = {
     "somigliana:envelope": (T.Float, V, 1.0, None),
     "somigliana:weightPrimvar": (T.Token, U, "", None),
     "somigliana:mode": (T.Token, U, "replace", ["replace", "additive"]),
+    "somigliana:stretchPrimvars": (T.Bool, U, False, None),
 }
 
 

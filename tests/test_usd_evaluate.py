@@ -843,3 +843,44 @@ def test_binding_problems_carry_their_kind():
     assert problem.kind == "CageTopologyChanged" and "topology changed" in problem
     prim.GetAttribute("somigliana:restPoints").Set(Vt.Vec3fArray())
     assert {p.kind for p in su.binding_status(prim)} >= {"BindDataMissing"}
+
+
+def test_stretch_primvars_are_baked_on_request(tmp_path):
+    """For look development: per-point area and principal stretch, time sampled with the
+    points, from the binding attribute or the deform option; 1 at the rest pose."""
+    from usd_somigliana import demo
+    from usd_somigliana.mesh import polygon_topology, stretch_measures
+
+    scene = demo.write_demo_scene(tmp_path / "scene.usda", n_around=12, n_rows=8, n_rings=4,
+                                  frames=8)
+    bind = tmp_path / "bind.usdc"
+    su.bind_file(scene, bind, demo.CAGE_PATH, [demo.LIMB_PATH])
+    plain, stretched = tmp_path / "plain.usdc", tmp_path / "stretched.usdc"
+    su.deform_file(bind, plain, "1:8")
+    su.deform_file(bind, stretched, "1:8", stretch_primvars=True)
+    names = ("primvars:somigliana:stretch", "primvars:somigliana:principalStretch")
+    plain_stage = Usd.Stage.Open(str(plain))
+    assert not any(plain_stage.GetPrimAtPath(demo.LIMB_PATH).HasAttribute(n) for n in names)
+    stage = Usd.Stage.Open(str(stretched))
+    limb = stage.GetPrimAtPath(demo.LIMB_PATH)
+    mesh = UsdGeom.Mesh(limb)
+    area, principal = (UsdGeom.PrimvarsAPI(limb).GetPrimvar(n.split(":", 1)[1]) for n in names)
+    assert area.GetInterpolation() == UsdGeom.Tokens.vertex
+    assert area.GetAttr().GetTimeSamples() == [float(t) for t in range(1, 9)]
+    rest = np.asarray(mesh.GetPointsAttr().Get(1.0))      # frame 1 is the rest pose
+    assert_allclose(np.asarray(area.Get(1.0)), 1.0, atol=tol.FLOAT32_EVAL * 10)
+    assert_allclose(np.asarray(principal.Get(1.0)), 1.0, atol=tol.FLOAT32_EVAL * 10)
+    # At the bend, the values are the measures of the baked points against the rest.
+    topo = polygon_topology(mesh.GetFaceVertexCountsAttr().Get(),
+                            mesh.GetFaceVertexIndicesAttr().Get(), len(rest))
+    bent = np.asarray(mesh.GetPointsAttr().Get(4.0), dtype=np.float64)
+    want_area, want_principal = stretch_measures(rest.astype(np.float64), bent, topo)
+    assert_allclose(np.asarray(area.Get(4.0)), want_area, rtol=1e-3)
+    assert_allclose(np.asarray(principal.Get(4.0)), want_principal, rtol=1e-3)
+    assert np.abs(np.asarray(principal.Get(4.0)) - 1.0).max() > tol.VISIBLE_EFFECT
+    # The binding attribute asks for them too.
+    shot = Usd.Stage.Open(str(bind))
+    shot.GetPrimAtPath(demo.LIMB_PATH).GetAttribute("somigliana:stretchPrimvars").Set(True)
+    out = Sdf.Layer.CreateAnonymous()
+    su.deform_stage(shot, "1:2", out)
+    assert out.GetAttributeAtPath(f"{demo.LIMB_PATH}.primvars:somigliana:stretch") is not None

@@ -172,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="deform only the bound prims at or under these paths")
     p.add_argument("--saveEvery", type=_positive_int, default=50, metavar="N",
                    help="save the output every N frames to bound memory (default: 50)")
+    p.add_argument("--stretchPrimvars", action="store_true", default=None,
+                   help="also bake primvars:somigliana:stretch and principalStretch (area and "
+                        "principal stretch per point, for look development); default: as "
+                        "each binding's somigliana:stretchPrimvars says")
     _add_parameters(p, "override the stored ones; Somigliana bindings only", stored=True)
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the layer of deformed points to write")
@@ -271,7 +275,8 @@ def _cmd_deform(args) -> int:
     start = time.perf_counter()
     prims = _masked_prims(args.input, args.mask) if args.mask else None
     report = deform_file(args.input, args.out, args.frames, prims=prims,
-                         save_every=args.saveEvery, progress=_progress(), **_parameters(args))
+                         save_every=args.saveEvery, progress=_progress(),
+                         stretch_primvars=args.stretchPrimvars, **_parameters(args))
     _say(args, f"deformed {_describe_report(report)} in {time.perf_counter() - start:.2f} s; "
                f"wrote {args.out}")
     for line in report.lines():

@@ -25,6 +25,7 @@ __all__ = [
     "normal_solid_angles",
     "polygon_shape_problems",
     "polygon_topology",
+    "stretch_measures",
     "unit",
     "vertex_face_average",
     "vertex_face_matrix",
@@ -255,6 +256,56 @@ def face_varying_normals(points: np.ndarray, topo: PolygonTopology, groups) -> n
     """(C, 3) unit normals per corner: the area-weighted face normals of its group."""
     per_corner = face_area_vectors(points, topo)[topo.face]
     return unit(np.asarray(groups @ per_corner))
+
+
+def stretch_measures(rest: np.ndarray, deformed: np.ndarray,
+                     topo: PolygonTopology) -> tuple[np.ndarray, np.ndarray]:
+    """Per point, how much a deformation stretches the surface around it.
+
+    Parameters
+    ----------
+    rest, deformed : (n, 3) float arrays
+        The mesh's points before and after.
+    topo : PolygonTopology
+
+    Returns
+    -------
+    area : (n,) float64 array
+        Deformed over rest one-ring area (the areas of the faces around the point); 1 for
+        points no face of nonzero rest area uses.
+    principal : (n,) float64 array
+        The largest principal stretch (largest singular value of the 2D deformation
+        gradient) over the faces around the point, each face measured on the triangle of its
+        first three corners; 1 where no face of nonzero rest area uses the point.
+    """
+    a_rest = np.linalg.norm(face_area_vectors(rest, topo), axis=1)
+    a_def = np.linalg.norm(face_area_vectors(deformed, topo), axis=1)
+    ring_rest = np.asarray(topo.point_faces @ a_rest)
+    ring_def = np.asarray(topo.point_faces @ a_def)
+    used = ring_rest > 0.0
+    area = np.ones(topo.n_points)
+    area[used] = ring_def[used] / ring_rest[used]
+    # The first triangle of every face: rest edges in the rest triangle's own 2D frame.
+    i0, i1, i2 = (topo.indices[topo.starts + j] for j in range(3))
+    e1, e2 = rest[i1] - rest[i0], rest[i2] - rest[i0]
+    d1, d2 = deformed[i1] - deformed[i0], deformed[i2] - deformed[i0]
+    len1 = np.linalg.norm(e1, axis=1)
+    u = unit(e1)
+    x2 = dot(e2, u)
+    y2 = np.linalg.norm(e2 - x2[:, None] * u, axis=1)
+    good = (len1 > 0.0) & (y2 > 0.0) & ~topo.holes
+    safe1, safe2 = np.where(good, len1, 1.0), np.where(good, y2, 1.0)
+    # G = [d1 d2] E^-1 with E = [[len1, x2], [0, y2]]: its columns g1, g2.
+    g1 = d1 / safe1[:, None]
+    g2 = (d2 - x2[:, None] * g1) / safe2[:, None]
+    c11, c22, c12 = dot(g1, g1), dot(g2, g2), dot(g1, g2)
+    half = 0.5 * (c11 + c22)
+    largest = np.sqrt(half + np.sqrt(np.maximum(half * half - (c11 * c22 - c12 * c12), 0.0)))
+    largest = np.where(good, largest, 0.0)
+    principal = np.zeros(topo.n_points)
+    np.maximum.at(principal, topo.indices, largest[topo.face])
+    principal[principal == 0.0] = 1.0
+    return area, principal
 
 
 # --- triangulating polygons --------------------------------------------------------------

@@ -245,6 +245,10 @@ PARAMETERS: tuple[Parameter, ...] = (
               "replace the points by the deformed ones, or add the cage's displacement",
               scope="stage", choices=(("replace", "replace"), ("additive", "additive")),
               uniform=True),
+    Parameter("stretch_primvars", "stretchPrimvars", "bool", False,
+              "bake primvars:somigliana:stretch and primvars:somigliana:principalStretch "
+              "(area and principal stretch per point) with the points",
+              scope="stage", uniform=True),
 )
 
 _BY_NAME = {p.name: p for p in PARAMETERS}

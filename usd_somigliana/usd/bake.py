@@ -29,12 +29,14 @@ from ..mesh import (
     corner_groups,
     face_varying_normals,
     polygon_topology,
+    stretch_measures,
     vertex_normals,
 )
 from ..signals import check_terminated
 from .specs import attribute_spec, block_value
 
 __all__ = [
+    "STRETCH_PRIMVARS",
     "NormalsTarget",
     "Outputs",
     "Velocities",
@@ -48,6 +50,10 @@ __all__ = [
 ]
 
 _T = Sdf.ValueTypeNames
+
+#: The look-development primvars baked with the points when ``somigliana:stretchPrimvars``
+#: is on (or ``deform --stretchPrimvars``): one-ring area ratio and largest principal stretch.
+STRETCH_PRIMVARS = ("primvars:somigliana:stretch", "primvars:somigliana:principalStretch")
 
 
 @dataclass
@@ -75,6 +81,9 @@ class Outputs:
         Attributes blocked by a value block in the output layer.
     widths : (Usd.Attribute, animated, static values) or None
         The prim's ``widths``, for the extent.
+    stretch_rest : (n, 3) float64 array or None
+        The prim's points at bind time in its local space, when the stretch primvars
+        (:data:`STRETCH_PRIMVARS`) are baked.
     """
 
     points_type: object
@@ -82,6 +91,7 @@ class Outputs:
     topology: PolygonTopology | None = None
     blocks: list = field(default_factory=list)
     widths: tuple | None = None
+    stretch_rest: np.ndarray | None = None    # (n, 3) local rest points, when stretch is baked
 
 
 def _mesh_topology(mesh: UsdGeom.Mesh, time: Usd.TimeCode, n: int):
@@ -99,11 +109,13 @@ def _mesh_topology(mesh: UsdGeom.Mesh, time: Usd.TimeCode, n: int):
     return topo, None
 
 
-def plan_outputs(prim: Usd.Prim, n: int, frames: list, note: Callable[[str], None]) -> Outputs:
+def plan_outputs(prim: Usd.Prim, n: int, frames: list, note: Callable[[str], None],
+                 stretch_rest: np.ndarray | None = None) -> Outputs:
     """Decide what happens to normals, velocities, accelerations and widths (read only).
 
     ``note(text)`` receives what the user should know (blocked normals or accelerations,
-    input samples the output layer hides).
+    input samples the output layer hides). ``stretch_rest`` (the prim's local points at
+    bind time) asks for the stretch primvars, which need a Mesh with faces.
     """
     points_attr = UsdGeom.PointBased(prim).GetPointsAttr()
     out = Outputs(points_type=points_attr.GetTypeName() or _T.Point3fArray)
@@ -162,6 +174,14 @@ def plan_outputs(prim: Usd.Prim, n: int, frames: list, note: Callable[[str], Non
     if widths and widths.HasAuthoredValue():
         animated = widths.ValueMightBeTimeVarying()
         out.widths = (widths, animated, None if animated else widths.Get(t0))
+    if stretch_rest is not None:
+        topology, why = (out.topology, None) if out.topology is not None else (
+            _mesh_topology(UsdGeom.Mesh(prim), t0, n) if prim.IsA(UsdGeom.Mesh)
+            else (None, f"{prim.GetTypeName() or 'the prim'} has no faces"))
+        if topology is None:
+            note(f"stretch primvars not written: {why}")
+        else:
+            out.topology, out.stretch_rest = topology, stretch_rest
     samples = points_attr.GetTimeSamples()
     outside = [s for s in samples if s < frames[0] or s > frames[-1]]
     if outside:
@@ -205,6 +225,10 @@ def prepare_layer(layer: Sdf.Layer, prims: dict, frames: list,
             for target in outputs.normals:
                 attrs[target.name] = attribute_spec(prim_spec, target.name,
                                                     target.type_name, False)
+            if outputs.stretch_rest is not None:
+                for name in STRETCH_PRIMVARS:
+                    attrs[name] = attribute_spec(prim_spec, name, _T.FloatArray, False)
+                    attrs[name].SetInfo("interpolation", UsdGeom.Tokens.vertex)
             for name, type_name in outputs.blocks:
                 block_value(prim_spec, name, type_name)
             kept = [t for t in layer.ListTimeSamplesForPath(attrs["points"].path)
@@ -280,6 +304,11 @@ def prim_samples(outputs: Outputs, paths: dict, local: np.ndarray, frames: list,
             else:
                 normals = vertex_normals(points64, outputs.topology)
             samples.append((paths[target.name], t, vt_array(target.type_name, normals)))
+        if outputs.stretch_rest is not None:
+            for name, values in zip(STRETCH_PRIMVARS, stretch_measures(
+                    outputs.stretch_rest, points64, outputs.topology)):
+                samples.append((paths[name], t, Vt.FloatArray.FromNumpy(
+                    values.astype(np.float32))))
         for tv, v in velocities.push(i, points64):
             samples.append((paths["velocities"], tv, vt_array(_T.Vector3fArray, v)))
     return samples

@@ -31,7 +31,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 from .. import tolerances as tol
 from .._progress import make_progress
-from ..checks import ParameterError
+from ..checks import ParameterError, check_bool
 from ..deform import deform
 from ..kinds import kind
 from ..parameters import OVERRIDABLE
@@ -122,6 +122,7 @@ class _Plan:
     weight_name: str
     weights: np.ndarray | None = None       # (N,) when the primvar is not animated
     weights_animated: bool = False
+    stretch_primvars: bool = False
     points_attr: Usd.Attribute = None
     inverses: np.ndarray = None             # (f, 4, 4) world to local
     outputs: Outputs | None = None          # what is written besides the points
@@ -186,7 +187,8 @@ def _plan_prim(prim: Usd.Prim, frames: list, overrides: dict) -> _Plan:
     plan = _Plan(prim=prim, info=info, nbytes=nbytes,
                  keys=[tuple(p.deform_arguments(entry).items()) for p in params],
                  envelope=np.array([p.envelope for p in params], dtype=np.float64),
-                 mode=first.mode, weight_name=first.weight_primvar)
+                 mode=first.mode, weight_name=first.weight_primvar,
+                 stretch_primvars=first.stretch_primvars)
     if plan.weight_name:
         primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar(plan.weight_name)
         plan.weights_animated = bool(primvar) and primvar.ValueMightBeTimeVarying()
@@ -205,6 +207,15 @@ def _plan_prim(prim: Usd.Prim, frames: list, overrides: dict) -> _Plan:
             raise ValueError(f"{path} has {count} points at {describe_time(t)}, the binding "
                              f"{plan.n}: its point count changed since bind; rebind")
     return plan
+
+
+def _stretch_rest(plan: _Plan, override: bool | None) -> np.ndarray | None:
+    """The prim's local points at bind time, when its stretch primvars are baked."""
+    wanted = plan.stretch_primvars if override is None else override
+    if not wanted:
+        return None
+    inverse = np.linalg.inv(plan.info.geom_bind_transform)
+    return plan.info.rest_points @ inverse[:3, :3] + inverse[3, :3]
 
 
 def _transforms(cages: dict, plans: list, frames: list) -> dict:
@@ -387,7 +398,8 @@ def _finish_prim(plan: _Plan, world: np.ndarray, rest: np.ndarray, frames: list,
 def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
                  poisson_ratio: float | None = None, bulge: float | None = None,
                  blend: float | None = None, save_every: int | None = None,
-                 progress: bool | Callable[[int, int], None] | None = None) -> DeformReport:
+                 progress: bool | Callable[[int, int], None] | None = None,
+                 stretch_primvars: bool | None = None) -> DeformReport:
     """Deform the bound prims of a stage at frames and write the result into a layer.
 
     Parameters
@@ -416,6 +428,10 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
     progress : bool or callable(done, total), optional
         None/False: silent; True: a bar on stderr when it is a terminal; a callable receives
         the (prim, frame) pairs done and their total.
+    stretch_primvars : bool, optional
+        Bake (True) or not (False) ``primvars:somigliana:stretch`` and
+        ``primvars:somigliana:principalStretch`` for every Mesh; default: as each binding's
+        ``somigliana:stretchPrimvars`` says.
 
     Returns
     -------
@@ -484,16 +500,20 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
                                    or not isinstance(save_every, (int, np.integer))
                                    or save_every < 1):
         raise ParameterError("save_every", f"must be a positive int or None; got {save_every!r}")
+    if stretch_primvars is not None:
+        stretch_primvars = check_bool(stretch_primvars, "stretch_primvars")
     targets = _resolve_prims(stage, prims)
     total = len(targets) * len(frames)
     reporter = make_progress(progress, total, "deform")  # validates progress
     try:
-        return _deform(stage, frames, layer, targets, overrides, save_every, reporter)
+        return _deform(stage, frames, layer, targets, overrides, save_every, reporter,
+                       stretch_primvars)
     finally:
         reporter.close()
 
 
-def _deform(stage, frames, layer, targets, overrides, save_every, reporter) -> DeformReport:
+def _deform(stage, frames, layer, targets, overrides, save_every, reporter,
+            stretch_primvars=None) -> DeformReport:
     report = DeformReport(frames=list(frames))
     # 1. Read and check everything (nothing is written before this block ends).
     plans = [_plan_prim(prim, frames, overrides) for prim in targets]
@@ -519,7 +539,8 @@ def _deform(stage, frames, layer, targets, overrides, save_every, reporter) -> D
     for plan in plans:
         plan.inverses = _check_invertible(plan.path, matrices[plan.path], frames)
         plan.outputs = plan_outputs(plan.prim, plan.n, frames,
-                                    lambda text, path=plan.path: report.note(path, text))
+                                    lambda text, path=plan.path: report.note(path, text),
+                                    stretch_rest=_stretch_rest(plan, stretch_primvars))
     for cage in cages.values():
         _cage_samples_note(cage, frames, report)
     if overrides:

@@ -119,7 +119,8 @@ def _open_input(source: str) -> Usd.Stage:
 def deform_file(input_path, output_path, frames, *, sublayer_input: bool = True, prims=None,
                 poisson_ratio: float | None = None, bulge: float | None = None,
                 blend: float | None = None, save_every: int | None = 50,
-                progress: bool | Callable[[int, int], None] | None = None) -> DeformReport:
+                progress: bool | Callable[[int, int], None] | None = None,
+                stretch_primvars: bool | None = None) -> DeformReport:
     """Deform the bound prims of a USD file at frames into a new override file.
 
     Parameters
@@ -142,6 +143,8 @@ def deform_file(input_path, output_path, frames, *, sublayer_input: bool = True,
     save_every : int > 0 or None, default 50
         Save the (crate) output every this many frames, bounding memory on long shots.
     progress : bool or callable(done, total), optional
+        As in :func:`usd_somigliana.usd.deform_stage`.
+    stretch_primvars : bool, optional
         As in :func:`usd_somigliana.usd.deform_stage`.
 
     Returns
@@ -167,7 +170,7 @@ def deform_file(input_path, output_path, frames, *, sublayer_input: bool = True,
                     comment=comment) as layer:
         report = deform_stage(stage, frames, layer, prims=prims, poisson_ratio=poisson_ratio,
                               bulge=bulge, blend=blend, save_every=save_every,
-                              progress=progress)
+                              progress=progress, stretch_primvars=stretch_primvars)
         # the parameters are validated by now: describe the run with the values it used
         given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend}
         overrides = ", ".join(f"{p.usd_name}={float(given[p.name]):g}" for p in OVERRIDABLE
