@@ -187,7 +187,8 @@ def test_rejects_points_outside_and_on_the_cage():
     x = np.array([[0.5, 0.5, 0.5], [1.5, 0.5, 0.5], [0.5, 0.5, 1.0], [0.2, 0.2, 0.2],
                   [0.5, -0.1, 0.5]])
     with pytest.raises(ValueError, match=r"3 of 5 points are not strictly inside the cage "
-                                         r"\(1 on it, 2 outside\); first indices: \[1, 2, 4\]"):
+                                         r"\(1 on it, 2 outside\); farthest 0.29 of the cage "
+                                         r"size from it; first indices: \[1, 2, 4\]"):
         somigliana_coordinates(v, f, x)
     with pytest.raises(ValueError, match="not strictly inside"):
         green_coordinates(v, f, x)

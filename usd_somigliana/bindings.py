@@ -98,6 +98,9 @@ class _BindingBase:
 
     cage: Cage | Polygon
     points: np.ndarray
+    #: The points bound outside, on or in an overlap of the cage
+    #: (:class:`usd_somigliana.extension.Extension`), or None.
+    extension = None
 
     @property
     def dim(self) -> int:

@@ -18,7 +18,7 @@ from . import tolerances as tol
 from ._progress import make_progress
 from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
 from .cage import as_query_points, validate_cage
-from .checks import check_chunk_size, check_dtype
+from .checks import check_choice, check_chunk_size, check_dtype
 from .signals import check_terminated
 
 __all__ = [
@@ -60,26 +60,58 @@ def _chunks(n: int, step: int):
         yield start, min(n, start + step)
 
 
-def refuse_outside(winding: np.ndarray, on_cage: np.ndarray) -> None:
-    """Raise if any point is not strictly inside (winding number 1 and off the cage)."""
+def refuse_outside(winding: np.ndarray, on_cage: np.ndarray, farthest: float | None = None
+                   ) -> None:
+    """Raise if any point is not strictly inside (winding number 1 and off the cage).
+
+    The message separates points on the cage, outside it, and in an overlap of a
+    self-intersecting cage (winding number 2 or more: inside, but covered twice), and gives
+    the farthest distance from the cage relative to its size when ``farthest`` is known.
+    """
     bad = np.flatnonzero(on_cage | (np.abs(winding - 1.0) >= tol.INSIDE_WINDING))
     if bad.size:
         n_on = int(np.count_nonzero(on_cage))
+        n_overlap = int(np.count_nonzero(~on_cage & (winding > 1.5)))
+        n_out = bad.size - n_on - n_overlap
+        overlap = (f", {n_overlap} in an overlap of the cage (winding number 2: the cage "
+                   f"intersects itself there)") if n_overlap else ""
+        far = f"; farthest {farthest:.2g} of the cage size from it" if farthest else ""
         raise ValueError(
             f"{bad.size} of {winding.size} points are not strictly inside the cage "
-            f"({n_on} on it, {bad.size - n_on} outside); first indices: {bad[:10].tolist()}")
+            f"({n_on} on it, {n_out} outside{overlap}){far}; first indices: "
+            f"{bad[:10].tolist()} (outside=\"extend\" binds them)")
 
 
-def _prepare_3d(cage_points, cage_faces, points, chunk_size):
-    """Validate the inputs, refuse points not strictly inside; (cage, face geometry, points)."""
+def _prepare_3d(cage_points, cage_faces, points, chunk_size, outside: str = "error"):
+    """Validate the inputs; refuse or anchor the points not strictly inside.
+
+    Returns (cage, face geometry, points, the points the kernels evaluate, extension or None).
+    """
     from . import _kernels3d as k3
+    from .extension import OUTSIDE_MODES, anchor_points, closest_points
 
+    check_choice(outside, "outside", OUTSIDE_MODES)
     cage = validate_cage(cage_points, cage_faces)
     pts = as_query_points(points, 3)
     check_chunk_size(chunk_size)
     geo = k3.face_geometry(cage)
-    refuse_outside(*k3.classify(cage, geo, pts))
-    return cage, geo, pts
+    winding, on_cage = k3.classify(cage, geo, pts)
+    if outside == "extend":
+        evaluated, extension = anchor_points(cage, geo, pts, winding, on_cage,
+                                             tol.INSIDE_WINDING)
+        return cage, geo, pts, evaluated, extension
+    bad = on_cage | (np.abs(winding - 1.0) >= tol.INSIDE_WINDING)
+    if bad.any():
+        q, _ = closest_points(pts[bad], cage.points[cage.faces])
+        farthest = float(np.linalg.norm(pts[bad] - q, axis=1).max()) / cage.size
+        refuse_outside(winding, on_cage, farthest=farthest)
+    return cage, geo, pts, pts, None
+
+
+def _extended(binding, extension):
+    """The binding with its :class:`usd_somigliana.extension.Extension` (or None)."""
+    binding.extension = extension
+    return binding
 
 
 def somigliana_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
@@ -134,7 +166,7 @@ def coordinate_chunks(rows, width: int, cage_points, cage_faces, points, *,
     ValueError
         As :func:`somigliana_coordinates`, before anything is yielded.
     """
-    cage, geo, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
+    cage, geo, pts, _, _ = _prepare_3d(cage_points, cage_faces, points, chunk_size)
     n = pts.shape[0]
     step = _step(chunk_size, width)
     buffer = np.empty((min(step, n), width))
@@ -180,7 +212,7 @@ def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel)
 
 def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                            progress: bool | Callable[[int, int], None] | None = None,
-                           dtype=np.float64) -> SomiglianaBinding:
+                           dtype=np.float64, outside: str = "error") -> SomiglianaBinding:
     """Somigliana coordinates of points inside a closed triangle cage, in closed form.
 
     Parameters
@@ -202,6 +234,13 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         Storage precision of the binding. The integrals are always computed in float64;
         float32 rounds them when stored (relative 6e-8, what USD files store), which halves
         the binding's memory.
+    outside : {"error", "extend"}, default "error"
+        What to do with points that are not strictly inside the cage (outside it, on it, or
+        in an overlap of a cage that intersects itself). "error" refuses them, counting each
+        category and giving the farthest distance. "extend" binds them too: each gets an
+        anchor just inside its closest face, whose coordinates are stored, and is carried by
+        that face's deformation gradient at every frame (:mod:`usd_somigliana.extension`;
+        docs/theory.md section 10); ``binding.extension`` says which points and how far.
 
     Returns
     -------
@@ -237,16 +276,16 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     from . import _kernels3d as k3
 
     dtype = check_dtype(dtype)
-    cage, geo, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
+    cage, geo, pts, at, ext = _prepare_3d(cage_points, cage_faces, points, chunk_size, outside)
     (data,) = fill_chunks(pts.shape[0], [10 * cage.n_vertices + 7 * cage.n_faces], dtype,
                           chunk_size, progress, "somigliana bind",
-                          lambda a, b, out: k3.somigliana_chunk(cage, geo, pts[a:b], out))
-    return SomiglianaBinding(cage=cage, points=pts, data=data)
+                          lambda a, b, out: k3.somigliana_chunk(cage, geo, at[a:b], out))
+    return _extended(SomiglianaBinding(cage=cage, points=pts, data=data), ext)
 
 
 def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                       progress: bool | Callable[[int, int], None] | None = None,
-                      dtype=np.float64) -> GreenBinding:
+                      dtype=np.float64, outside: str = "error") -> GreenBinding:
     """Green coordinates of points inside a closed triangle cage (Lipman et al. 2008).
 
     Parameters
@@ -284,16 +323,17 @@ def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None
     from . import _kernels3d as k3
 
     dtype = check_dtype(dtype)
-    cage, geo, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
+    cage, geo, pts, at, ext = _prepare_3d(cage_points, cage_faces, points, chunk_size, outside)
     phi, psi = fill_chunks(pts.shape[0], [cage.n_vertices, cage.n_faces], dtype, chunk_size,
                            progress, "green bind",
-                           lambda a, b, o1, o2: k3.green_chunk(cage, geo, pts[a:b], o1, o2))
-    return GreenBinding(cage=cage, points=pts, vertex_weights=phi, face_weights=psi)
+                           lambda a, b, o1, o2: k3.green_chunk(cage, geo, at[a:b], o1, o2))
+    return _extended(GreenBinding(cage=cage, points=pts, vertex_weights=phi, face_weights=psi),
+                     ext)
 
 
 def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                            progress: bool | Callable[[int, int], None] | None = None,
-                           dtype=np.float64) -> MeanValueBinding:
+                           dtype=np.float64, outside: str = "error") -> MeanValueBinding:
     """Mean value coordinates of points inside a closed triangle cage (Ju et al. 2005).
 
     Parameters
@@ -325,9 +365,9 @@ def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     from . import _mvc
 
     dtype = check_dtype(dtype)
-    cage, _, pts = _prepare_3d(cage_points, cage_faces, points, chunk_size)
+    cage, _, pts, at, ext = _prepare_3d(cage_points, cage_faces, points, chunk_size, outside)
     (w,) = fill_chunks(pts.shape[0], [cage.n_vertices], dtype, chunk_size, progress,
                        "mean value bind",
                        lambda a, b, out: _mvc.mean_value_chunk_3d(cage.points, cage.faces,
-                                                                  pts[a:b], out))
-    return MeanValueBinding(cage=cage, points=pts, vertex_weights=w)
+                                                                  at[a:b], out))
+    return _extended(MeanValueBinding(cage=cage, points=pts, vertex_weights=w), ext)

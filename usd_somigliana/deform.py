@@ -190,8 +190,16 @@ def _check_cage_frames(points, binding) -> tuple[np.ndarray, bool]:
 def _evaluate_kind(entry, binding, frames, values: dict, dtype: np.dtype,
                    product_bytes: int) -> np.ndarray:
     used = {name: values[name] for name in entry.parameters}
-    return entry.evaluate(binding, frames, dtype=np.dtype(dtype), product_bytes=product_bytes,
-                          **used)
+    out = entry.evaluate(binding, frames, dtype=np.dtype(dtype), product_bytes=product_bytes,
+                         **used)
+    extension = getattr(binding, "extension", None)
+    if extension is not None:
+        # x~ = f(anchor) + G_k (x - anchor): the anchors' rows gave f(anchor)
+        from .extension import face_gradients
+
+        G = face_gradients(binding.cage, frames, extension.face)
+        out[:, extension.index] += np.einsum("fkab,kb->fka", G, extension.offset)
+    return out
 
 
 def _evaluate(binding, frames: np.ndarray, *, poisson_ratio: float = 0.0, bulge: float = 0.0,
