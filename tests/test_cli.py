@@ -280,6 +280,44 @@ def test_deform_stretch_primvars_flag(tmp_path, bound):
     assert stretch.GetTimeSamples() == [1.0, 2.0, 3.0]
 
 
+def test_bind_outside_extend_end_to_end(tmp_path):
+    """Points outside and on the cage bind with --outside extend: info counts them, deform
+    bakes them (the rest pose comes back, a similarity of the cage moves them with it), and
+    the default still refuses them."""
+    from cages import cube
+
+    v, f = cube()
+    pts = np.array([[0.5, 0.5, 0.5], [0.5, 0.5, 1.3], [1.0, 0.5, 0.5], [-2.0, 0.4, 0.6]])
+    stage = Usd.Stage.CreateNew(str(tmp_path / "shot.usda"))
+    cage = UsdGeom.Mesh.Define(stage, "/Cage")
+    cage.CreateFaceVertexCountsAttr([3] * len(f))
+    cage.CreateFaceVertexIndicesAttr(f.ravel().tolist())
+    cage.GetPointsAttr().Set(v.tolist())
+    cage.GetPointsAttr().Set(v.tolist(), 1.0)
+    cage.GetPointsAttr().Set((1.5 * v + [1.0, 0.0, 0.0]).tolist(), 2.0)
+    UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr(pts.tolist())
+    stage.GetRootLayer().Save()
+    bind_out = tmp_path / "bind.usdc"
+    refused = run("bind", tmp_path / "shot.usda", "--cage", "/Cage", "--meshes", "/Body",
+                  "-o", bind_out)
+    assert refused.returncode == 1 and "not strictly inside" in refused.stderr
+    result = run("bind", tmp_path / "shot.usda", "--cage", "/Cage", "--meshes", "/Body",
+                 "--outside", "extend", "-o", bind_out)
+    assert result.returncode == 0, result.stderr
+    info = run("info", bind_out)
+    assert "extended     2 outside, 1 on the cage, 0 in an overlap" in info.stdout, info.stdout
+    assert run("check", bind_out).returncode == 0
+    out = tmp_path / "deformed.usdc"
+    result = run("deform", bind_out, "--frames", "1:2", "-o", out)
+    assert result.returncode == 0, result.stderr
+    baked_stage = Usd.Stage.Open(str(out))
+    baked = UsdGeom.Points(baked_stage.GetPrimAtPath("/Body")).GetPointsAttr()
+    size = np.linalg.norm(np.ptp(v, axis=0))
+    assert_allclose(np.asarray(baked.Get(1.0)), pts, atol=tol.FLOAT32_EVAL * size)
+    assert_allclose(np.asarray(baked.Get(2.0)), 1.5 * pts + [1.0, 0.0, 0.0],
+                    atol=tol.FLOAT32_EVAL * size * 1.5)
+
+
 # --- info --------------------------------------------------------------------------------
 
 def test_info_lists_the_binding(bound, scene):

@@ -51,6 +51,11 @@ EXPECTED = {
     "somigliana:weightPrimvar": (T.Token, U, "", None),
     "somigliana:mode": (T.Token, U, "replace", ["replace", "additive"]),
     "somigliana:stretchPrimvars": (T.Bool, U, False, None),
+    "somigliana:extendedPoints": (T.IntArray, U, None, None),
+    "somigliana:extendedFaces": (T.IntArray, U, None, None),
+    "somigliana:extendedOffsets": (T.Vector3fArray, U, None, None),
+    "somigliana:extendedCategories": (T.IntArray, U, None, None),
+    "somigliana:extendedDistances": (T.FloatArray, U, None, None),
 }
 
 

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from .checks import ParameterError
+from .extension import OUTSIDE_MODES
 from .kinds import KIND_NAMES
 from .parameters import OVERRIDABLE
 from .signals import Terminated, terminate_on_signals
@@ -155,6 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "stage's start time code when the cage is only time sampled)")
     p.add_argument("--coordinates", choices=KIND_NAMES, default=KIND_NAMES[0],
                    help=f"kind of coordinates (default: {KIND_NAMES[0]})")
+    p.add_argument("--outside", choices=OUTSIDE_MODES, default="error",
+                   help="points outside, on, or in an overlap of the cage: refuse them "
+                        "(error, the default) or bind them anchored to their closest face "
+                        "(extend)")
     _add_parameters(p, "stored on the binding", stored=False)
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the binding layer to write")
@@ -260,7 +265,8 @@ def _cmd_bind(args) -> int:
     _existing_file(args.input)
     start = time.perf_counter()
     bound = bind_file(args.input, args.out, args.cage, args.meshes, time=args.time,
-                      coordinates=args.coordinates, progress=_progress(), **_parameters(args))
+                      coordinates=args.coordinates, progress=_progress(),
+                      outside=args.outside, **_parameters(args))
     _say(args, f"bound {', '.join(str(p) for p in bound)} to {args.cage} "
                f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
     for line in bound.notes:
@@ -330,10 +336,17 @@ def _cmd_info(args) -> int:
               f"  binding      N={s['N']} points, V={s['V']} cage points, F={s['F']} cage "
               f"triangles, {s['MB']:.3g} MB\n"
               f"  parameters   {params}\n"
-              f"  status       {status}")
+              + (f"  extended     {_describe_extended(s['extended'])}\n"
+                 if s.get("extended") else "")
+              + f"  status       {status}")
     if any(v.get("timeSamples") for s in summaries for v in s["parameters"].values()):
         print("(* animated: the default value is shown)")
     return 0
+
+
+def _describe_extended(e: dict) -> str:
+    return (f"{e['outside']} outside, {e['onCage']} on the cage, {e['overlap']} in an overlap; "
+            f"farthest {e['farthest']:.2g} of the cage size")
 
 
 def _fmt(value) -> str:

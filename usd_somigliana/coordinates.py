@@ -11,6 +11,7 @@ The 2D counterparts live in :mod:`usd_somigliana.coordinates2d` and share
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -25,6 +26,7 @@ __all__ = [
     "DEFAULT_CHUNK",
     "GreenBinding",
     "MeanValueBinding",
+    "PreparedPoints",
     "SomiglianaBinding",
     "coordinate_chunks",
     "fill_chunks",
@@ -32,6 +34,7 @@ __all__ = [
     "green_rows",
     "mean_value_coordinates",
     "mean_value_rows",
+    "prepare_points",
     "refuse_outside",
     "somigliana_coordinates",
     "somigliana_rows",
@@ -138,9 +141,28 @@ def mean_value_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
     _mvc.mean_value_chunk_3d(cage.points, cage.faces, points, out)
 
 
-def coordinate_chunks(rows, width: int, cage_points, cage_faces, points, *,
+@dataclass
+class PreparedPoints:
+    """Validated inputs of a bind: the cage, its face geometry, the points, the points the
+    kernels evaluate (the extended ones replaced by their anchors) and the extension."""
+
+    cage: object
+    geometry: object
+    points: np.ndarray
+    evaluated: np.ndarray
+    extension: object
+
+
+def prepare_points(cage_points, cage_faces, points, *, chunk_size: int | None = None,
+                   outside: str = "error") -> PreparedPoints:
+    """Validate as the coordinate functions do and anchor (or refuse) the points not strictly
+    inside (``outside``, as in :func:`somigliana_coordinates`)."""
+    return PreparedPoints(*_prepare_3d(cage_points, cage_faces, points, chunk_size, outside))
+
+
+def coordinate_chunks(rows, width: int, prepared: PreparedPoints, *,
                       chunk_size: int | None = None, progress=None, label: str = "bind"):
-    """Validate as the coordinate functions do, then yield the rows chunk by chunk.
+    """Yield the rows of prepared points chunk by chunk.
 
     For writers that store the rows elsewhere (a USD layer's arrays) without ever holding
     them twice.
@@ -152,7 +174,9 @@ def coordinate_chunks(rows, width: int, cage_points, cage_faces, points, *,
         ``rows`` of :mod:`usd_somigliana.kinds`).
     width : int
         B, the numbers per point.
-    cage_points, cage_faces, points, chunk_size, progress
+    prepared : PreparedPoints
+        From :func:`prepare_points`.
+    chunk_size, progress
         As in :func:`somigliana_coordinates`.
 
     Yields
@@ -160,13 +184,8 @@ def coordinate_chunks(rows, width: int, cage_points, cage_faces, points, *,
     start, stop : int
     rows : (stop - start, width) float64 array
         One reused buffer: copy what you keep before the next chunk.
-
-    Raises
-    ------
-    ValueError
-        As :func:`somigliana_coordinates`, before anything is yielded.
     """
-    cage, geo, pts, _, _ = _prepare_3d(cage_points, cage_faces, points, chunk_size)
+    cage, geo, pts = prepared.cage, prepared.geometry, prepared.evaluated
     n = pts.shape[0]
     step = _step(chunk_size, width)
     buffer = np.empty((min(step, n), width))

@@ -67,6 +67,19 @@ class Extension:
     category: np.ndarray
     distance: np.ndarray
 
+    @staticmethod
+    def join(extensions: list, sizes: list) -> Extension | None:
+        """The extension of bindings stacked in order (``sizes`` points each), or None."""
+        parts = [(e, start) for e, start in zip(extensions, np.cumsum([0] + list(sizes[:-1])))
+                 if e is not None]
+        if not parts:
+            return None
+        return Extension(index=np.concatenate([e.index + start for e, start in parts]),
+                         face=np.concatenate([e.face for e, _ in parts]),
+                         offset=np.concatenate([e.offset for e, _ in parts]),
+                         category=np.concatenate([e.category for e, _ in parts]),
+                         distance=np.concatenate([e.distance for e, _ in parts]))
+
     def summary(self, size: float) -> dict:
         """Counts per category and the farthest distance relative to ``size``."""
         return {"outside": int(np.count_nonzero(self.category == OUTSIDE)),

@@ -17,8 +17,9 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from .. import tolerances as tol
 from ..cage import thin_faces, validate_cage
-from ..checks import ParameterError, check_chunk_size
-from ..coordinates import coordinate_chunks
+from ..checks import ParameterError, check_choice, check_chunk_size
+from ..coordinates import coordinate_chunks, prepare_points
+from ..extension import OUTSIDE_MODES
 from ..kinds import kind
 from ..mesh import polygon_shape_problems
 from ..parameters import OVERRIDABLE
@@ -37,10 +38,12 @@ from .schema import (
     FORMAT_VERSION,
     FORMAT_VERSION_ATTR,
     GEOM_BIND_TRANSFORM,
+    OPTIONAL_BIND_DATA,
     PARAMETERS_BY_ATTRIBUTE,
     REST_POINTS,
     VERTEX_COORDINATES,
     VERTEX_COORDINATES_SHAPE,
+    extension_values,
     value_type,
 )
 from .specs import set_value
@@ -76,7 +79,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          poisson_ratio: float | None = None, bulge: float | None = None,
          blend: float | None = None,
          progress: bool | Callable[[int, int], None] | None = None,
-         chunk_size: int | None = None) -> dict:
+         chunk_size: int | None = None, outside: str = "error") -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -113,6 +116,10 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         done and the total over all prims.
     chunk_size : int > 0, optional
         Points computed per chunk (bounds the working memory).
+    outside : {"error", "extend"}, default "error"
+        Points outside, on, or in an overlap of the cage: refused, or bound with an anchor
+        and an offset (as :func:`usd_somigliana.somigliana_coordinates`), stored in the
+        ``somigliana:extended*`` attributes.
 
     Returns
     -------
@@ -169,6 +176,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     explicit = {p.attribute: p.to_usd(p.check(given[p.name])) for p in OVERRIDABLE
                 if given[p.name] is not None}
     check_chunk_size(chunk_size)
+    check_choice(outside, "outside", OUTSIDE_MODES)
     if not (progress is None or isinstance(progress, bool) or callable(progress)):
         raise ParameterError("progress", f"must be a bool, a callable(done, total) or None; "
                                          f"got {progress!r}")
@@ -252,7 +260,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
             def report(d, _t, _offset=done):
                 progress(_offset + d, total)
         try:
-            arrays, binding = _coordinate_arrays(entry, rest_cage, x, chunk_size, report)
+            arrays, binding = _coordinate_arrays(entry, rest_cage, x, chunk_size, report,
+                                                 outside)
         except ValueError as exc:
             raise ValueError(f"{prim.GetPath()} (bound to cage {cage_path}): {exc}") from exc
         done += len(x)
@@ -353,7 +362,7 @@ def resolve_bind_time(stage: Usd.Stage, cage: Usd.Prim, time) -> tuple[Usd.TimeC
     return time, None
 
 
-def _coordinate_arrays(entry, cage, points: np.ndarray, chunk_size, progress):
+def _coordinate_arrays(entry, cage, points: np.ndarray, chunk_size, progress, outside):
     """The float32 coordinate arrays of one prim, computed chunk by chunk straight into the
     Vt arrays the layer stores, and the numpy binding viewing them (read only): the binding
     is held once, not as a numpy array and its copy."""
@@ -361,9 +370,10 @@ def _coordinate_arrays(entry, cage, points: np.ndarray, chunk_size, progress):
     n, V, F = len(points), cage.n_vertices, cage.n_faces
     vw, fw = nv * V, nf * F
     vertex, face = Vt.FloatArray(n * vw), Vt.FloatArray(n * fw)
-    for a, b, rows in coordinate_chunks(entry.rows, vw + fw, cage.points, cage.faces, points,
-                                        chunk_size=chunk_size, progress=progress,
-                                        label=f"{entry.name} bind"):
+    prepared = prepare_points(cage.points, cage.faces, points, chunk_size=chunk_size,
+                              outside=outside)
+    for a, b, rows in coordinate_chunks(entry.rows, vw + fw, prepared, chunk_size=chunk_size,
+                                        progress=progress, label=f"{entry.name} bind"):
         vertex[a * vw:b * vw] = Vt.FloatArray.FromNumpy(
             np.ascontiguousarray(rows[:, :vw], dtype=np.float32).ravel())
         if fw:
@@ -371,6 +381,7 @@ def _coordinate_arrays(entry, cage, points: np.ndarray, chunk_size, progress):
                 np.ascontiguousarray(rows[:, vw:], dtype=np.float32).ravel())
     binding = entry.binding.from_fields(cage, points, np.asarray(vertex).reshape(n, vw),
                                         np.asarray(face).reshape(n, fw), dtype=np.float32)
+    binding.extension = prepared.extension
     return ((vertex, [n, V, nv]), (face, [n, F, nf])), binding
 
 
@@ -415,6 +426,8 @@ def _author(layer: Sdf.Layer, item: _Prepared, cage_target: Sdf.Path, common: di
     values[FACE_COORDINATES_SHAPE] = Vt.IntArray(face_shape)
     for name, type_name in BIND_DATA.items():
         set_value(prim_spec, name, type_name, True, values[name])
+    for name, value in extension_values(item.binding.extension).items():
+        set_value(prim_spec, name, OPTIONAL_BIND_DATA[name], True, value)
 
     for name, entry in PARAMETERS_BY_ATTRIBUTE.items():
         if name in explicit:

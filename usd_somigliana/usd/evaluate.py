@@ -33,6 +33,7 @@ from .. import tolerances as tol
 from .._progress import make_progress
 from ..checks import ParameterError, check_bool
 from ..deform import deform
+from ..extension import Extension
 from ..kinds import kind
 from ..parameters import OVERRIDABLE
 from ..signals import check_terminated
@@ -316,7 +317,10 @@ def _unit_binding(plans: list):
     bindings = [read_binding(plan.prim, dtype=np.float32)[0] for plan in plans]
     if len(bindings) == 1:
         return bindings[0]
-    return type(bindings[0]).concatenate(bindings)
+    joined = type(bindings[0]).concatenate(bindings)
+    joined.extension = Extension.join([b.extension for b in bindings],
+                                      [b.n_points for b in bindings])
+    return joined
 
 
 def _units(plans: list) -> list:

@@ -184,7 +184,8 @@ def deform_file(input_path, output_path, frames, *, sublayer_input: bool = True,
 def bind_file(input_path, output_path, cage, meshes, *, time=None,
               coordinates: str = "somigliana", poisson_ratio: float | None = None,
               bulge: float | None = None, blend: float | None = None,
-              progress: bool | Callable[[int, int], None] | None = None) -> list:
+              progress: bool | Callable[[int, int], None] | None = None,
+              outside: str = "error") -> list:
     """Bind prims of a USD file to a cage, into a new file that sublayers the input.
 
     Parameters
@@ -205,6 +206,8 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
     poisson_ratio, bulge, blend : float, optional
         Authored as the evaluation parameters (see :func:`usd_somigliana.usd.bind`).
     progress : bool or callable(done, total), optional
+        As in :func:`usd_somigliana.usd.bind`.
+    outside : {"error", "extend"}, default "error"
         As in :func:`usd_somigliana.usd.bind`.
 
     Returns
@@ -232,7 +235,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
             result = bind(stage, cage, meshes,
                           time=Usd.TimeCode.Default() if time is None else time,
                           coordinates=coordinates, layer=layer, poisson_ratio=poisson_ratio,
-                          bulge=bulge, blend=blend, progress=progress)
+                          bulge=bulge, blend=blend, progress=progress, outside=outside)
         finally:
             del stage
     bound = BoundPrims(result)

@@ -24,9 +24,15 @@ from .schema import (
     CAGE,
     CAGE_BIND_TRANSFORM,
     CAGE_FACE_COUNT,
+    CAGE_REST_POINTS,
     CAGE_TOPOLOGY_HASH,
     COORDINATE_KINDS,
     COORDINATES,
+    EXTENDED_CATEGORIES,
+    EXTENDED_DISTANCES,
+    EXTENDED_FACES,
+    EXTENDED_OFFSETS,
+    EXTENDED_POINTS,
     FACE_COORDINATES,
     FACE_COORDINATES_SHAPE,
     FORMAT_VERSION_ATTR,
@@ -240,7 +246,22 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64):
     face = np.asarray(stored.values[FACE_COORDINATES]).reshape(n, -1)
     binding = kind(info.coordinates).binding.from_fields(stored.rest_cage, info.rest_points,
                                                          vertex, face, dtype=dtype)
+    binding.extension = _extension(stored.values)
     return binding, info
+
+
+def _extension(values: dict):
+    """The stored :class:`usd_somigliana.extension.Extension`, or None."""
+    from ..extension import Extension
+
+    index = np.asarray(values.get(EXTENDED_POINTS, []), dtype=np.int64)
+    if not index.size:
+        return None
+    return Extension(index=index,
+                     face=np.asarray(values[EXTENDED_FACES], dtype=np.int64),
+                     offset=np.asarray(values[EXTENDED_OFFSETS], dtype=np.float64).reshape(-1, 3),
+                     category=np.asarray(values[EXTENDED_CATEGORIES], dtype=np.int8),
+                     distance=np.asarray(values[EXTENDED_DISTANCES], dtype=np.float64))
 
 
 def read_binding_info(prim: Usd.Prim) -> BindingInfo:
@@ -330,8 +351,28 @@ def binding_summary(prim: Usd.Prim) -> dict:
         "F": fshape[1] if len(fshape) > 1 else None,
         "MB": 4 * n_values / 1e6,
         "parameters": parameters,
+        "extended": _extended_summary(prim),
         "problems": binding_status(prim),
     }
+
+
+def _extended_summary(prim: Usd.Prim) -> dict | None:
+    """Counts of the points bound outside, on, or in an overlap of the cage, and the farthest
+    distance relative to the cage size (None when the binding has no such points)."""
+    from ..extension import ON_CAGE, OUTSIDE, OVERLAP
+
+    attr = prim.GetAttribute(EXTENDED_CATEGORIES)
+    categories = np.asarray(attr.Get() if attr and attr.Get() is not None else [])
+    if not categories.size:
+        return None
+    distances = np.asarray(prim.GetAttribute(EXTENDED_DISTANCES).Get() or [0.0])
+    rest = prim.GetAttribute(CAGE_REST_POINTS)
+    cage = np.asarray(rest.Get() if rest and rest.Get() is not None else [[0, 0, 0]], float)
+    size = float(np.linalg.norm(cage.max(axis=0) - cage.min(axis=0))) or 1.0
+    return {"outside": int(np.count_nonzero(categories == OUTSIDE)),
+            "onCage": int(np.count_nonzero(categories == ON_CAGE)),
+            "overlap": int(np.count_nonzero(categories == OVERLAP)),
+            "farthest": float(distances.max()) / size}
 
 
 def _plain(value):

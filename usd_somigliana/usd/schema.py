@@ -20,9 +20,11 @@ __all__ = [
     "BIND_DATA",
     "COORDINATE_KINDS",
     "FORMAT_VERSION",
+    "OPTIONAL_BIND_DATA",
     "PARAMETERS_BY_ATTRIBUTE",
     "PARAMETER_FALLBACKS",
     "SCHEMA_NAME",
+    "extension_values",
     "is_bound",
     "value_type",
 ]
@@ -68,6 +70,42 @@ BIND_DATA = {
     FACE_COORDINATES: _T.FloatArray,
     FACE_COORDINATES_SHAPE: _T.IntArray,
 }
+
+EXTENDED_POINTS = f"{NAMESPACE}:extendedPoints"
+EXTENDED_FACES = f"{NAMESPACE}:extendedFaces"
+EXTENDED_OFFSETS = f"{NAMESPACE}:extendedOffsets"
+EXTENDED_CATEGORIES = f"{NAMESPACE}:extendedCategories"
+EXTENDED_DISTANCES = f"{NAMESPACE}:extendedDistances"
+
+#: Bind data of points bound outside, on, or in an overlap of the cage (``outside="extend"``,
+#: :mod:`usd_somigliana.extension`): written by every bind (empty when there are none), read
+#: when present (bindings made before they existed have none).
+OPTIONAL_BIND_DATA = {
+    EXTENDED_POINTS: _T.IntArray,
+    EXTENDED_FACES: _T.IntArray,
+    EXTENDED_OFFSETS: _T.Vector3fArray,
+    EXTENDED_CATEGORIES: _T.IntArray,
+    EXTENDED_DISTANCES: _T.FloatArray,
+}
+
+
+def extension_values(extension) -> dict:
+    """The ``somigliana:extended*`` values of an extension (or of none: empty arrays)."""
+    import numpy as np
+    from pxr import Vt
+
+    if extension is None:
+        return {EXTENDED_POINTS: Vt.IntArray(), EXTENDED_FACES: Vt.IntArray(),
+                EXTENDED_OFFSETS: Vt.Vec3fArray(), EXTENDED_CATEGORIES: Vt.IntArray(),
+                EXTENDED_DISTANCES: Vt.FloatArray()}
+    return {
+        EXTENDED_POINTS: Vt.IntArray.FromNumpy(extension.index.astype(np.int32)),
+        EXTENDED_FACES: Vt.IntArray.FromNumpy(extension.face.astype(np.int32)),
+        EXTENDED_OFFSETS: Vt.Vec3fArray.FromNumpy(extension.offset.astype(np.float32)),
+        EXTENDED_CATEGORIES: Vt.IntArray.FromNumpy(extension.category.astype(np.int32)),
+        EXTENDED_DISTANCES: Vt.FloatArray.FromNumpy(extension.distance.astype(np.float32)),
+    }
+
 
 #: The evaluation parameters by USD attribute name, in the table's order.
 PARAMETERS_BY_ATTRIBUTE: dict[str, Parameter] = {p.attribute: p for p in PARAMETERS}

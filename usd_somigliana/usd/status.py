@@ -33,10 +33,14 @@ from .schema import (
     CAGE_TOPOLOGY_HASH,
     COORDINATE_KINDS,
     COORDINATES,
+    EXTENDED_FACES,
+    EXTENDED_OFFSETS,
+    EXTENDED_POINTS,
     FACE_COORDINATES,
     FACE_COORDINATES_SHAPE,
     FORMAT_VERSION,
     FORMAT_VERSION_ATTR,
+    OPTIONAL_BIND_DATA,
     PARAMETERS_BY_ATTRIBUTE,
     REST_POINTS,
     SCHEMA_NAME,
@@ -197,6 +201,16 @@ class BindDataMissing(Checker):
                     f"{stored.attr_path(name)} is {attr.GetTypeName()}, expected {type_name}"))
             else:
                 stored.values[name] = value
+        for name, type_name in OPTIONAL_BIND_DATA.items():
+            attr = prim.GetAttribute(name)
+            value = attr.Get() if attr else None
+            if value is None:
+                continue
+            if attr.GetTypeName() != type_name:
+                problems.append(self.problem(
+                    f"{stored.attr_path(name)} is {attr.GetTypeName()}, expected {type_name}"))
+            else:
+                stored.values[name] = value
         version = stored.values.get(FORMAT_VERSION_ATTR)
         if version is not None and version != FORMAT_VERSION:
             raise _Unreadable(self.problem(
@@ -252,6 +266,27 @@ class ArrayShape(Checker):
                 problems.append(self.problem(
                     f"{stored.attr_path(shape_name)} {shape} has {shape[2]} numbers per "
                     f"entry; {stored.kind} coordinates have {width}"))
+        return problems + self._extension(stored, n, f)
+
+    def _extension(self, stored, n, f):
+        """The extended points' arrays: one length, indices in range, finite offsets."""
+        present = [name for name in OPTIONAL_BIND_DATA if name in stored.values]
+        if not present:
+            return []
+        lengths = {name: len(stored.values[name]) for name in present}
+        if len(set(lengths.values())) > 1 or len(present) != len(OPTIONAL_BIND_DATA):
+            return [self.problem(f"{stored.prim.GetPath()} has somigliana:extended* arrays "
+                                 f"of different lengths or some missing ({lengths}); rebind")]
+        problems = []
+        for name, limit in ((EXTENDED_POINTS, n), (EXTENDED_FACES, f)):
+            values = np.asarray(stored.values[name])
+            if values.size and limit is not None and (values.min() < 0 or values.max() >= limit):
+                problems.append(self.problem(
+                    f"{stored.attr_path(name)} indexes {int(values.max())} of {limit}"))
+        offsets = np.asarray(stored.values[EXTENDED_OFFSETS])
+        if offsets.size and not np.isfinite(offsets).all():
+            problems.append(self.problem(
+                f"{stored.attr_path(EXTENDED_OFFSETS)} holds non-finite values; rebind"))
         return problems
 
 
