@@ -154,7 +154,8 @@ def test_unreadable_file_is_a_data_error(tmp_path):
 ])
 def test_bind_failure_names_the_prim_and_leaves_no_output(tmp_path, scene, cage, meshes, named):
     out = tmp_path / "bind.usdc"
-    result = run("bind", scene, "--cage", cage, "--meshes", meshes, "-o", out, cwd=tmp_path)
+    result = run("bind", scene, "--cage", cage, "--meshes", meshes, "--outside", "error",
+                 "-o", out, cwd=tmp_path)
     assert result.returncode == 1, result.stderr
     _one_error_line(result, re.escape(named))
     assert list(tmp_path.iterdir()) == []
@@ -299,14 +300,20 @@ def test_bind_outside_extend_end_to_end(tmp_path):
     stage.GetRootLayer().Save()
     bind_out = tmp_path / "bind.usdc"
     refused = run("bind", tmp_path / "shot.usda", "--cage", "/Cage", "--meshes", "/Body",
-                  "-o", bind_out)
+                  "--outside", "error", "-o", bind_out)
     assert refused.returncode == 1 and "not strictly inside" in refused.stderr
     result = run("bind", tmp_path / "shot.usda", "--cage", "/Cage", "--meshes", "/Body",
-                 "--outside", "extend", "-o", bind_out)
+                 "-o", bind_out)                              # extend is the default
     assert result.returncode == 0, result.stderr
+    assert "note: /Body: 3 of 4 points are not strictly inside cage /Cage (2 outside, 1 on it" \
+        in result.stderr
     info = run("info", bind_out)
     assert "extended     2 outside, 1 on the cage, 0 in an overlap" in info.stdout, info.stdout
-    assert run("check", bind_out).returncode == 0
+    check = run("check", bind_out)                # far points: a warning, so only --strict
+    assert check.returncode == 0
+    assert "(usdSomigliana:CageFitValidator.PointsOutsideCage)" in check.stdout
+    assert "farthest 1.2 of the cage size" in check.stdout
+    assert run("check", bind_out, "--strict").returncode == 1
     out = tmp_path / "deformed.usdc"
     result = run("deform", bind_out, "--frames", "1:2", "-o", out)
     assert result.returncode == 0, result.stderr

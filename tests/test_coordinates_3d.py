@@ -189,9 +189,9 @@ def test_rejects_points_outside_and_on_the_cage():
     with pytest.raises(ValueError, match=r"3 of 5 points are not strictly inside the cage "
                                          r"\(1 on it, 2 outside\); farthest 0.29 of the cage "
                                          r"size from it; first indices: \[1, 2, 4\]"):
-        somigliana_coordinates(v, f, x)
+        somigliana_coordinates(v, f, x, outside="error")
     with pytest.raises(ValueError, match="not strictly inside"):
-        green_coordinates(v, f, x)
+        green_coordinates(v, f, x, outside="error")
 
 
 def test_rejects_bad_shapes():

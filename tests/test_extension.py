@@ -95,8 +95,8 @@ def test_overlap_points_are_named_and_extend():
     pts = np.array([[0.75, 0.75, 0.75], [0.25, 0.25, 0.25], [1.25, 1.25, 1.25]])
     with pytest.raises(ValueError, match=r"\(0 on it, 0 outside, 1 in an overlap of the cage "
                                          r"\(winding number 2"):
-        us.mean_value_coordinates(v, f, pts)
-    b = us.mean_value_coordinates(v, f, pts, outside="extend")
+        us.mean_value_coordinates(v, f, pts, outside="error")
+    b = us.mean_value_coordinates(v, f, pts)                   # extend is the default
     assert b.extension.summary(b.cage.size)["overlap"] == 1
     assert_allclose(us.deform(b, v), pts, rtol=0, atol=tol.FLOAT64_EVAL)
 
@@ -106,6 +106,62 @@ def test_error_mode_gives_categories_and_farthest_distance():
     with pytest.raises(ValueError, match=r"2 of 3 points are not strictly inside the cage "
                                          r"\(0 on it, 2 outside\); farthest 1.2 of the cage "
                                          r"size"):
-        us.green_coordinates(v, f, [[0.5, 0.5, 0.5], [0.5, 0.5, 1.2], [0.5, 0.5, 3.0]])
+        us.green_coordinates(v, f, [[0.5, 0.5, 0.5], [0.5, 0.5, 1.2], [0.5, 0.5, 3.0]],
+                             outside="error")
     with pytest.raises(us.ParameterError, match="outside must be one of"):
         us.green_coordinates(v, f, [[0.5, 0.5, 0.5]], outside="clamp")
+
+
+def test_check_names_the_faces_of_a_cage_that_intersects_itself():
+    from pxr import Usd, UsdGeom
+
+    import usd_somigliana.usd as su
+    from usd_somigliana.extension import overlapping_faces
+    from usd_somigliana.usd.validation import validate
+
+    v1, f1 = cube()
+    v, f = np.vstack([v1, v1 + 0.5]), np.vstack([f1, f1 + 8])
+    faces = overlapping_faces(us.validate_cage(v, f))
+    # the faces of each cube that lie inside the other: three of each (x, y, z = max of the
+    # first, min of the second)
+    assert faces.size == 12 and set(faces.tolist()) <= set(range(24))
+    assert overlapping_faces(us.validate_cage(v1, f1)).size == 0
+    stage = Usd.Stage.CreateInMemory()
+    cage = UsdGeom.Mesh.Define(stage, "/Cage")
+    cage.CreatePointsAttr(v.tolist())
+    cage.CreateFaceVertexCountsAttr([3] * len(f))
+    cage.CreateFaceVertexIndicesAttr(f.ravel().tolist())
+    UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr([(0.25, 0.25, 0.25)])
+    su.bind(stage, "/Cage", "/Body")
+    messages = [e.GetMessage() for e in validate(stage)
+                if e.GetIdentifier().endswith("CageSelfIntersects")]
+    assert len(messages) == 1 and "12 faces lie inside another part of it" in messages[0]
+
+
+def test_the_garment_with_points_pushed_out_binds_and_deforms():
+    """The shared garment asset (skips without ../shared): some of its points pushed outside
+    its cage by small and large distances, and some put on the cage."""
+    from cages import clothing_asset
+
+    from usd_somigliana.extension import closest_points
+
+    cv, cf, dv, mv = clothing_asset()[:4]
+    cage = us.validate_cage(cv, cf)
+    rng = np.random.default_rng(3)
+    pick = rng.choice(len(mv), 30, replace=False)
+    q, face = closest_points(mv[pick], cv[cf])
+    n = cage.normals[face]
+    d = np.repeat([0.0, 1e-4, 1e-2, 0.3, 2.0], 6) * cage.size
+    moved = mv[::20].copy()
+    pts = np.vstack([moved, q + d[:, None] * n, q - 1e-4 * cage.size * n])
+    for compute in KINDS:
+        b = compute(cv, cf, pts)
+        e = b.extension.summary(cage.size)
+        assert e["outside"] >= 24 and e["farthest"] > 1.0
+        assert_allclose(us.deform(b, cv), pts, rtol=0, atol=tol.FLOAT64_EVAL * cage.size)
+        y = us.deform(b, dv)
+        assert np.isfinite(y).all()
+        # just outside (1e-4) and just inside (1e-4) at the same place move together
+        k = len(moved)
+        outside_near, inside_near = y[k + 6:k + 12], y[k + 36:k + 42]
+        assert np.linalg.norm(outside_near - inside_near, axis=1).max() < 20 * 2e-4 * cage.size

@@ -303,9 +303,9 @@ def test_chunks_give_the_same_rows():
 def test_refuses_points_outside_or_on_the_cage():
     v, f = cages.cube()
     with pytest.raises(ValueError, match="not strictly inside"):
-        mean_value_coordinates(v, f, [[0.5, 0.5, 0.5], [1.5, 0.5, 0.5]])
+        mean_value_coordinates(v, f, [[0.5, 0.5, 0.5], [1.5, 0.5, 0.5]], outside="error")
     with pytest.raises(ValueError, match="not strictly inside"):
-        mean_value_coordinates(v, f, [[0.5, 0.5, 0.0]])
+        mean_value_coordinates(v, f, [[0.5, 0.5, 0.0]], outside="error")
 
 
 def test_refuses_an_open_cage():

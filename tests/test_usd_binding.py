@@ -355,7 +355,7 @@ def test_bad_input_raises_naming_the_prim_and_authors_nothing(edit, args, match)
             [(0, 0, 0), (0.5, 0.5, 0.5), (1.5, 0, 0)])
     before = _unchanged(stage)
     with pytest.raises(ValueError, match=match):
-        su.bind(stage, *args, coordinates="meanValue")
+        su.bind(stage, *args, coordinates="meanValue", outside="error")
     assert _unchanged(stage) == before
 
 

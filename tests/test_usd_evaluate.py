@@ -755,13 +755,14 @@ def test_a_failure_leaves_no_file_and_an_existing_output_untouched(tmp_path):
     with pytest.raises(ValueError, match="blend must be in"):
         su.deform_file(bind_path, existing, FRAMES, blend=3.0)
     assert existing.read_text() == "#usda 1.0\n"
-    # A bind that fails (a point outside the cage) leaves nothing either.
+    # A bind that fails (a point outside the cage, refused) leaves nothing either.
     shot_stage = Usd.Stage.Open(str(shot_path))
     UsdGeom.Points.Define(shot_stage, "/World/Far").GetPointsAttr().Set([(50, 0, 0)])
     shot_stage.GetRootLayer().Save()
     before = sorted(os.listdir(tmp_path))
     with pytest.raises(ValueError, match="/World/Far"):
-        su.bind_file(shot_path, tmp_path / "bind2.usda", CAGE, ["/World/Far"], time=1)
+        su.bind_file(shot_path, tmp_path / "bind2.usda", CAGE, ["/World/Far"], time=1,
+                     outside="error")
     assert sorted(os.listdir(tmp_path)) == before
 
 

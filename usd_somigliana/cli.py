@@ -156,10 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "stage's start time code when the cage is only time sampled)")
     p.add_argument("--coordinates", choices=KIND_NAMES, default=KIND_NAMES[0],
                    help=f"kind of coordinates (default: {KIND_NAMES[0]})")
-    p.add_argument("--outside", choices=OUTSIDE_MODES, default="error",
-                   help="points outside, on, or in an overlap of the cage: refuse them "
-                        "(error, the default) or bind them anchored to their closest face "
-                        "(extend)")
+    p.add_argument("--outside", choices=OUTSIDE_MODES, default="extend",
+                   help="points outside, on, or in an overlap of the cage: bind them anchored "
+                        "to their closest face (extend, the default) or refuse them (error)")
     _add_parameters(p, "stored on the binding", stored=False)
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the binding layer to write")

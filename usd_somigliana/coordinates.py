@@ -231,7 +231,7 @@ def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel)
 
 def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                            progress: bool | Callable[[int, int], None] | None = None,
-                           dtype=np.float64, outside: str = "error") -> SomiglianaBinding:
+                           dtype=np.float64, outside: str = "extend") -> SomiglianaBinding:
     """Somigliana coordinates of points inside a closed triangle cage, in closed form.
 
     Parameters
@@ -241,7 +241,7 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     cage_faces : (F, 3) int array
         Cage triangles, counter-clockwise seen from outside (see :func:`validate_cage`).
     points : (N, 3) float array
-        Query points, all strictly inside the cage.
+        Query points: strictly inside the cage, or anywhere with ``outside="extend"``.
     chunk_size : int > 0, optional
         Points computed per chunk (default 4096, fewer for large cages, so that a chunk's
         float64 rows stay within 64 MiB). The working set is O(chunk) scratch; the binding,
@@ -253,10 +253,10 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         Storage precision of the binding. The integrals are always computed in float64;
         float32 rounds them when stored (relative 6e-8, what USD files store), which halves
         the binding's memory.
-    outside : {"error", "extend"}, default "error"
+    outside : {"extend", "error"}, default "extend"
         What to do with points that are not strictly inside the cage (outside it, on it, or
         in an overlap of a cage that intersects itself). "error" refuses them, counting each
-        category and giving the farthest distance. "extend" binds them too: each gets an
+        category and giving the farthest distance. "extend" (the default) binds them too: each gets an
         anchor just inside its closest face, whose coordinates are stored, and is carried by
         that face's deformation gradient at every frame (:mod:`usd_somigliana.extension`;
         docs/theory.md section 10); ``binding.extension`` says which points and how far.
@@ -271,8 +271,9 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     ------
     ValueError
         If the cage is invalid (see :func:`validate_cage`), ``points`` is not (N, 3) finite,
-        ``chunk_size`` is not a positive integer, or any point is outside or on the cage (the
-        message gives how many and the first indices).
+        ``chunk_size`` is not a positive integer, ``outside`` is not one of its choices, or
+        (``outside="error"``) a point is outside, on or in an overlap of the cage (the
+        message gives how many of each, the farthest distance and the first indices).
 
     Notes
     -----
@@ -304,7 +305,7 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
 
 def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                       progress: bool | Callable[[int, int], None] | None = None,
-                      dtype=np.float64, outside: str = "error") -> GreenBinding:
+                      dtype=np.float64, outside: str = "extend") -> GreenBinding:
     """Green coordinates of points inside a closed triangle cage (Lipman et al. 2008).
 
     Parameters
@@ -352,7 +353,7 @@ def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None
 
 def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                            progress: bool | Callable[[int, int], None] | None = None,
-                           dtype=np.float64, outside: str = "error") -> MeanValueBinding:
+                           dtype=np.float64, outside: str = "extend") -> MeanValueBinding:
     """Mean value coordinates of points inside a closed triangle cage (Ju et al. 2005).
 
     Parameters

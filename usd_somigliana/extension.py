@@ -29,7 +29,7 @@ import numpy as np
 from .mesh import dot
 
 __all__ = ["ANCHOR_STEP", "OUTSIDE_MODES", "Extension", "anchor_points", "closest_points",
-           "face_gradients"]
+           "face_gradients", "overlapping_faces"]
 
 #: The choices of ``outside=``.
 OUTSIDE_MODES = ("error", "extend")
@@ -221,3 +221,31 @@ def face_gradients(cage, frames: np.ndarray, faces: np.ndarray) -> np.ndarray:
     lam = np.sqrt(dbl / (2.0 * cage.areas[faces]))
     G = np.stack([e1, e2, lam[..., None] * n], axis=-1)
     return G @ cage.rest_frame_inverse[faces]
+
+
+def overlapping_faces(cage) -> np.ndarray:
+    """Faces of a self-intersecting cage that lie (at least partly) inside another part of it.
+
+    On a cage that does not intersect itself, every point of a face has winding number 1 just
+    inside it and 0 just outside (a step of :data:`ANCHOR_STEP` of the cage size along the
+    normal). Seven points of each face are probed (its centroid, and points near its corners
+    and its edges' midpoints); a face with more inside or anything outside at any of them
+    lies inside another part of the cage: the parts overlap there.
+
+    Returns
+    -------
+    (k,) int64 array
+        The faces, in index order.
+    """
+    from . import _kernels3d as k3
+
+    bary = np.array([[1, 1, 1], [8, 1, 1], [1, 8, 1], [1, 1, 8], [4.5, 4.5, 1],
+                     [1, 4.5, 4.5], [4.5, 1, 4.5]], float)
+    bary /= bary.sum(axis=1, keepdims=True)
+    samples = np.einsum("sj,fja->fsa", bary, cage.points[cage.faces])        # (F, 7, 3)
+    step = (ANCHOR_STEP * cage.size * cage.normals)[:, None, :]
+    geo = k3.face_geometry(cage)
+    inner, _ = k3.classify(cage, geo, (samples - step).reshape(-1, 3))
+    outer, _ = k3.classify(cage, geo, (samples + step).reshape(-1, 3))
+    bad = (inner.reshape(-1, 7) > 1.5) | (outer.reshape(-1, 7) > 0.5)
+    return np.flatnonzero(bad.any(axis=1)).astype(np.int64)

@@ -38,6 +38,12 @@ THIN_FACE = 1e-5
 #: diagonal of a quad bent by 5% moves the surface by about 5% of the quad's size there).
 NONPLANAR_FACE = 0.05
 
+#: ``check`` warns (and ``check --strict`` fails) when a binding holds points bound outside
+#: the cage farther than this fraction of the cage size from it: a hand-made cage that misses
+#: a fingertip by 1% of its size is worth a look, while the anchors of points just outside or
+#: on the cage (round-off, a touching vertex) are not. Points in an overlap always warn.
+OUTSIDE_WARN = 0.01
+
 # --- mean value coordinates (_mvc.py) -----------------------------------------------------
 
 #: A query point closer than this fraction of the cage size to a cage vertex gets that

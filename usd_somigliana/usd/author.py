@@ -79,7 +79,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          poisson_ratio: float | None = None, bulge: float | None = None,
          blend: float | None = None,
          progress: bool | Callable[[int, int], None] | None = None,
-         chunk_size: int | None = None, outside: str = "error") -> dict:
+         chunk_size: int | None = None, outside: str = "extend") -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -116,10 +116,10 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         done and the total over all prims.
     chunk_size : int > 0, optional
         Points computed per chunk (bounds the working memory).
-    outside : {"error", "extend"}, default "error"
-        Points outside, on, or in an overlap of the cage: refused, or bound with an anchor
-        and an offset (as :func:`usd_somigliana.somigliana_coordinates`), stored in the
-        ``somigliana:extended*`` attributes.
+    outside : {"extend", "error"}, default "extend"
+        Points outside, on, or in an overlap of the cage: bound with an anchor and an offset
+        (as :func:`usd_somigliana.somigliana_coordinates`), stored in the
+        ``somigliana:extended*`` attributes and counted in a note, or refused.
 
     Returns
     -------
@@ -265,6 +265,13 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         except ValueError as exc:
             raise ValueError(f"{prim.GetPath()} (bound to cage {cage_path}): {exc}") from exc
         done += len(x)
+        if binding.extension is not None:
+            e = binding.extension.summary(rest_cage.size)
+            notes.append(f"{prim.GetPath()}: {binding.extension.index.size} of {len(x)} points "
+                         f"are not strictly inside cage {cage_path} ({e['outside']} outside, "
+                         f"{e['onCage']} on it, {e['overlap']} in an overlap; farthest "
+                         f"{e['farthest']:.2g} of the cage size): bound to anchors on their "
+                         f"closest faces (--outside error refuses them)")
         authored = frozenset(name for name in PARAMETERS_BY_ATTRIBUTE
                              if prim.GetAttribute(name)
                              and prim.GetAttribute(name).HasAuthoredValue())

@@ -185,7 +185,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
               coordinates: str = "somigliana", poisson_ratio: float | None = None,
               bulge: float | None = None, blend: float | None = None,
               progress: bool | Callable[[int, int], None] | None = None,
-              outside: str = "error") -> list:
+              outside: str = "extend") -> list:
     """Bind prims of a USD file to a cage, into a new file that sublayers the input.
 
     Parameters
@@ -207,7 +207,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
         Authored as the evaluation parameters (see :func:`usd_somigliana.usd.bind`).
     progress : bool or callable(done, total), optional
         As in :func:`usd_somigliana.usd.bind`.
-    outside : {"error", "extend"}, default "error"
+    outside : {"extend", "error"}, default "extend"
         As in :func:`usd_somigliana.usd.bind`.
 
     Returns

@@ -50,6 +50,7 @@ __all__ = [
     "BindingParameters",
     "binding_summary",
     "bound_prims",
+    "extended_summary",
     "read_binding",
     "read_binding_info",
     "read_parameters",
@@ -351,12 +352,12 @@ def binding_summary(prim: Usd.Prim) -> dict:
         "F": fshape[1] if len(fshape) > 1 else None,
         "MB": 4 * n_values / 1e6,
         "parameters": parameters,
-        "extended": _extended_summary(prim),
+        "extended": extended_summary(prim),
         "problems": binding_status(prim),
     }
 
 
-def _extended_summary(prim: Usd.Prim) -> dict | None:
+def extended_summary(prim: Usd.Prim) -> dict | None:
     """Counts of the points bound outside, on, or in an overlap of the cage, and the farthest
     distance relative to the cage size (None when the binding has no such points)."""
     from ..extension import ON_CAGE, OUTSIDE, OVERLAP

@@ -21,11 +21,15 @@ bindings the way ``usdchecker`` checks core schemas:
     ``RestPointsEdited`` / ``CageRestPointsEdited``: the bound prim or the cage no longer has,
     at bind time, the points stored in the binding. The deformation uses the stored rest
     points, so an edit made after the bind is silently ignored until the prim is rebound.
+``usdSomigliana:CageFitValidator`` (warnings)
+    ``PointsOutsideCage``: points were bound outside the cage farther than
+    ``tolerances.OUTSIDE_WARN`` of its size, or in an overlap of it; ``CageSelfIntersects``:
+    faces of the rest cage lie inside another part of it (named).
 ``usdSomigliana:SchemaNotAppliedValidator`` (warnings)
     ``SchemaNotApplied``: a prim has ``somigliana:*`` properties but not the API schema (an
     ``apiSchemas`` edit lost in composition, for instance), so nothing evaluates it.
 
-Registration happens on import and is idempotent; :func:`validate` runs all four on a stage.
+Registration happens on import and is idempotent; :func:`validate` runs all five on a stage.
 """
 
 from __future__ import annotations
@@ -34,10 +38,12 @@ import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdValidation
 
 from .. import tolerances as tol
+from ..extension import overlapping_faces
 from ..text import plural
+from .read import extended_summary
 from .schema import BIND_TIME, CAGE_REST_POINTS, REST_POINTS, SCHEMA_NAME, is_bound
 from .stage_geometry import describe_time, world_points
-from .status import binding_status, cage_target
+from .status import binding_status, cage_target, inspect_binding
 
 __all__ = [
     "KEYWORD",
@@ -54,9 +60,10 @@ _BINDING = f"{KEYWORD}:BindingValidator"
 _CAGE_ANIMATION = f"{KEYWORD}:CageAnimationValidator"
 _REST_POSE = f"{KEYWORD}:RestPoseValidator"
 _NOT_APPLIED = f"{KEYWORD}:SchemaNotAppliedValidator"
+_CAGE_FIT = f"{KEYWORD}:CageFitValidator"
 
 #: The registered validator names, in the order :func:`validate` runs them.
-VALIDATOR_NAMES = (_BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED)
+VALIDATOR_NAMES = (_BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED, _CAGE_FIT)
 
 _ERROR = UsdValidation.ValidationErrorType.Error
 _WARN = UsdValidation.ValidationErrorType.Warn
@@ -184,6 +191,32 @@ def _check_schema_applied(prim: Usd.Prim, _time_range=None):
                    f"evaluated")]
 
 
+def _check_cage_fit(prim: Usd.Prim, _time_range=None):
+    if not is_bound(prim):
+        return []
+    errors = []
+    summary = extended_summary(prim)
+    if summary and (summary["farthest"] > tol.OUTSIDE_WARN or summary["overlap"]):
+        errors.append(_error(
+            "PointsOutsideCage", _WARN, prim,
+            f"{prim.GetPath()} has points bound outside the cage ({summary['outside']} outside, "
+            f"{summary['onCage']} on it, {summary['overlap']} in an overlap; farthest "
+            f"{summary['farthest']:.2g} of the cage size, the warning starts at "
+            f"{tol.OUTSIDE_WARN:g}): they follow their closest face; enlarge the cage to "
+            f"enclose them"))
+    stored, _ = inspect_binding(prim)
+    if stored is not None and stored.rest_cage is not None:
+        faces = overlapping_faces(stored.rest_cage)
+        if faces.size:
+            errors.append(_error(
+                "CageSelfIntersects", _WARN, prim,
+                f"cage {stored.cage.GetPath()} intersects itself at bind time: "
+                f"{plural(faces.size, 'face')} lie inside another part of it (faces "
+                f"{faces[:10].tolist()}{', ...' if faces.size > 10 else ''}); points there are "
+                f"covered twice"))
+    return errors
+
+
 _DOCS = {
     _BINDING: ("Bound prims: the SomiglianaBindingAPI bind data is complete, its cage exists "
                "and is a closed triangle Mesh whose topology and point count, and the prim's "
@@ -193,6 +226,8 @@ _DOCS = {
     _REST_POSE: ("Bound prims: the prim and its cage still have, at bind time, the rest "
                  "points stored in the binding (else an edit is ignored until a rebind)."),
     _NOT_APPLIED: "Prims with somigliana:* properties have SomiglianaBindingAPI applied.",
+    _CAGE_FIT: ("Bound prims: no point was bound farther outside the cage than OUTSIDE_WARN of "
+                "its size or in an overlap, and the cage does not intersect itself."),
 }
 
 #: name -> (task, time dependent?)
@@ -201,6 +236,7 @@ _TASKS = {
     _CAGE_ANIMATION: (_check_cage_animation, True),
     _REST_POSE: (_check_rest_pose, False),
     _NOT_APPLIED: (_check_schema_applied, False),
+    _CAGE_FIT: (_check_cage_fit, False),
 }
 
 
