@@ -191,7 +191,7 @@ def anchor_points(cage, geo, points: np.ndarray, winding: np.ndarray, on_cage: n
     towards = centre - q
     towards /= np.maximum(np.linalg.norm(towards, axis=1), 1e-300)[:, None]
     tries = [away, -n, n, towards - n, towards + n]
-    anchors = q + step * tries[0]
+    anchors = np.empty_like(q)
     pending = np.arange(len(x))
     for direction in tries:
         anchors[pending] = q[pending] + step * direction[pending]
