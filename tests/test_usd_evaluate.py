@@ -338,18 +338,62 @@ def test_velocities_are_per_second_differences_of_sub_frame_samples():
     su.bind(stage, CAGE, BODY, time=1, coordinates="green")
     layer = Sdf.Layer.CreateAnonymous(".usda")
     frames = su.parse_frames("3:4x0.25")
-    su.deform_stage(stage, "3:4x0.25", layer)
+    report = su.deform_stage(stage, "3:4x0.25", layer)
+    # the cage is animated beyond both ends: the end velocities difference the neighbours
+    # one stride out, evaluated but not written
+    assert report.neighbours == (2.75, 4.25)
+    wider = Sdf.Layer.CreateAnonymous(".usda")
+    su.deform_stage(stage, "2.75:4.25x0.25", wider)
+    reference = composed(stage, wider)
     out = composed(stage, layer)
-    P = [_points(out, BODY, t) for t in frames]
+    P = {t: _points(reference, BODY, t) for t in su.parse_frames("2.75:4.25x0.25")}
     attr = UsdGeom.Mesh(out.GetPrimAtPath(BODY)).GetVelocitiesAttr()
     assert attr.GetTimeSamples() == frames
-    for i, t in enumerate(frames):
-        lo, hi = max(i - 1, 0), min(i + 1, len(frames) - 1)
-        want = (P[hi] - P[lo]) / (frames[hi] - frames[lo]) * 48.0
+    assert UsdGeom.Mesh(out.GetPrimAtPath(BODY)).GetPointsAttr().GetTimeSamples() == frames
+    for t in frames:
+        want = (P[t + 0.25] - P[t - 0.25]) / 0.5 * 48.0
         got = np.asarray(attr.Get(t))
         assert_allclose(got, want, rtol=2 * tol.FLOAT32_STORAGE,
                         atol=2 * tol.FLOAT32_STORAGE * np.abs(want).max())
     assert np.abs(want).max() > 1.0
+
+
+def test_velocities_are_one_sided_where_the_animation_ends():
+    stage = shot()
+    su.bind(stage, CAGE, BODY, time=1, coordinates="green")
+    cage_samples = UsdGeom.Mesh(stage.GetPrimAtPath(CAGE)).GetPointsAttr().GetTimeSamples()
+    first, last = cage_samples[0], cage_samples[-1]
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    report = su.deform_stage(stage, f"{first:g}:{last:g}", layer)
+    assert report.neighbours == (None, None)
+    out = composed(stage, layer)
+    attr = UsdGeom.Mesh(out.GetPrimAtPath(BODY)).GetVelocitiesAttr()
+    want = (_points(out, BODY, first + 1) - _points(out, BODY, first)) * \
+        stage.GetTimeCodesPerSecond()
+    assert_allclose(np.asarray(attr.Get(first)), want, rtol=2 * tol.FLOAT32_STORAGE,
+                    atol=2 * tol.FLOAT32_STORAGE * np.abs(want).max())
+
+
+def test_chunks_baked_within_the_whole_range_equal_one_bake():
+    stage = shot()
+    su.bind(stage, CAGE, BODY, time=1, coordinates="green")
+    whole = Sdf.Layer.CreateAnonymous(".usda")
+    su.deform_stage(stage, "1:6", whole)
+    reference = composed(stage, whole)
+    body = reference.GetPrimAtPath(BODY)
+    for spec in ("1:2", "3:5", "6"):
+        layer = Sdf.Layer.CreateAnonymous(".usda")
+        report = su.deform_stage(stage, spec, layer, within="1:6")
+        chunk_stage = composed(stage, layer)
+        chunk = chunk_stage.GetPrimAtPath(BODY)
+        for t in su.parse_frames(spec):
+            for name in ("points", "velocities", "extent"):
+                assert_allclose(np.asarray(chunk.GetAttribute(name).Get(t)),
+                                np.asarray(body.GetAttribute(name).Get(t)), rtol=0,
+                                atol=tol.FLOAT32_STORAGE, err_msg=f"{name} at {t} of {spec}")
+    assert report.neighbours[0] == 5.0
+    with pytest.raises(ValueError, match="within"):
+        su.deform_stage(stage, "2:3", Sdf.Layer.CreateAnonymous(".usda"), within="4:8")
 
 
 def test_one_frame_blocks_authored_velocities_and_accelerations():
@@ -359,11 +403,20 @@ def test_one_frame_blocks_authored_velocities_and_accelerations():
     body.GetAccelerationsAttr().Set([(1, 0, 0)] * len(_GRID))
     su.bind(stage, CAGE, BODY, time=1, coordinates="meanValue")
     layer = Sdf.Layer.CreateAnonymous(".usda")
-    report = su.deform_stage(stage, "5", layer)
+    # frame 20 is past the animation (1 to 10): no neighbour moves, nothing to difference
+    report = su.deform_stage(stage, "20", layer)
+    assert report.neighbours == (None, None)
     assert len(report.notes[Sdf.Path(BODY)]) == 2
     out = composed(stage, layer)
     mesh = UsdGeom.Mesh(out.GetPrimAtPath(BODY))
-    assert mesh.GetVelocitiesAttr().Get(5) is None
+    assert mesh.GetVelocitiesAttr().Get(20) is None
+    assert mesh.GetAccelerationsAttr().Get(20) is None
+    # inside the animation one frame has both neighbours: its velocities are written
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    assert su.deform_stage(stage, "5", layer).neighbours == (4.0, 6.0)
+    out = composed(stage, layer)
+    mesh = UsdGeom.Mesh(out.GetPrimAtPath(BODY))
+    assert mesh.GetVelocitiesAttr().GetTimeSamples() == [5.0]
     assert mesh.GetAccelerationsAttr().Get(5) is None
 
 
@@ -737,7 +790,9 @@ def test_save_every_writes_crate_batches_to_disk_during_the_run(tmp_path):
         seen.append(len(on_disk.ListTimeSamplesForPath(f"{BODY}.points")))
 
     su.deform_file(bind_path, tmp_path / "out.usdc", "1:5", save_every=2, progress=progress)
-    assert seen == [2, 4, 4]   # saved after frames 2 and 4; frame 5 at the end
+    # batches of 2 of the frames evaluated, 1 to 6 (6 feeds the velocity at 5): saved after
+    # each
+    assert seen == [2, 4, 5]
     out = Usd.Stage.Open(str(tmp_path / "out.usdc"))
     assert out.GetPrimAtPath(BODY).GetAttribute("points").GetTimeSamples() == [1, 2, 3, 4, 5]
 

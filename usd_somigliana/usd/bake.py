@@ -110,13 +110,18 @@ def _mesh_topology(mesh: UsdGeom.Mesh, time: Usd.TimeCode, n: int):
 
 
 def plan_outputs(prim: Usd.Prim, n: int, frames: list, note: Callable[[str], None],
-                 stretch_rest: np.ndarray | None = None) -> Outputs:
+                 stretch_rest: np.ndarray | None = None,
+                 velocities: bool | None = None) -> Outputs:
     """Decide what happens to normals, velocities, accelerations and widths (read only).
 
-    ``note(text)`` receives what the user should know (blocked normals or accelerations,
-    input samples the output layer hides). ``stretch_rest`` (the prim's local points at
-    bind time) asks for the stretch primvars, which need a Mesh with faces.
+    ``frames`` are the frames written. ``note(text)`` receives what the user should know
+    (blocked normals or accelerations, input samples the output layer hides).
+    ``stretch_rest`` (the prim's local points at bind time) asks for the stretch primvars,
+    which need a Mesh with faces. ``velocities`` says whether velocities can be differenced
+    (default: more than one frame is written; a single frame with evaluated neighbours can).
     """
+    if velocities is None:
+        velocities = len(frames) > 1
     points_attr = UsdGeom.PointBased(prim).GetPointsAttr()
     out = Outputs(points_type=points_attr.GetTypeName() or _T.Point3fArray)
     t0 = Usd.TimeCode(frames[0])
@@ -162,9 +167,9 @@ def plan_outputs(prim: Usd.Prim, n: int, frames: list, note: Callable[[str], Non
             indices = pv.GetIndicesAttr()
             out.blocks.append((indices.GetName(), indices.GetTypeName()))
             note(f"{name} were indexed; written flattened, with {indices.GetName()} blocked")
-    velocities = UsdGeom.PointBased(prim).GetVelocitiesAttr()
-    if len(frames) == 1 and velocities.HasAuthoredValue():
-        out.blocks.append((velocities.GetName(), velocities.GetTypeName()))
+    velocities_attr = UsdGeom.PointBased(prim).GetVelocitiesAttr()
+    if not velocities and velocities_attr.HasAuthoredValue():
+        out.blocks.append((velocities_attr.GetName(), velocities_attr.GetTypeName()))
         note("velocities blocked: one frame has no neighbouring samples to difference")
     accelerations = UsdGeom.PointBased(prim).GetAccelerationsAttr()
     if accelerations.HasAuthoredValue():
@@ -199,13 +204,18 @@ def vt_array(type_name, values: np.ndarray):
 
 
 def prepare_layer(layer: Sdf.Layer, prims: dict, frames: list,
-                  note: Callable[[Sdf.Path, str], None]) -> dict:
+                  note: Callable[[Sdf.Path, str], None],
+                  velocities: bool | None = None) -> dict:
     """Create the over specs and attribute specs and author the value blocks (Sdf only).
 
     Parameters
     ----------
     prims : dict of Sdf.Path to Outputs
+    frames : list of float
+        The frames written.
     note : callable(path, text)
+    velocities : bool, optional
+        Whether ``velocities`` are written (default: more than one frame is).
 
     Returns
     -------
@@ -214,12 +224,14 @@ def prepare_layer(layer: Sdf.Layer, prims: dict, frames: list,
     """
     specs = {}
     wanted = set(frames)
+    if velocities is None:
+        velocities = len(frames) > 1
     with Sdf.ChangeBlock():
         for path, outputs in prims.items():
             prim_spec = Sdf.CreatePrimInLayer(layer, path)
             attrs = {"points": attribute_spec(prim_spec, "points", outputs.points_type, False),
                      "extent": attribute_spec(prim_spec, "extent", _T.Float3Array, False)}
-            if len(frames) > 1:
+            if velocities:
                 attrs["velocities"] = attribute_spec(prim_spec, "velocities",
                                                      _T.Vector3fArray, False)
             for target in outputs.normals:
@@ -244,11 +256,14 @@ class Velocities:
     """Velocities per second from neighbouring samples, fed one frame at a time in order.
 
     Central differences inside, one-sided at the first and last frames; uneven spacing is
-    allowed (the difference quotient over the two neighbours).
+    allowed (the difference quotient over the two neighbours). ``written`` = (first, stop)
+    are the indices whose velocities are returned (default: all); the frames outside it are
+    evaluated neighbours that only feed the differences.
     """
 
-    def __init__(self, frames: list, per_second: float):
+    def __init__(self, frames: list, per_second: float, written: tuple | None = None):
         self.t, self.per_second = frames, per_second
+        self.written = written if written is not None else (0, len(frames))
         self.kept: dict = {}
 
     def push(self, i: int, points: np.ndarray) -> list:
@@ -257,12 +272,14 @@ class Velocities:
         self.kept[i] = points
         ready = []
         if n > 1 and i >= 1:
-            ready.append(self._at(i - 1))
+            ready.append(i - 1)
         if n > 1 and i == n - 1:
-            ready.append(self._at(i))
+            ready.append(i)
+        first, stop = self.written
+        out = [self._at(j) for j in ready if first <= j < stop]
         for j in [j for j in self.kept if j < i - 1]:
             del self.kept[j]
-        return ready
+        return out
 
     def _at(self, j: int):
         lo, hi = max(j - 1, 0), min(j + 1, len(self.t) - 1)
@@ -287,13 +304,20 @@ def prim_samples(outputs: Outputs, paths: dict, local: np.ndarray, frames: list,
                  velocities: Velocities) -> list:
     """[(property path, time, value)] of one prim for frames a .. a + m - 1.
 
-    ``local`` is (m, n, 3): the prim's output points in its local space. Reads widths with
-    the Usd API when they are animated (call outside any Sdf.ChangeBlock).
+    ``local`` is (m, n, 3): the prim's output points in its local space. Only the frames in
+    ``velocities.written`` are written; the others are evaluated neighbours that feed the
+    velocities. Reads widths with the Usd API when they are animated (call outside any
+    Sdf.ChangeBlock).
     """
+    first, stop = velocities.written
     samples = []
     for j in range(local.shape[0]):
         check_terminated()
         i, t = a + j, frames[a + j]
+        if not first <= i < stop:  # an evaluated neighbour: it only feeds the velocities
+            for tv, v in velocities.push(i, local[j].astype(np.float64)):
+                samples.append((paths["velocities"], tv, vt_array(_T.Vector3fArray, v)))
+            continue
         vt_points = vt_array(outputs.points_type, local[j])
         samples.append((paths["points"], t, vt_points))
         samples.append((paths["extent"], t, _extent(outputs, vt_points, t)))

@@ -23,6 +23,7 @@ USD facts this module relies on (see docs/usd.md):
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -48,12 +49,12 @@ from .bake import (
     write_samples,
 )
 from .bake import save as save_layer
-from .frames import as_frames
+from .frames import as_frames, frame_stride, velocity_neighbours
 from .read import BindingInfo, bound_prims, read_binding, read_binding_info, read_parameters
-from .schema import SCHEMA_NAME
+from .schema import CAGE, OPTIONAL_BIND_DATA, SCHEMA_NAME
 from .stage_geometry import cage_triangles, describe_time, is_mirror
 
-__all__ = ["DeformReport", "deform_stage"]
+__all__ = ["DeformReport", "binding_fingerprint", "deform_stage"]
 
 #: Upper bound on the deformed points held per batch of frames (frames x points x 3 float64):
 #: bounds the working memory on long shots whatever the point count (at least one frame).
@@ -85,6 +86,17 @@ class DeformReport:
     notes : dict of Sdf.Path to list of str
         Per prim (or cage) what the user should know: blocked normals or accelerations,
         frames outside the cage's animation, input samples hidden by the output layer.
+    neighbours : (float or None, float or None)
+        The frames before and after ``frames`` that were evaluated (not written) for the
+        velocities at the ends (see :func:`usd_somigliana.usd.velocity_neighbours`).
+    fingerprint : str
+        SHA-256 (hex) of everything the written samples depend on: the bindings (see
+        :func:`binding_fingerprint`), the world-space cage points, the prims' transforms and
+        parameters at every frame evaluated, the prims' own points where the mode reads
+        them, the frames, the neighbours, the outputs decided and the time codes per second.
+        Equal fingerprints mean equal results, so a farm rerun can keep a chunk.
+    bindings : dict of str to str
+        Per prim path, its :func:`binding_fingerprint`.
     """
 
     prims: list = field(default_factory=list)
@@ -92,6 +104,9 @@ class DeformReport:
     frames: list = field(default_factory=list)
     n_points: int = 0
     notes: dict = field(default_factory=dict)
+    neighbours: tuple = (None, None)
+    fingerprint: str = ""
+    bindings: dict = field(default_factory=dict)
 
     def note(self, path, text: str) -> None:
         self.notes.setdefault(Sdf.Path(str(path)), []).append(text)
@@ -309,6 +324,103 @@ def _cage_samples_note(cage: _Cage, frames: list, report: DeformReport) -> None:
                         f"there, so the cage does not move")
 
 
+def _animation_span(targets: list) -> tuple | None:
+    """(first, last) authored time sample of anything that moves the deformed points of the
+    prims: every attribute of the prims and of their cages, and the transforms of their
+    ancestors; None when nothing is time sampled."""
+    prims = list(targets)
+    for prim in targets:
+        rel = prim.GetRelationship(CAGE)
+        for path in (rel.GetForwardedTargets() if rel else []):
+            cage = prim.GetStage().GetPrimAtPath(path)
+            if cage:
+                prims.append(cage)
+    times: list = []
+    seen = set()
+    for prim in prims:
+        for attr in prim.GetAttributes():
+            samples = attr.GetTimeSamples()
+            if samples:
+                times += [samples[0], samples[-1]]
+        parent = prim.GetParent()
+        while parent and not parent.IsPseudoRoot() and parent.GetPath() not in seen:
+            seen.add(parent.GetPath())
+            xformable = UsdGeom.Xformable(parent)
+            if xformable:
+                samples = xformable.GetTimeSamples()
+                if samples:
+                    times += [samples[0], samples[-1]]
+            parent = parent.GetParent()
+    return (min(times), max(times)) if times else None
+
+
+def _hash_arrays(h, *arrays) -> None:
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+
+
+def binding_fingerprint(info: BindingInfo) -> str:
+    """SHA-256 (hex) of what a stored binding was computed from and how it is laid out.
+
+    Covers the coordinate kind, the format version, the bind time, the rest points, the
+    rest cage (points and triangles), both bind transforms, the coordinate array sizes and
+    the extension data (the ``somigliana:extended*`` arrays). Binding is deterministic, so
+    two bindings with equal fingerprints hold the same coordinates; the coordinate arrays
+    themselves (gigabytes for a production prim) are not read.
+    """
+    h = hashlib.sha256(b"usd_somigliana binding 1\0")
+    h.update(f"{info.coordinates}|{info.format_version}|{info.bind_time}|"
+             f"{info.coordinate_bytes()}|{info.cage_topology_hash}".encode())
+    _hash_arrays(h, info.rest_points, info.cage_rest_points, info.cage_faces,
+                 info.geom_bind_transform, info.cage_bind_transform)
+    for name in OPTIONAL_BIND_DATA:
+        attr = info.prim.GetAttribute(name)
+        value = attr.Get() if attr and attr.HasAuthoredValue() else None
+        h.update(name.encode())
+        if value is not None:
+            _hash_arrays(h, np.asarray(value))
+    return h.hexdigest()
+
+
+def _fingerprint(plans: list, cages: dict, frames_eval: list, written: tuple,
+                 per_second: float) -> tuple[str, dict]:
+    """The run's fingerprint and the prims' binding fingerprints (see DeformReport)."""
+    h = hashlib.sha256(b"usd_somigliana deform 1\0")
+    h.update(repr((list(frames_eval), tuple(written), float(per_second))).encode())
+    bindings = {}
+    for plan in plans:
+        bindings[str(plan.path)] = fp = binding_fingerprint(plan.info)
+        out = plan.outputs
+        h.update(repr((str(plan.path), fp, plan.keys, plan.mode, plan.weight_name,
+                       str(plan.info.cage_path), [t.name for t in out.normals],
+                       [str(name) for name, _ in out.blocks],
+                       out.stretch_rest is not None)).encode())
+        _hash_arrays(h, plan.envelope, plan.inverses)
+        for target in out.normals:
+            if target.groups is not None:
+                _hash_arrays(h, target.groups.indptr, target.groups.indices)
+        if plan.weights is not None:
+            _hash_arrays(h, plan.weights)
+        if out.widths is not None:
+            attr, animated, static = out.widths
+            for t in (frames_eval if animated else []):
+                _hash_arrays(h, np.asarray(attr.Get(Usd.TimeCode(t)) or [], dtype=np.float32))
+            if static is not None:
+                _hash_arrays(h, np.asarray(static, dtype=np.float32))
+        if plan.needs_input:
+            query = Usd.AttributeQuery(plan.points_attr)
+            for t in frames_eval:
+                _hash_arrays(h, np.asarray(query.Get(Usd.TimeCode(t)), dtype=np.float32))
+                if plan.weights_animated:
+                    _hash_arrays(h, plan.info.weights(t))
+    for path, cage in cages.items():
+        h.update(str(path).encode())
+        _hash_arrays(h, cage.frames)
+    return h.hexdigest(), bindings
+
+
 # --- evaluation -------------------------------------------------------------------------
 
 def _unit_binding(plans: list):
@@ -403,7 +515,7 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
                  poisson_ratio: float | None = None, bulge: float | None = None,
                  blend: float | None = None, save_every: int | None = None,
                  progress: bool | Callable[[int, int], None] | None = None,
-                 stretch_primvars: bool | None = None) -> DeformReport:
+                 stretch_primvars: bool | None = None, within=None) -> DeformReport:
     """Deform the bound prims of a stage at frames and write the result into a layer.
 
     Parameters
@@ -436,6 +548,14 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
         Bake (True) or not (False) ``primvars:somigliana:stretch`` and
         ``primvars:somigliana:principalStretch`` for every Mesh; default: as each binding's
         ``somigliana:stretchPrimvars`` says.
+    within : str or iterable of float, optional
+        The whole range this bake is one chunk of (a frame spec or time codes; default:
+        ``frames``), in which ``frames`` must be one run of consecutive frames. The
+        velocities at the first and last frame written are differenced with the
+        neighbouring frames of ``within``, evaluated but not written, and at the ends of
+        ``within`` with the frame one spacing further out where the animation reaches it
+        (:func:`usd_somigliana.usd.velocity_neighbours`): chunks baked separately then
+        equal one bake of the whole range.
 
     Returns
     -------
@@ -497,7 +617,9 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
                          f"new layer and sublayer it over the input afterwards")
     if not layer.permissionToEdit:
         raise ValueError(f"layer {layer.identifier} does not permit edits")
+    stride = frame_stride(within if within is not None else frames)
     frames = as_frames(frames)
+    within = frames if within is None else as_frames(within, "within")
     given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend}
     overrides = {p.name: p.check(given[p.name]) for p in OVERRIDABLE if given[p.name] is not None}
     if save_every is not None and (isinstance(save_every, bool)
@@ -507,20 +629,28 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
     if stretch_primvars is not None:
         stretch_primvars = check_bool(stretch_primvars, "stretch_primvars")
     targets = _resolve_prims(stage, prims)
-    total = len(targets) * len(frames)
+    before, after = velocity_neighbours(frames, within, _animation_span(targets), stride)
+    evaluated = [t for t in (before,) if t is not None] + frames + \
+        [t for t in (after,) if t is not None]
+    written = (int(before is not None), int(before is not None) + len(frames))
+    total = len(targets) * len(evaluated)
     reporter = make_progress(progress, total, "deform")  # validates progress
     try:
-        return _deform(stage, frames, layer, targets, overrides, save_every, reporter,
-                       stretch_primvars)
+        report = _deform(stage, evaluated, written, layer, targets, overrides, save_every,
+                         reporter, stretch_primvars)
     finally:
         reporter.close()
+    report.neighbours = (before, after)
+    return report
 
 
-def _deform(stage, frames, layer, targets, overrides, save_every, reporter,
+def _deform(stage, evaluated, written, layer, targets, overrides, save_every, reporter,
             stretch_primvars=None) -> DeformReport:
+    """Deform at the frames ``evaluated``; write those of indices written[0]..written[1]."""
+    frames = evaluated[written[0]:written[1]]
     report = DeformReport(frames=list(frames))
     # 1. Read and check everything (nothing is written before this block ends).
-    plans = [_plan_prim(prim, frames, overrides) for prim in targets]
+    plans = [_plan_prim(prim, evaluated, overrides) for prim in targets]
     cages: dict = {}
     for plan in plans:
         cage_path = plan.info.cage_path
@@ -531,20 +661,22 @@ def _deform(stage, frames, layer, targets, overrides, save_every, reporter,
             raise ValueError(f"{plan.path} was bound to cage {cage_path} with "
                              f"{len(plan.info.cage_rest_points)} points, another prim with "
                              f"{cages[cage_path].n_points}: rebind them to the current cage")
-    written = {plan.path for plan in plans}
+    deformed = {plan.path for plan in plans}
     for cage_path in cages:
-        if cage_path in written:
+        if cage_path in deformed:
             raise ValueError(f"cage {cage_path} is itself one of the prims to deform: deform "
                              f"it in a separate pass first (and sublayer that result)")
-    matrices = _transforms(cages, plans, frames)
+    matrices = _transforms(cages, plans, evaluated)
     for cage_path, cage in cages.items():
-        _read_cage(cage, matrices[cage_path], frames,
+        _read_cage(cage, matrices[cage_path], evaluated,
                    [p for p in plans if p.info.cage_path == cage_path])
+    velocities = len(evaluated) > 1
     for plan in plans:
-        plan.inverses = _check_invertible(plan.path, matrices[plan.path], frames)
+        plan.inverses = _check_invertible(plan.path, matrices[plan.path], evaluated)
         plan.outputs = plan_outputs(plan.prim, plan.n, frames,
                                     lambda text, path=plan.path: report.note(path, text),
-                                    stretch_rest=_stretch_rest(plan, stretch_primvars))
+                                    stretch_rest=_stretch_rest(plan, stretch_primvars),
+                                    velocities=velocities)
     for cage in cages.values():
         _cage_samples_note(cage, frames, report)
     if overrides:
@@ -557,32 +689,35 @@ def _deform(stage, frames, layer, targets, overrides, save_every, reporter,
     report.prims = [plan.path for plan in plans]
     report.cages = list(cages)
     report.n_points = sum(plan.n for plan in plans)
+    per_second = stage.GetTimeCodesPerSecond()
+    report.fingerprint, report.bindings = _fingerprint(plans, cages, evaluated, written,
+                                                       per_second)
 
     # 2. Write.
     specs = prepare_layer(layer, {plan.path: plan.outputs for plan in plans}, frames,
-                          report.note)
-    per_second = stage.GetTimeCodesPerSecond()
+                          report.note, velocities=velocities)
     save = save_every is not None and not layer.anonymous and bool(layer.realPath) \
         and is_crate(layer)
     done = 0
     for cage_path, cage in cages.items():
         for unit in _units([p for p in plans if p.info.cage_path == cage_path]):
-            done = _deform_unit(unit, cage, frames, layer, specs, per_second,
+            done = _deform_unit(unit, cage, evaluated, written, layer, specs, per_second,
                                 save_every if save else None, reporter, done)
     if save:
         save_layer(layer)
     return report
 
 
-def _deform_unit(unit: list, cage: _Cage, frames: list, layer: Sdf.Layer, specs: dict,
-                 per_second: float, save_every: int | None, reporter, done: int) -> int:
+def _deform_unit(unit: list, cage: _Cage, frames: list, written: tuple, layer: Sdf.Layer,
+                 specs: dict, per_second: float, save_every: int | None, reporter,
+                 done: int) -> int:
     binding = _unit_binding(unit)
     offsets = np.cumsum([0] + [plan.n for plan in unit])
     n_total = int(offsets[-1])
     step = max(1, BATCH_BYTES // max(1, 3 * 8 * n_total))
     if save_every is not None:
         step = min(step, save_every)
-    velocities = {plan.path: Velocities(frames, per_second) for plan in unit}
+    velocities = {plan.path: Velocities(frames, per_second, written) for plan in unit}
     keys = unit[0].keys
     unsaved = 0
     for a in range(0, len(frames), step):

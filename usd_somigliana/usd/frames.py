@@ -15,7 +15,8 @@ from pxr import Tf, UsdUtils
 
 from ..checks import ParameterError
 
-__all__ = ["FRAME_DECIMALS", "MAX_FRAMES", "as_frames", "parse_frames"]
+__all__ = ["FRAME_DECIMALS", "MAX_FRAMES", "as_frames", "frame_stride", "parse_frames",
+           "velocity_neighbours"]
 
 #: Frame values are rounded to this many decimals, so that a spec's accumulated strides
 #: (1 + 7 x 0.1 = 1.7000000000000002) and the same frame written directly (1.7) are one frame.
@@ -111,3 +112,66 @@ def as_frames(frames, name: str = "frames") -> list[float]:
     if bad:
         raise ParameterError(name, f"must be finite; got {bad[0]!r}")
     return sorted({round(t, FRAME_DECIMALS) + 0.0 for t in values})
+
+
+def frame_stride(spec) -> float | None:
+    """The stride of a one-part ``START:ENDxSTRIDE`` frame spec (``1001:1100x2`` gives 2),
+    else None (a list, several parts, or no stride given)."""
+    if not isinstance(spec, str) or "," in spec or "x" not in spec:
+        return None
+    try:
+        return float(UsdUtils.TimeCodeRange.CreateFromFrameSpec(spec.strip()).stride)
+    except Tf.ErrorException:
+        return None
+
+
+def velocity_neighbours(frames: list, within: list, span: tuple | None,
+                        stride: float | None = None) -> tuple:
+    """The frames beyond the ends of ``frames`` whose points the end velocities difference.
+
+    A bake of ``frames`` that is one run of a longer range ``within`` (a farm chunk) takes
+    the velocities at its first and last frames from the neighbouring frames of ``within``,
+    so that the chunks together equal one bake of ``within``. At the ends of ``within`` the
+    neighbour is one spacing further out (the spacing of the two end frames, or ``stride``,
+    or 1 for a single frame) and is used only where something is animated there: inside
+    ``span``, the time range of the authored samples that move the result. Beyond it every
+    frame holds the same points, so a one-sided difference gives the same velocity.
+
+    Parameters
+    ----------
+    frames : list of float
+        Ascending frames to write; a contiguous run of ``within``.
+    within : list of float
+        Ascending frames of the whole range.
+    span : (float, float) or None
+        First and last authored sample that moves the result (None: nothing is animated).
+    stride : float > 0, optional
+
+    Returns
+    -------
+    (before, after) : float or None each
+        None where the end velocity is one-sided.
+
+    Raises
+    ------
+    ParameterError
+        If ``frames`` is not a contiguous run of ``within`` (naming ``within``).
+    """
+    index = {t: i for i, t in enumerate(within)}
+    first = index.get(frames[0])
+    if first is None or within[first:first + len(frames)] != list(frames):
+        raise ParameterError("within", f"must contain the frames written as one run of "
+                                       f"consecutive frames; {frames[0]:g} to {frames[-1]:g} "
+                                       f"({len(frames)} frames) is not one")
+    last = first + len(frames) - 1
+
+    def outward(end: float, inner: float | None, sign: float) -> float | None:
+        step = abs(end - inner) if inner is not None else (stride or 1.0)
+        t = round(end + sign * step, FRAME_DECIMALS) + 0.0
+        return t if span is not None and span[0] <= t <= span[1] else None
+
+    before = within[first - 1] if first > 0 else outward(
+        within[0], within[1] if len(within) > 1 else None, -1.0)
+    after = within[last + 1] if last + 1 < len(within) else outward(
+        within[-1], within[-2] if len(within) > 1 else None, 1.0)
+    return before, after
