@@ -62,8 +62,7 @@ def _classify_kernel(cage, pts, winding, dist):  # pragma: no cover - compiled
             qx = ax + t * ex
             qy = ay + t * ey
             d = math.sqrt(qx * qx + qy * qy)
-            if d < dmin:
-                dmin = d
+            dmin = min(dmin, d)
         winding[p] = tot * _INV_2PI
         dist[p] = dmin
 

@@ -29,8 +29,8 @@ try:
 except ImportError:        # not POSIX: writes stay atomic, concurrent writers are not refused
     fcntl = None
 
-__all__ = ["OutputBusyError", "atomic_output", "output_lock", "temporary_name",
-           "write_atomically"]
+__all__ = ["OutputBusyError", "atomic_output", "output_lock", "remove_stale",
+           "temporary_name", "write_atomically"]
 
 
 class OutputBusyError(OSError):
@@ -97,6 +97,17 @@ def _remove_stale_temporaries(target: Path) -> None:
             stale.unlink()
         except FileNotFoundError:
             pass
+
+
+def remove_stale(path) -> bool:
+    """Remove the temporary files of ``path`` that killed writers left, unless a live writer
+    holds its lock (then leave everything alone and return False)."""
+    try:
+        with output_lock(path):
+            _remove_stale_temporaries(Path(path))
+    except OutputBusyError:
+        return False
+    return True
 
 
 @contextmanager

@@ -28,6 +28,7 @@ __all__ = [
     "MeanValueBinding",
     "PreparedPoints",
     "SomiglianaBinding",
+    "block_rows",
     "coordinate_chunks",
     "fill_chunks",
     "green_coordinates",
@@ -199,6 +200,49 @@ def coordinate_chunks(rows, width: int, prepared: PreparedPoints, *,
             report(b)
     finally:
         report.close()
+
+
+def block_rows(kind_name: str, cage_points, cage_faces, points, *,
+               chunk_size: int | None = None) -> np.ndarray:
+    """The float32 rows of points the kernels evaluate, as a bind stores them.
+
+    For binds whose rows are computed elsewhere (a task on a cluster): the points are the
+    ones :func:`prepare_points` gives as ``evaluated`` (strictly inside the cage; they are
+    not classified again), and each row depends on its point only, so blocks of points give
+    the rows of the whole.
+
+    Parameters
+    ----------
+    kind_name : {"somigliana", "green", "meanValue"}
+    cage_points : (V, 3) float array
+    cage_faces : (F, 3) int array
+    points : (m, 3) float array
+    chunk_size : int > 0, optional
+        Points per kernel call (bounds the float64 working set).
+
+    Returns
+    -------
+    (m, B) float32 array
+        B = 10 V + 7 F (somigliana), V + F (green) or V (meanValue).
+    """
+    from . import _kernels3d as k3
+    from .kinds import kind
+
+    entry = kind(kind_name)
+    cage = validate_cage(cage_points, cage_faces)
+    pts = as_query_points(points, 3)
+    check_chunk_size(chunk_size)
+    geo = k3.face_geometry(cage)
+    nv, nf = entry.field_counts(3)
+    width = nv * cage.n_vertices + nf * cage.n_faces
+    out = np.empty((len(pts), width), dtype=np.float32)
+    step = _step(chunk_size, width)
+    buffer = np.empty((min(step, len(pts)), width))
+    for a, b in _chunks(len(pts), step):
+        check_terminated()
+        entry.rows(cage, geo, pts[a:b], buffer[: b - a])
+        out[a:b] = buffer[: b - a]
+    return out
 
 
 def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel):

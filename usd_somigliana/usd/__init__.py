@@ -25,9 +25,9 @@ except SchemaRegistrationError as _exc:
     warnings.warn(str(_exc), SchemaRegistrationWarning, stacklevel=2)
 
 from .author import BindResult, bind, resolve_bind_time
-from .evaluate import DeformReport, deform_stage
-from .files import BoundPrims, bind_file, deform_file
-from .frames import parse_frames
+from .evaluate import DeformReport, binding_fingerprint, deform_stage, plan_deform
+from .files import BoundPrims, StitchReport, bind_file, deform_file, stitch_files
+from .frames import parse_frames, velocity_neighbours
 from .read import (
     BindingInfo,
     BindingParameters,
@@ -55,8 +55,10 @@ __all__ = [
     "Problem",
     "SchemaRegistrationError",
     "SchemaRegistrationWarning",
+    "StitchReport",
     "bind",
     "bind_file",
+    "binding_fingerprint",
     "binding_status",
     "binding_summary",
     "bound_prims",
@@ -64,13 +66,16 @@ __all__ = [
     "deform_file",
     "deform_stage",
     "parse_frames",
+    "plan_deform",
     "read_binding",
     "read_binding_info",
     "read_parameters",
     "register_schema",
     "resolve_bind_time",
     "schema_is_registered",
+    "stitch_files",
     "topology_hash",
+    "velocity_neighbours",
     "world_points",
     "world_transform",
 ]

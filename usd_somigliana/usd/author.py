@@ -79,7 +79,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          poisson_ratio: float | None = None, bulge: float | None = None,
          blend: float | None = None,
          progress: bool | Callable[[int, int], None] | None = None,
-         chunk_size: int | None = None, outside: str = "extend") -> dict:
+         chunk_size: int | None = None, outside: str = "extend", rows_map=None) -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -120,6 +120,13 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         Points outside, on, or in an overlap of the cage: bound with an anchor and an offset
         (as :func:`usd_somigliana.somigliana_coordinates`), stored in the
         ``somigliana:extended*`` attributes and counted in a note, or refused.
+    rows_map : callable(jobs, widths), optional
+        Computes the coordinate rows elsewhere (a cluster: see
+        :func:`usd_somigliana.farm.bind_distributed`). ``jobs`` is a list, one per prim,
+        of (kind name, (V, 3) rest cage points, (F, 3) triangles, (n, 3) points the kernels
+        evaluate), ``widths`` the row width of each; it yields (job index, start, stop,
+        (stop - start, width) float32 rows of :func:`usd_somigliana.coordinates.block_rows`)
+        in any order until every row is given. Default: computed here, chunk by chunk.
 
     Returns
     -------
@@ -253,18 +260,25 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
 
     total = sum(len(x) for x in pts)
     prepared = []
-    done = 0
-    for prim, matrix, x in zip(prims, matrices, pts):
-        report = progress
-        if callable(progress):
-            def report(d, _t, _offset=done):
-                progress(_offset + d, total)
+    arrays = []
+    for prim, x in zip(prims, pts):
         try:
-            arrays, binding = _coordinate_arrays(entry, rest_cage, x, chunk_size, report,
-                                                 outside)
+            arrays.append(_CoordinateArrays(entry, rest_cage, x, chunk_size, outside))
         except ValueError as exc:
             raise ValueError(f"{prim.GetPath()} (bound to cage {cage_path}): {exc}") from exc
-        done += len(x)
+    if rows_map is None:
+        done = 0
+        for prim, item in zip(prims, arrays):
+            report = progress
+            if callable(progress):
+                def report(d, _t, _offset=done):
+                    progress(_offset + d, total)
+            item.compute(chunk_size, report)
+            done += item.n
+    else:
+        _map_rows(rows_map, entry, rest_cage, arrays, progress, total)
+    for prim, matrix, x, item in zip(prims, matrices, pts, arrays):
+        binding = item.binding()
         if binding.extension is not None:
             e = binding.extension.summary(rest_cage.size)
             notes.append(f"{prim.GetPath()}: {binding.extension.index.size} of {len(x)} points "
@@ -276,8 +290,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
                              if prim.GetAttribute(name)
                              and prim.GetAttribute(name).HasAuthoredValue())
         prepared.append(_Prepared(prim=prim, spec_path=map_path(prim.GetPath()),
-                                  matrix=matrix, rest=x, binding=binding, arrays=arrays,
-                                  authored=authored))
+                                  matrix=matrix, rest=x, binding=binding,
+                                  arrays=item.arrays(), authored=authored))
 
     common = {
         FORMAT_VERSION_ATTR: FORMAT_VERSION,
@@ -369,27 +383,76 @@ def resolve_bind_time(stage: Usd.Stage, cage: Usd.Prim, time) -> tuple[Usd.TimeC
     return time, None
 
 
-def _coordinate_arrays(entry, cage, points: np.ndarray, chunk_size, progress, outside):
-    """The float32 coordinate arrays of one prim, computed chunk by chunk straight into the
+class _CoordinateArrays:
+    """The float32 coordinate arrays of one prim, filled block by block straight into the
     Vt arrays the layer stores, and the numpy binding viewing them (read only): the binding
     is held once, not as a numpy array and its copy."""
-    nv, nf = entry.field_counts(3)
-    n, V, F = len(points), cage.n_vertices, cage.n_faces
-    vw, fw = nv * V, nf * F
-    vertex, face = Vt.FloatArray(n * vw), Vt.FloatArray(n * fw)
-    prepared = prepare_points(cage.points, cage.faces, points, chunk_size=chunk_size,
-                              outside=outside)
-    for a, b, rows in coordinate_chunks(entry.rows, vw + fw, prepared, chunk_size=chunk_size,
-                                        progress=progress, label=f"{entry.name} bind"):
-        vertex[a * vw:b * vw] = Vt.FloatArray.FromNumpy(
+
+    def __init__(self, entry, cage, points: np.ndarray, chunk_size, outside):
+        nv, nf = entry.field_counts(3)
+        self.entry, self.cage, self.points = entry, cage, points
+        self.n, self.nv, self.nf = len(points), nv, nf
+        self.vw, self.fw = nv * cage.n_vertices, nf * cage.n_faces
+        self.prepared = prepare_points(cage.points, cage.faces, points,
+                                       chunk_size=chunk_size, outside=outside)
+        self.vertex, self.face = Vt.FloatArray(self.n * self.vw), Vt.FloatArray(self.n * self.fw)
+
+    @property
+    def width(self) -> int:
+        return self.vw + self.fw
+
+    def fill(self, a: int, b: int, rows: np.ndarray) -> None:
+        """Store the rows of points a..b (float64 or float32, (b - a, width))."""
+        vw, fw = self.vw, self.fw
+        self.vertex[a * vw:b * vw] = Vt.FloatArray.FromNumpy(
             np.ascontiguousarray(rows[:, :vw], dtype=np.float32).ravel())
         if fw:
-            face[a * fw:b * fw] = Vt.FloatArray.FromNumpy(
+            self.face[a * fw:b * fw] = Vt.FloatArray.FromNumpy(
                 np.ascontiguousarray(rows[:, vw:], dtype=np.float32).ravel())
-    binding = entry.binding.from_fields(cage, points, np.asarray(vertex).reshape(n, vw),
-                                        np.asarray(face).reshape(n, fw), dtype=np.float32)
-    binding.extension = prepared.extension
-    return ((vertex, [n, V, nv]), (face, [n, F, nf])), binding
+
+    def compute(self, chunk_size, progress) -> None:
+        """Compute every row here, chunk by chunk."""
+        for a, b, rows in coordinate_chunks(self.entry.rows, self.width, self.prepared,
+                                            chunk_size=chunk_size, progress=progress,
+                                            label=f"{self.entry.name} bind"):
+            self.fill(a, b, rows)
+
+    def binding(self):
+        binding = self.entry.binding.from_fields(
+            self.cage, self.points, np.asarray(self.vertex).reshape(self.n, self.vw),
+            np.asarray(self.face).reshape(self.n, self.fw), dtype=np.float32)
+        binding.extension = self.prepared.extension
+        return binding
+
+    def arrays(self) -> tuple:
+        V, F = self.cage.n_vertices, self.cage.n_faces
+        return (self.vertex, [self.n, V, self.nv]), (self.face, [self.n, F, self.nf])
+
+
+def _map_rows(rows_map, entry, cage, arrays: list, progress, total: int) -> None:
+    """Fill every prim's arrays from ``rows_map`` (see :func:`bind`), checking that each row
+    comes once with the right shape."""
+    from .._progress import make_progress
+
+    jobs = [(entry.name, cage.points, cage.faces, item.prepared.evaluated) for item in arrays]
+    missing = [np.ones(item.n, dtype=bool) for item in arrays]
+    reporter = make_progress(progress, total, f"{entry.name} bind")
+    done = 0
+    try:
+        for j, a, b, rows in rows_map(jobs, [item.width for item in arrays]):
+            item = arrays[j]
+            if rows.shape != (b - a, item.width) or not missing[j][a:b].all():
+                raise ValueError(f"rows_map gave rows {a}..{b} of job {j} with shape "
+                                 f"{rows.shape}, or twice (expected ({b - a}, {item.width}))")
+            item.fill(a, b, rows)
+            missing[j][a:b] = False
+            done += b - a
+            reporter(done)
+    finally:
+        reporter.close()
+    left = sum(int(m.sum()) for m in missing)
+    if left:
+        raise ValueError(f"rows_map ended with {left} rows not given")
 
 
 def _apply_schema(prim_spec: Sdf.PrimSpec) -> None:

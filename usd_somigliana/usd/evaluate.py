@@ -54,7 +54,7 @@ from .read import BindingInfo, bound_prims, read_binding, read_binding_info, rea
 from .schema import CAGE, OPTIONAL_BIND_DATA, SCHEMA_NAME
 from .stage_geometry import cage_triangles, describe_time, is_mirror
 
-__all__ = ["DeformReport", "binding_fingerprint", "deform_stage"]
+__all__ = ["DeformReport", "binding_fingerprint", "deform_stage", "plan_deform"]
 
 #: Upper bound on the deformed points held per batch of frames (frames x points x 3 float64):
 #: bounds the working memory on long shots whatever the point count (at least one frame).
@@ -617,15 +617,37 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
                          f"new layer and sublayer it over the input afterwards")
     if not layer.permissionToEdit:
         raise ValueError(f"layer {layer.identifier} does not permit edits")
+    if save_every is not None and (isinstance(save_every, bool)
+                                   or not isinstance(save_every, (int, np.integer))
+                                   or save_every < 1):
+        raise ParameterError("save_every", f"must be a positive int or None; got {save_every!r}")
+    return _run(stage, frames, layer, prims, poisson_ratio, bulge, blend, save_every, progress,
+                stretch_primvars, within)
+
+
+def plan_deform(stage: Usd.Stage, frames, *, prims=None, poisson_ratio: float | None = None,
+                bulge: float | None = None, blend: float | None = None,
+                stretch_primvars: bool | None = None, within=None) -> DeformReport:
+    """Read and check what :func:`deform_stage` would do, and write nothing.
+
+    Takes the arguments of :func:`deform_stage` (without the layer) and raises what it
+    raises before writing. The report has every field a bake's report has but the notes
+    the writing adds: in particular :attr:`DeformReport.fingerprint`, which a farm run
+    compares with the one recorded in an existing chunk to keep it.
+    """
+    if not isinstance(stage, Usd.Stage):
+        raise ParameterError("stage", f"must be a Usd.Stage; got {type(stage).__name__}")
+    return _run(stage, frames, None, prims, poisson_ratio, bulge, blend, None, None,
+                stretch_primvars, within)
+
+
+def _run(stage, frames, layer, prims, poisson_ratio, bulge, blend, save_every, progress,
+         stretch_primvars, within) -> DeformReport:
     stride = frame_stride(within if within is not None else frames)
     frames = as_frames(frames)
     within = frames if within is None else as_frames(within, "within")
     given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend}
     overrides = {p.name: p.check(given[p.name]) for p in OVERRIDABLE if given[p.name] is not None}
-    if save_every is not None and (isinstance(save_every, bool)
-                                   or not isinstance(save_every, (int, np.integer))
-                                   or save_every < 1):
-        raise ParameterError("save_every", f"must be a positive int or None; got {save_every!r}")
     if stretch_primvars is not None:
         stretch_primvars = check_bool(stretch_primvars, "stretch_primvars")
     targets = _resolve_prims(stage, prims)
@@ -692,6 +714,8 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
     per_second = stage.GetTimeCodesPerSecond()
     report.fingerprint, report.bindings = _fingerprint(plans, cages, evaluated, written,
                                                        per_second)
+    if layer is None:  # plan_deform: nothing is written
+        return report
 
     # 2. Write.
     specs = prepare_layer(layer, {plan.path: plan.outputs for plan in plans}, frames,

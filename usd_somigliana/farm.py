@@ -1,0 +1,547 @@
+"""Farm runs on Dask distributed: chunked bakes stitched as value clips, and spread binds.
+
+This module owns the cluster side of the package (the ``farm`` extra, ``pip install
+"usd_somigliana[farm]"``); the core and the USD layer never import Dask.
+
+- :func:`deform_chunked` cuts a frame range into chunks, bakes each chunk into its own
+  crate layer (``OUTPUT_STEM.chunks/`` next to the output) by a task on a cluster and
+  stitches them into the output with value clips
+  (:func:`usd_somigliana.usd.stitch_files`). Each chunk records a fingerprint of what its
+  samples depend on (:attr:`usd_somigliana.usd.DeformReport.fingerprint`): a rerun with
+  the same arguments keeps the chunks that are complete and still match, and bakes the
+  rest. A worker that dies mid-chunk costs only that chunk: the scheduler reruns it on
+  another worker, and the writer of the rerun removes the dead one's temporary file.
+- :func:`plan_chunks` gives the same chunks as plain command lines, for farm managers that
+  run their own jobs (``usdsomigliana deform ... --chunk N --plan``).
+- :func:`bind_distributed` computes the coordinate rows of every bound prim block by block
+  on the cluster and writes the one bind layer on the client.
+
+A cluster is either a local one started for the run (``workers`` processes of one thread
+each, on this machine) or a running ``dask scheduler`` (``scheduler`` address) with its
+``dask worker`` processes, on any deployment Dask supports (dask-jobqueue, Kubernetes,
+plain hosts); the workers need this package installed and must see the files at the same
+paths.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._progress import make_progress
+from .atomic import remove_stale
+from .checks import ParameterError
+from .signals import check_terminated
+
+__all__ = ["Chunk", "FarmError", "FarmReport", "bake_chunk", "bind_distributed", "cluster",
+           "deform_chunked", "plan_chunks"]
+
+#: The topic of the events chunk tasks log on the scheduler (one per attempt).
+EVENT_TOPIC = "usdsomigliana-chunk"
+
+#: Seconds to wait for a scheduler given by address before giving up.
+CONNECT_TIMEOUT = 10.0
+
+#: Upper bound on the coordinate rows of one bind task (float32): bounds each worker's
+#: working set and each transfer to the client.
+BIND_BLOCK_BYTES = 32 * 2 ** 20
+
+_INSTALL = "pip install 'usd_somigliana[farm]'"
+
+
+class FarmError(RuntimeError):
+    """A farm run could not go on: no Dask, an unreachable scheduler, a chunk that failed."""
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise FarmError(f"farm runs need Dask distributed, which is not installed: "
+                        f"{_INSTALL}") from None
+    return distributed
+
+
+# --- chunks -----------------------------------------------------------------------------
+
+@dataclass
+class Chunk:
+    """One frame chunk of a farm bake.
+
+    Attributes
+    ----------
+    frames : list of float
+        The frames it writes.
+    spec : str
+        The same frames as a frame spec (``1001:1024``, ``1001:1047x2`` or a list).
+    path : str
+        Its layer: ``OUTPUT_STEM.chunks/OUTPUT_STEM.FIRST-LAST.usdc``.
+    fingerprint : str
+        What its samples depend on (filled by :func:`deform_chunked`).
+    status : {"", "baked", "reused", "retried"}
+        What the run did with it: baked once, kept from an earlier run, or baked after an
+        attempt was lost with its worker.
+    worker : str
+        The address of the worker that baked it.
+    seconds : float
+        Wall time of the bake on the worker.
+    """
+
+    frames: list
+    spec: str
+    path: str
+    fingerprint: str = ""
+    status: str = ""
+    worker: str = ""
+    seconds: float = 0.0
+
+
+@dataclass
+class FarmReport:
+    """What :func:`deform_chunked` did: the ``chunks`` (in frame order), the ``output`` and
+    its clip ``manifest``, the seconds spent ``baking`` (wall time of the cluster part) and
+    ``stitching``, and the ``workers`` the cluster had."""
+
+    chunks: list = field(default_factory=list)
+    output: str = ""
+    manifest: str = ""
+    baking: float = 0.0
+    stitching: float = 0.0
+    workers: int = 0
+
+    def count(self, status: str) -> int:
+        return sum(c.status == status for c in self.chunks)
+
+
+def _number(t: float) -> str:
+    return format(float(t), ".15g")
+
+
+def _frames_spec(frames: list) -> str:
+    """A frame spec of ascending frames: ``A:B``, ``A:BxS`` when evenly spaced, else a list."""
+    if len(frames) == 1:
+        return _number(frames[0])
+    steps = np.diff(frames)
+    if np.allclose(steps, steps[0], rtol=0, atol=1e-9):
+        stride = float(steps[0])
+        tail = "" if abs(stride - 1.0) < 1e-12 else f"x{_number(stride)}"
+        return f"{_number(frames[0])}:{_number(frames[-1])}{tail}"
+    return ",".join(_number(t) for t in frames)
+
+
+def chunk_folder(output_path) -> str:
+    """The folder of a chunked bake's chunk layers: ``OUTPUT_STEM.chunks`` next to it."""
+    output = os.path.abspath(os.fspath(output_path))
+    return os.path.splitext(output)[0] + ".chunks"
+
+
+def _check_chunk(chunk) -> int:
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise ParameterError("chunk", f"must be an integer >= 1 (frames per chunk); got "
+                                      f"{chunk!r}")
+    return int(chunk)
+
+
+def plan_chunks(output_path, frames, chunk: int) -> list[Chunk]:
+    """Cut frames into chunks of ``chunk`` frames (the last may be shorter).
+
+    Parameters
+    ----------
+    output_path : str or os.PathLike
+        The stitched output; the chunks go into :func:`chunk_folder` of it.
+    frames : str or iterable of float
+        A frame spec or time codes (see :func:`usd_somigliana.usd.parse_frames`).
+    chunk : int >= 1
+
+    Returns
+    -------
+    list of Chunk
+    """
+    from .usd.frames import as_frames
+
+    chunk = _check_chunk(chunk)
+    frames = as_frames(frames)
+    folder = chunk_folder(output_path)
+    stem = os.path.basename(os.path.splitext(os.fspath(output_path))[0])
+    out = []
+    for a in range(0, len(frames), chunk):
+        part = frames[a:a + chunk]
+        name = f"{stem}.{_number(part[0])}-{_number(part[-1])}.usdc"
+        out.append(Chunk(frames=part, spec=_frames_spec(part),
+                         path=os.path.join(folder, name)))
+    return out
+
+
+def _whole_spec(frames) -> str:
+    """The whole range as the chunks' ``within`` (the caller's spec keeps its stride)."""
+    from .usd.frames import as_frames
+
+    return frames if isinstance(frames, str) else _frames_spec(as_frames(frames))
+
+
+def _recorded_fingerprint(path: str) -> str | None:
+    """The fingerprint a complete chunk layer records, or None (no file, not a chunk)."""
+    from pxr import Sdf, Tf
+
+    from .usd.files import CHUNK_DATA
+
+    if not os.path.isfile(path):
+        return None
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(path, metadataOnly=True)
+    except Tf.ErrorException:
+        return None
+    if layer is None:
+        return None
+    data = layer.customLayerData.get(CHUNK_DATA) or {}
+    return data.get("fingerprint")
+
+
+# --- clusters ---------------------------------------------------------------------------
+
+@contextmanager
+def cluster(workers: int | None = None, scheduler: str | None = None):
+    """A Dask ``Client``: of a local cluster of ``workers`` processes (default: the cores),
+    or of the running scheduler at ``scheduler``; closed (and a local cluster shut down) on
+    exit."""
+    distributed = _distributed()
+    if workers is not None and scheduler is not None:
+        raise ParameterError("workers", "and scheduler exclude each other: start a local "
+                                        "cluster or connect to a running one")
+    if scheduler is not None:
+        if not isinstance(scheduler, str) or not scheduler.strip():
+            raise ParameterError("scheduler", f"must be an address such as "
+                                              f"tcp://host:8786; got {scheduler!r}")
+        try:
+            client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise FarmError(f"cannot reach the Dask scheduler at {scheduler} within "
+                            f"{CONNECT_TIMEOUT:g} s ({type(exc).__name__}: {exc})") from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ParameterError("workers", f"must be an integer >= 1; got {workers!r}")
+    cores = os.cpu_count() or 1
+    threads = str(max(1, cores // int(workers)))
+    # one task thread per worker; the kernels' threads share the cores among the workers
+    env = {"NUMBA_NUM_THREADS": threads, "OMP_NUM_THREADS": threads,
+           "OPENBLAS_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
+    local = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1,
+                                     processes=True, dashboard_address=None,
+                                     silence_logs=logging.ERROR, env=env)
+    try:
+        client = distributed.Client(local)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        local.close()
+
+
+def _wait_some(distributed, pending: set, timeout: float = 0.5) -> set:
+    """The futures of ``pending`` that are done, waiting at most ``timeout`` s for one (so
+    that the caller sees termination signals between waits)."""
+    try:
+        distributed.wait(list(pending), timeout=timeout, return_when="FIRST_COMPLETED")
+    except TimeoutError:
+        pass
+    return {f for f in pending if f.done()}
+
+
+def _event(message: dict) -> None:
+    """Log an event on the scheduler when running as a task (else nothing)."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return
+    message = dict(message, worker=worker.address)
+    worker.log_event(EVENT_TOPIC, message)
+
+
+def _worker_address() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        return "local"
+
+
+# --- chunked deform ---------------------------------------------------------------------
+
+def bake_chunk(source: str, path: str, spec: str, within: str, options: dict,
+               fingerprint: str, save_every: int | None = 50) -> dict:
+    """Bake one chunk into its layer (the task a worker runs).
+
+    Calls :func:`usd_somigliana.usd.deform_file` with ``within`` (so the end velocities
+    use the neighbouring frames) and checks that the run's fingerprint is the one the
+    client planned; returns ``{"worker", "seconds"}``.
+
+    Raises
+    ------
+    ValueError
+        What :func:`usd_somigliana.usd.deform_file` raises, or the input changed since the
+        run was planned (the fingerprints differ).
+    """
+    from .usd.files import deform_file
+
+    _event({"chunk": path, "event": "start"})
+    start = time.perf_counter()
+    report = deform_file(source, path, spec, within=within, save_every=save_every, **options)
+    if report.fingerprint != fingerprint:
+        raise ValueError(f"the input of chunk {os.path.basename(path)} changed after the run "
+                         f"was planned (its fingerprint differs): run again")
+    return {"worker": _worker_address(), "seconds": time.perf_counter() - start}
+
+
+def deform_chunked(input_path, output_path, frames, chunk: int, *,
+                   workers: int | None = None, scheduler: str | None = None, prims=None,
+                   poisson_ratio: float | None = None, bulge: float | None = None,
+                   blend: float | None = None, save_every: int | None = 50,
+                   stretch_primvars: bool | None = None,
+                   progress: bool | Callable[[int, int], None] | None = None,
+                   log: Callable[[str], None] | None = None) -> FarmReport:
+    """Bake frame chunks on a Dask cluster and stitch them into one output layer.
+
+    Parameters
+    ----------
+    input_path : str or os.PathLike
+        The bound scene; never modified.
+    output_path : str or os.PathLike
+        The stitching layer (.usda, .usdc or .usd): it sublayers the input and reads the
+        chunk layers as value clips, so that it reads, at every frame, what one
+        :func:`usd_somigliana.usd.deform_file` of the whole range writes. The chunks go
+        into ``OUTPUT_STEM.chunks/`` next to it, with the clip manifest.
+    frames : str or iterable of float
+        The whole range (a frame spec such as ``1001:1240`` or time codes).
+    chunk : int >= 1
+        Frames per chunk.
+    workers : int >= 1, optional
+        Start a local cluster of this many worker processes (default: the machine's
+        cores), one task thread each.
+    scheduler : str, optional
+        Connect to the running scheduler at this address instead (``tcp://host:8786``).
+    prims, poisson_ratio, bulge, blend, save_every, stretch_primvars
+        As in :func:`usd_somigliana.usd.deform_file`.
+    progress : bool or callable(done, total), optional
+        Chunks done out of the chunks to bake (as in :func:`usd_somigliana.usd.deform_file`).
+    log : callable(str), optional
+        Receives one line per chunk (baked, reused or retried) and one for the stitch.
+
+    Returns
+    -------
+    FarmReport
+
+    Raises
+    ------
+    ValueError
+        Before any chunk is baked: what :func:`usd_somigliana.usd.plan_deform` refuses for
+        a chunk, or invalid paths (as :func:`usd_somigliana.usd.deform_file`).
+    usd_somigliana.ParameterError
+        An invalid ``chunk``, ``workers`` or ``scheduler``.
+    FarmError
+        Dask is not installed, the scheduler cannot be reached, or a chunk failed (its
+        error, naming the chunk; chunks already complete are kept for a rerun).
+
+    Notes
+    -----
+    No partial file is left: each chunk and the output are written to a temporary file
+    and moved into place when complete (:mod:`usd_somigliana.atomic`); the temporary
+    files of attempts lost with their worker are removed by the rerun and at the end.
+    """
+    from pxr import Usd
+
+    from .usd.evaluate import plan_deform
+    from .usd.files import check_paths, stitch_files
+
+    source, target = check_paths(input_path, output_path)
+    chunks = plan_chunks(target, frames, chunk)
+    within = _whole_spec(frames)
+    if workers is not None and scheduler is not None:
+        raise ParameterError("workers", "and scheduler exclude each other: start a local "
+                                        "cluster or connect to a running one")
+    options = {"prims": prims, "poisson_ratio": poisson_ratio, "bulge": bulge,
+               "blend": blend, "stretch_primvars": stretch_primvars}
+    log = log or (lambda line: None)
+    stage = Usd.Stage.Open(source)
+    if stage is None:
+        raise ValueError(f"cannot open input {source}")
+    for c in chunks:  # every check before any work; the fingerprints decide what to keep
+        check_terminated()
+        c.fingerprint = plan_deform(stage, c.spec, within=within, **options).fingerprint
+        if _recorded_fingerprint(c.path) == c.fingerprint:
+            c.status = "reused"
+            log(f"chunk {c.spec}: reused {c.path} (complete and up to date)")
+    del stage
+    options["prims"] = None if prims is None else [str(p) for p in prims]
+    todo = [c for c in chunks if not c.status]
+    report = FarmReport(chunks=chunks, output=target)
+    start = time.perf_counter()
+    if todo:
+        os.makedirs(chunk_folder(target), exist_ok=True)
+        try:
+            report.workers = _bake(todo, source, within, options, save_every, workers,
+                                   scheduler, progress, log)
+        finally:
+            for c in chunks:
+                remove_stale(c.path)
+    report.baking = time.perf_counter() - start
+    check_terminated()
+    start = time.perf_counter()
+    manifest = os.path.join(chunk_folder(target), "manifest.usda")
+    stitched = stitch_files([c.path for c in chunks], target, manifest_path=manifest)
+    report.stitching = time.perf_counter() - start
+    report.manifest = stitched.manifest
+    log(f"stitched {len(chunks)} chunks into {target} in {report.stitching:.2f} s")
+    return report
+
+
+def _bake(todo: list, source: str, within: str, options: dict, save_every, workers,
+          scheduler, progress, log) -> int:
+    """Run the chunk tasks on the cluster; fill each chunk's status, worker and seconds."""
+    distributed = _distributed()
+    with cluster(workers, scheduler) as client:
+        n_workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+        futures = {}
+        for c in todo:
+            key = f"usdsomigliana-chunk-{os.path.basename(c.path)}-{c.fingerprint[:16]}"
+            future = client.submit(bake_chunk, source, c.path, c.spec, within, options,
+                                   c.fingerprint, save_every, key=key, pure=False)
+            futures[future] = c
+        reporter = make_progress(progress, len(todo), "chunks")
+        done = 0
+        pending = set(futures)
+        try:
+            while pending:
+                check_terminated()
+                finished = _wait_some(distributed, pending)
+                pending -= finished
+                for future in finished:
+                    c = futures[future]
+                    try:
+                        result = future.result()
+                    except distributed.KilledWorker as exc:
+                        raise FarmError(f"chunk {c.spec} ({c.path}): every worker that ran "
+                                        f"it died ({exc})") from None
+                    except Exception as exc:
+                        raise FarmError(f"chunk {c.spec} ({os.path.basename(c.path)}): "
+                                        f"{exc}") from exc
+                    c.worker, c.seconds = result["worker"], result["seconds"]
+                    c.status = "baked"
+                    done += 1
+                    reporter(done)
+                    log(f"chunk {c.spec}: baked on {c.worker} in {c.seconds:.2f} s "
+                        f"({done}/{len(todo)})")
+        except BaseException:
+            for future in pending:
+                future.cancel()
+            raise
+        finally:
+            reporter.close()
+        attempts: dict = {}
+        for _, message in client.get_events(EVENT_TOPIC):
+            if message.get("event") == "start":
+                attempts[message["chunk"]] = attempts.get(message["chunk"], 0) + 1
+        for c in todo:
+            if attempts.get(c.path, 1) > 1:
+                c.status = "retried"
+                log(f"chunk {c.spec}: retried ({attempts[c.path] - 1} attempt"
+                    f"{'s' if attempts[c.path] > 2 else ''} lost with a worker)")
+    return n_workers
+
+
+# --- distributed bind -------------------------------------------------------------------
+
+def _bind_rows(kind_name: str, cage_points: np.ndarray, cage_faces: np.ndarray,
+               points: np.ndarray) -> np.ndarray:
+    """The float32 coordinate rows of points the kernels evaluate (a bind task)."""
+    from .coordinates import block_rows
+
+    return block_rows(kind_name, cage_points, cage_faces, points)
+
+
+def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | None = None,
+                     scheduler: str | None = None, log: Callable[[str], None] | None = None,
+                     **options):
+    """:func:`usd_somigliana.usd.bind_file` with the coordinate rows computed on a cluster.
+
+    The points of every prim are cut into blocks of at most :data:`BIND_BLOCK_BYTES` of
+    rows; each block is a task, and the client writes the rows into the one bind layer as
+    they arrive, so it holds the binding once (as a local bind does) plus the blocks in
+    flight. The result equals the single-process bind: each row depends on its point
+    only.
+
+    Parameters
+    ----------
+    workers, scheduler
+        As in :func:`deform_chunked`.
+    log : callable(str), optional
+        Receives one line when the rows are done.
+    **options
+        The keywords of :func:`usd_somigliana.usd.bind_file` (``time``, ``coordinates``,
+        ``poisson_ratio``, ``bulge``, ``blend``, ``progress``, ``outside``).
+
+    Returns
+    -------
+    usd_somigliana.usd.BoundPrims
+    """
+    from .usd.files import bind_file
+
+    distributed = _distributed()
+    log = log or (lambda line: None)
+    with cluster(workers, scheduler) as client:
+        def rows_map(jobs, width):
+            """Yield (job, start, stop, rows) of every block of every job, as they come."""
+            cages: dict = {}
+            futures = {}
+            for j, (kind_name, cage_points, cage_faces, points) in enumerate(jobs):
+                key = (kind_name, cage_points.tobytes(), cage_faces.tobytes())
+                if key not in cages:
+                    cages[key] = (client.scatter(cage_points, broadcast=True),
+                                  client.scatter(cage_faces, broadcast=True))
+                remote_points, remote_faces = cages[key]
+                step = max(1, BIND_BLOCK_BYTES // (4 * max(1, width[j])))
+                for a in range(0, len(points), step):
+                    b = min(len(points), a + step)
+                    future = client.submit(_bind_rows, kind_name, remote_points, remote_faces,
+                                           points[a:b], pure=False)
+                    futures[future] = (j, a, b)
+            pending = set(futures)
+            try:
+                while pending:
+                    check_terminated()
+                    finished = _wait_some(distributed, pending)
+                    pending -= finished
+                    for future in finished:
+                        j, a, b = futures.pop(future)
+                        yield j, a, b, future.result()
+                        future.release()
+            except BaseException:
+                for future in pending:
+                    future.cancel()
+                raise
+
+        start = time.perf_counter()
+        bound = bind_file(input_path, output_path, cage, meshes, rows_map=rows_map, **options)
+        log(f"bound {len(bound)} prims on {len(client.scheduler_info(n_workers=-1)['workers'])} "
+            f"workers in {time.perf_counter() - start:.2f} s")
+    return bound
+
+
+def _stderr_line(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
