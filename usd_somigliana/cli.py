@@ -77,14 +77,25 @@ def _time_code(text: str) -> float:
     return value
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--saveEvery must be an integer >= 1; got {text!r}")
-    return value
+def _positive_int(option: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = 0
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{option} must be an integer >= 1; got {text!r}")
+        return value
+
+    parse.__name__ = option.lstrip("-")
+    return parse
+
+
+def _address(text: str) -> str:
+    if not text.strip() or any(c.isspace() for c in text.strip()):
+        raise argparse.ArgumentTypeError(f"--scheduler must be an address such as "
+                                         f"tcp://host:8786; got {text!r}")
+    return text.strip()
 
 
 def _prim_path(text: str) -> str:
@@ -104,16 +115,30 @@ def _prim_paths(text: str) -> list[str]:
     return [_prim_path(p) for p in paths]
 
 
-def _frames(text: str) -> list[float]:
+def _frames(text: str) -> str:
+    """A valid frame spec, kept as given (its stride matters to the end velocities)."""
     from .usd import parse_frames
 
     try:
-        return parse_frames(text)
+        parse_frames(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 # --- the parser --------------------------------------------------------------------------
+
+def _add_cluster(parser, what: str, group: bool = False) -> None:
+    """--workers K | --scheduler ADDRESS (the Dask cluster of a farm run)."""
+    target = parser if group else parser.add_argument_group("farm runs")
+    both = target.add_mutually_exclusive_group()
+    both.add_argument("--workers", type=_positive_int("--workers"), metavar="K",
+                      help=f"{what}: a local cluster of K worker processes (default for "
+                           f"farm runs: the cores)")
+    both.add_argument("--scheduler", type=_address, metavar="ADDRESS",
+                      help=f"{what}: the running Dask scheduler at ADDRESS "
+                           f"(tcp://host:8786)")
+
 
 def _add_parameters(parser: argparse.ArgumentParser, what: str, stored: bool) -> None:
     """The options of the evaluation parameters that have one (the parameter table)."""
@@ -160,6 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="points outside, on, or in an overlap of the cage: bind them anchored "
                         "to their closest face (extend, the default) or refuse them (error)")
     _add_parameters(p, "stored on the binding", stored=False)
+    _add_cluster(p, "spread the coordinate rows of the prims over a Dask cluster")
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the binding layer to write")
     p.set_defaults(func=_cmd_bind, usage_error=p.error)
@@ -174,16 +200,42 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frames to write, e.g. 1001:1100, 1001:1100x2 or 1,5,10")
     p.add_argument("--mask", type=_prim_paths, metavar="PRIM[,PRIM...]",
                    help="deform only the bound prims at or under these paths")
-    p.add_argument("--saveEvery", type=_positive_int, default=50, metavar="N",
+    p.add_argument("--saveEvery", type=_positive_int("--saveEvery"), default=50, metavar="N",
                    help="save the output every N frames to bound memory (default: 50)")
     p.add_argument("--stretchPrimvars", action="store_true", default=None,
                    help="also bake primvars:somigliana:stretch and principalStretch (area and "
                         "principal stretch per point, for look development); default: as "
                         "each binding's somigliana:stretchPrimvars says")
+    p.add_argument("--within", type=_frames, metavar="FRAMESPEC",
+                   help="the whole range these frames are a chunk of: the velocities at the "
+                        "first and last frame use its neighbouring frames, so that chunks "
+                        "baked apart stitch into one bake (default: --frames)")
     _add_parameters(p, "override the stored ones; Somigliana bindings only", stored=True)
+    farm = p.add_argument_group("farm runs")
+    farm.add_argument("--chunk", type=_positive_int("--chunk"), metavar="N",
+                      help="cut the frames into chunks of N, bake each into its own layer in "
+                           "OUTPUT_STEM.chunks/ on a Dask cluster and make OUTPUT a layer "
+                           "that stitches them as value clips; a rerun keeps the chunks that "
+                           "are complete and up to date")
+    _add_cluster(farm, "with --chunk: where the chunks are baked", group=True)
+    farm.add_argument("--plan", action="store_true",
+                      help="with --chunk: print the chunk and stitch commands as JSON for a "
+                           "farm manager, and run nothing")
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the layer of deformed points to write")
     p.set_defaults(func=_cmd_deform, usage_error=p.error)
+
+    p = sub.add_parser(
+        "stitch", parents=[common], help="stitch chunk layers of one bake into one layer",
+        description="Write OUTPUT: a layer that sublayers the chunks' input and reads the "
+                    "chunk layers (outputs of 'deform --frames A:B --within WHOLE') as value "
+                    "clips, so that it reads as one bake of all their frames.")
+    p.add_argument("chunks", nargs="+", metavar="CHUNK", help="the chunk layers, any order")
+    p.add_argument("--manifest", metavar="PATH",
+                   help="the clip manifest to write (default: OUTPUT_STEM.manifest.usda)")
+    p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
+                   help="the stitching layer to write")
+    p.set_defaults(func=_cmd_stitch, usage_error=p.error)
 
     p = sub.add_parser(
         "info", parents=[common], help="list the bound prims of a file",
@@ -263,9 +315,16 @@ def _cmd_bind(args) -> int:
 
     _existing_file(args.input)
     start = time.perf_counter()
-    bound = bind_file(args.input, args.out, args.cage, args.meshes, time=args.time,
-                      coordinates=args.coordinates, progress=_progress(),
-                      outside=args.outside, **_parameters(args))
+    options = dict(time=args.time, coordinates=args.coordinates, progress=_progress(),
+                   outside=args.outside, **_parameters(args))
+    if args.workers is not None or args.scheduler is not None:
+        from .farm import bind_distributed
+
+        bound = bind_distributed(args.input, args.out, args.cage, args.meshes,
+                                 workers=args.workers, scheduler=args.scheduler,
+                                 log=_log_lines(), **options)
+    else:
+        bound = bind_file(args.input, args.out, args.cage, args.meshes, **options)
     _say(args, f"bound {', '.join(str(p) for p in bound)} to {args.cage} "
                f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
     for line in bound.notes:
@@ -273,19 +332,109 @@ def _cmd_bind(args) -> int:
     return 0
 
 
+def _log_lines():
+    """One line per unit of farm work on stderr, when it is not a terminal (logs)."""
+    if sys.stderr.isatty():
+        return None
+    return lambda line: print(line, file=sys.stderr, flush=True)
+
+
 def _cmd_deform(args) -> int:
     from .usd import deform_file
 
     _existing_file(args.input)
+    if args.chunk is None:
+        for given, option in ((args.workers, "--workers"), (args.scheduler, "--scheduler"),
+                              (args.plan or None, "--plan")):
+            if given is not None:
+                args.usage_error(f"{option} needs --chunk N (a farm run cuts the frames into "
+                                 f"chunks)")
+    elif args.within is not None:
+        args.usage_error("--within is for a single chunk; with --chunk the run computes "
+                         "each chunk's range itself")
+    if args.plan and (args.workers is not None or args.scheduler is not None):
+        args.usage_error("--plan runs nothing, so it takes no --workers or --scheduler")
     start = time.perf_counter()
     prims = _masked_prims(args.input, args.mask) if args.mask else None
+    if args.chunk is not None:
+        return _deform_chunked(args, prims, start)
     report = deform_file(args.input, args.out, args.frames, prims=prims,
                          save_every=args.saveEvery, progress=_progress(),
-                         stretch_primvars=args.stretchPrimvars, **_parameters(args))
+                         stretch_primvars=args.stretchPrimvars, within=args.within,
+                         **_parameters(args))
     _say(args, f"deformed {_describe_report(report)} in {time.perf_counter() - start:.2f} s; "
                f"wrote {args.out}")
     for line in report.lines():
         print(f"note: {line}", file=sys.stderr)
+    return 0
+
+
+def _deform_chunked(args, prims, start: float) -> int:
+    from .farm import chunk_folder, plan_chunks
+
+    if args.plan:
+        return _print_plan(args, plan_chunks(args.out, args.frames, args.chunk))
+    from .farm import deform_chunked
+
+    report = deform_chunked(args.input, args.out, args.frames, args.chunk,
+                            workers=args.workers, scheduler=args.scheduler, prims=prims,
+                            save_every=args.saveEvery, stretch_primvars=args.stretchPrimvars,
+                            progress=_progress(), log=_log_lines(), **_parameters(args))
+    counts = ", ".join(f"{report.count(s)} {s}" for s in ("baked", "reused", "retried")
+                       if report.count(s))
+    print(f"{plural(len(report.chunks), 'chunk')} ({counts}) in {chunk_folder(args.out)}; "
+          f"stitched into {args.out} in {time.perf_counter() - start:.2f} s", file=sys.stderr)
+    return 0
+
+
+def _print_plan(args, chunks) -> int:
+    """The farm plan as JSON on stdout: each chunk's command, then the stitch command. The
+    chunk folder is created, so that the commands run as printed."""
+    from pxr import Usd
+
+    from .farm import chunk_folder
+    from .usd import plan_deform
+
+    source, output = os.path.abspath(args.input), os.path.abspath(args.out)
+    stage = Usd.Stage.Open(source)
+    if stage is None:
+        raise _DataError(f"{args.input}: USD could not open it")
+    plan_deform(stage, args.frames, prims=None if args.mask is None else
+                _masked_prims(args.input, args.mask), stretch_primvars=args.stretchPrimvars,
+                **_parameters(args))  # refuse what the chunks would refuse, before printing
+    options = []
+    if args.mask:
+        options += ["--mask", ",".join(args.mask)]
+    options += ["--saveEvery", str(args.saveEvery)]
+    if args.stretchPrimvars:
+        options += ["--stretchPrimvars"]
+    for entry in OVERRIDABLE:
+        value = getattr(args, entry.name)
+        if value is not None:
+            options += [entry.flag, repr(float(value))]
+    folder = chunk_folder(output)
+    os.makedirs(folder, exist_ok=True)
+    plan = {
+        "chunks": [{"frames": c.spec,
+                    "command": [_PROG, "deform", source, "--frames", c.spec, "--within",
+                                args.frames, *options, "-o", c.path]} for c in chunks],
+        "stitch": {"command": [_PROG, "stitch", *(c.path for c in chunks), "--manifest",
+                               os.path.join(folder, "manifest.usda"), "-o", output]},
+    }
+    print(json.dumps(plan, indent=2))
+    return 0
+
+
+def _cmd_stitch(args) -> int:
+    from .usd import stitch_files
+
+    for path in args.chunks:
+        _existing_file(path)
+    start = time.perf_counter()
+    report = stitch_files(args.chunks, args.out, manifest_path=args.manifest)
+    _say(args, f"stitched {plural(len(report.chunks), 'chunk')} ({len(report.frames)} frames "
+               f"from {report.frames[0]:g} to {report.frames[-1]:g}) in "
+               f"{time.perf_counter() - start:.2f} s; wrote {args.out} and {report.manifest}")
     return 0
 
 
@@ -417,6 +566,8 @@ def _cmd_demo(args) -> int:
 #: The options that set library parameters, for data errors about them (ParameterError).
 _OPTIONS = {"cage_path": "--cage", "mesh_paths": "--meshes", "prims": "--mask",
             "save_every": "--saveEvery", "time": "--time", "coordinates": "--coordinates",
+            "chunk": "--chunk", "workers": "--workers", "scheduler": "--scheduler",
+            "within": "--within",
             **{entry.name: entry.flag for entry in OVERRIDABLE}}
 
 #: The location part of a pxr.Tf error ("Error in 'Func' at line 12 in file f.cpp : ").
@@ -442,6 +593,10 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
         if args.command in ("bind", "deform"):
             _check_output(args)
+        if args.command == "stitch" and any(
+                Path(c).resolve() == Path(args.out).resolve() for c in args.chunks):
+            args.usage_error(f"the output {args.out} is one of the chunks; write to another "
+                             f"file")
     except SystemExit as exc:  # --help, --version and usage errors (argparse exits 2)
         return exc.code if isinstance(exc.code, int) else 2
     try:
@@ -474,6 +629,10 @@ def _is_data_error(exc: BaseException) -> bool:
     from .usd import SchemaRegistrationError
 
     if isinstance(exc, SchemaRegistrationError):
+        return True
+    from .farm import FarmError
+
+    if isinstance(exc, FarmError):
         return True
     try:
         from pxr import Tf

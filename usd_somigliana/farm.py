@@ -393,13 +393,17 @@ def deform_chunked(input_path, output_path, frames, chunk: int, *,
     report = FarmReport(chunks=chunks, output=target)
     start = time.perf_counter()
     if todo:
-        os.makedirs(chunk_folder(target), exist_ok=True)
+        folder = chunk_folder(target)
+        created = not os.path.isdir(folder)
         try:
             report.workers = _bake(todo, source, within, options, save_every, workers,
-                                   scheduler, progress, log)
+                                   scheduler, progress, log, folder)
         finally:
-            for c in chunks:
-                remove_stale(c.path)
+            if os.path.isdir(folder):
+                for c in chunks:
+                    remove_stale(c.path)
+                if created and not os.listdir(folder):
+                    os.rmdir(folder)  # nothing was baked: leave nothing behind
     report.baking = time.perf_counter() - start
     check_terminated()
     start = time.perf_counter()
@@ -412,10 +416,11 @@ def deform_chunked(input_path, output_path, frames, chunk: int, *,
 
 
 def _bake(todo: list, source: str, within: str, options: dict, save_every, workers,
-          scheduler, progress, log) -> int:
+          scheduler, progress, log, folder: str) -> int:
     """Run the chunk tasks on the cluster; fill each chunk's status, worker and seconds."""
     distributed = _distributed()
     with cluster(workers, scheduler) as client:
+        os.makedirs(folder, exist_ok=True)
         n_workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
         futures = {}
         for c in todo:
