@@ -58,6 +58,14 @@ VISIBLE_EFFECT = 1e-4
 #: so a float64 value x comes back from a file within |x| 2^-24 (round to nearest).
 FLOAT32_STORAGE = 2.0 ** -24
 
+#: A farm chunk against one bake of the whole range, relative to max(1, |value|) (the
+#: scenes are about the size of their cage): the chunk multiplies its frames in batches of
+#: other shapes (and, on a worker, with other BLAS threads), so its float32 product sums in
+#: another order. Both are within FLOAT32_EVAL of the exact product, so within twice that
+#: of each other (measured: 5e-7). A wrong velocity at a chunk edge (one-sided instead of
+#: central) is off by half a second difference, 0.1 or more in the test scenes.
+CHUNK_ROUNDING = 2 * FLOAT32_EVAL
+
 #: Numbers of a golden .usda baseline (float32 values printed shortest-round-trip): a change
 #: of the kernels' float64 round-off can move a stored float32 by an ulp (1.2e-7 relative);
 #: 1e-6 allows a few ulps and nothing that a real change of the coordinates would give.

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import os
+import secrets
 import sys
 import time
 from collections.abc import Callable
@@ -285,12 +286,14 @@ def _worker_address() -> str:
 # --- chunked deform ---------------------------------------------------------------------
 
 def bake_chunk(source: str, path: str, spec: str, within: str, options: dict,
-               fingerprint: str, save_every: int | None = 50) -> dict:
+               fingerprint: str, save_every: int | None = 50, run: str = "") -> dict:
     """Bake one chunk into its layer (the task a worker runs).
 
     Calls :func:`usd_somigliana.usd.deform_file` with ``within`` (so the end velocities
     use the neighbouring frames) and checks that the run's fingerprint is the one the
-    client planned; returns ``{"worker", "seconds"}``.
+    client planned; returns ``{"worker", "seconds"}``. Each attempt logs an event on the
+    scheduler (topic :data:`EVENT_TOPIC`, with the ``run`` id), by which the client counts
+    the attempts lost with a worker.
 
     Raises
     ------
@@ -300,7 +303,7 @@ def bake_chunk(source: str, path: str, spec: str, within: str, options: dict,
     """
     from .usd.files import deform_file
 
-    _event({"chunk": path, "event": "start"})
+    _event({"chunk": path, "event": "start", "run": run})
     start = time.perf_counter()
     report = deform_file(source, path, spec, within=within, save_every=save_every, **options)
     if report.fingerprint != fingerprint:
@@ -423,10 +426,11 @@ def _bake(todo: list, source: str, within: str, options: dict, save_every, worke
         os.makedirs(folder, exist_ok=True)
         n_workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
         futures = {}
+        run = secrets.token_hex(8)
         for c in todo:
-            key = f"usdsomigliana-chunk-{os.path.basename(c.path)}-{c.fingerprint[:16]}"
+            key = f"usdsomigliana-chunk-{os.path.basename(c.path)}-{run}"
             future = client.submit(bake_chunk, source, c.path, c.spec, within, options,
-                                   c.fingerprint, save_every, key=key, pure=False)
+                                   c.fingerprint, save_every, run, key=key, pure=False)
             futures[future] = c
         reporter = make_progress(progress, len(todo), "chunks")
         done = 0
@@ -460,7 +464,7 @@ def _bake(todo: list, source: str, within: str, options: dict, save_every, worke
             reporter.close()
         attempts: dict = {}
         for _, message in client.get_events(EVENT_TOPIC):
-            if message.get("event") == "start":
+            if message.get("event") == "start" and message.get("run") == run:
                 attempts[message["chunk"]] = attempts.get(message["chunk"], 0) + 1
         for c in todo:
             if attempts.get(c.path, 1) > 1:
