@@ -348,7 +348,7 @@ def test_a_worker_killed_mid_chunk_costs_only_its_chunk(tmp_path):
                     os.kill(killed, signal.SIGKILL)
                     break
             time.sleep(0.005)
-        stdout, stderr = run.communicate(timeout=600)
+        _stdout, stderr = run.communicate(timeout=600)
         assert killed is not None, "no chunk was seen in progress"
         assert run.returncode == 0, stderr
         assert "retried" in stderr

@@ -15,6 +15,7 @@ This module owns the file handling around :func:`usd_somigliana.usd.bind` and
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -358,7 +359,7 @@ def stitch_files(chunk_paths, output_path, *, manifest_path=None) -> StitchRepor
                              f"{first_path} (prim {prims[0]} differs): rebake it from the "
                              f"current binding")
     records.sort(key=lambda r: r[2]["frames"][0])
-    for (p, _, a, _s), (q, _, b, _t) in zip(records, records[1:]):
+    for (p, _, a, _s), (q, _, b, _t) in itertools.pairwise(records):
         if b["frames"][0] <= a["frames"][-1]:
             raise ValueError(f"chunks {p} and {q} overlap (frames {a['frames'][0]:g} to "
                              f"{a['frames'][-1]:g} and {b['frames'][0]:g} to "
