@@ -93,6 +93,9 @@ class Chunk:
         The address of the worker that baked it.
     seconds : float
         Wall time of the bake on the worker.
+    peak_mib : float
+        Peak resident memory of the worker process after the bake (MiB; 0 where the
+        platform does not tell).
     """
 
     frames: list
@@ -102,17 +105,21 @@ class Chunk:
     status: str = ""
     worker: str = ""
     seconds: float = 0.0
+    peak_mib: float = 0.0
 
 
 @dataclass
 class FarmReport:
     """What :func:`deform_chunked` did: the ``chunks`` (in frame order), the ``output`` and
-    its clip ``manifest``, the seconds spent ``baking`` (wall time of the cluster part) and
-    ``stitching``, and the ``workers`` the cluster had."""
+    its clip ``manifest``, the seconds spent ``planning`` (checks and fingerprints on the
+    client), starting or reaching the cluster (``startup``), ``baking`` (from the cluster
+    being ready to the last chunk) and ``stitching``, and the ``workers`` the cluster had."""
 
     chunks: list = field(default_factory=list)
     output: str = ""
     manifest: str = ""
+    planning: float = 0.0
+    startup: float = 0.0
     baking: float = 0.0
     stitching: float = 0.0
     workers: int = 0
@@ -309,7 +316,18 @@ def bake_chunk(source: str, path: str, spec: str, within: str, options: dict,
     if report.fingerprint != fingerprint:
         raise ValueError(f"the input of chunk {os.path.basename(path)} changed after the run "
                          f"was planned (its fingerprint differs): run again")
-    return {"worker": _worker_address(), "seconds": time.perf_counter() - start}
+    return {"worker": _worker_address(), "seconds": time.perf_counter() - start,
+            "peak_mib": _peak_mib()}
+
+
+def _peak_mib() -> float:
+    """Peak resident memory of this process in MiB (0 where unknown)."""
+    try:
+        import resource
+    except ImportError:
+        return 0.0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2 ** 20 if sys.platform == "darwin" else peak / 1024
 
 
 def deform_chunked(input_path, output_path, frames, chunk: int, *,
@@ -381,6 +399,7 @@ def deform_chunked(input_path, output_path, frames, chunk: int, *,
     options = {"prims": prims, "poisson_ratio": poisson_ratio, "bulge": bulge,
                "blend": blend, "stretch_primvars": stretch_primvars}
     log = log or (lambda line: None)
+    start = time.perf_counter()
     stage = Usd.Stage.Open(source)
     if stage is None:
         raise ValueError(f"cannot open input {source}")
@@ -393,21 +412,19 @@ def deform_chunked(input_path, output_path, frames, chunk: int, *,
     del stage
     options["prims"] = None if prims is None else [str(p) for p in prims]
     todo = [c for c in chunks if not c.status]
-    report = FarmReport(chunks=chunks, output=target)
-    start = time.perf_counter()
+    report = FarmReport(chunks=chunks, output=target, planning=time.perf_counter() - start)
     if todo:
         folder = chunk_folder(target)
         created = not os.path.isdir(folder)
         try:
-            report.workers = _bake(todo, source, within, options, save_every, workers,
-                                   scheduler, progress, log, folder)
+            _bake(report, todo, source, within, options, save_every, workers, scheduler,
+                  progress, log, folder)
         finally:
             if os.path.isdir(folder):
                 for c in chunks:
                     remove_stale(c.path)
                 if created and not os.listdir(folder):
                     os.rmdir(folder)  # nothing was baked: leave nothing behind
-    report.baking = time.perf_counter() - start
     check_terminated()
     start = time.perf_counter()
     manifest = os.path.join(chunk_folder(target), "manifest.usda")
@@ -418,13 +435,17 @@ def deform_chunked(input_path, output_path, frames, chunk: int, *,
     return report
 
 
-def _bake(todo: list, source: str, within: str, options: dict, save_every, workers,
-          scheduler, progress, log, folder: str) -> int:
-    """Run the chunk tasks on the cluster; fill each chunk's status, worker and seconds."""
+def _bake(report: FarmReport, todo: list, source: str, within: str, options: dict,
+          save_every, workers, scheduler, progress, log, folder: str) -> None:
+    """Run the chunk tasks on the cluster; fill each chunk's status, worker and seconds, and
+    the report's workers, startup and baking."""
     distributed = _distributed()
+    start = time.perf_counter()
     with cluster(workers, scheduler) as client:
         os.makedirs(folder, exist_ok=True)
-        n_workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+        report.workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+        report.startup = time.perf_counter() - start
+        start = time.perf_counter()
         futures = {}
         run = secrets.token_hex(8)
         for c in todo:
@@ -451,11 +472,12 @@ def _bake(todo: list, source: str, within: str, options: dict, save_every, worke
                         raise FarmError(f"chunk {c.spec} ({os.path.basename(c.path)}): "
                                         f"{exc}") from exc
                     c.worker, c.seconds = result["worker"], result["seconds"]
+                    c.peak_mib = result["peak_mib"]
                     c.status = "baked"
                     done += 1
                     reporter(done)
-                    log(f"chunk {c.spec}: baked on {c.worker} in {c.seconds:.2f} s "
-                        f"({done}/{len(todo)})")
+                    log(f"chunk {c.spec}: baked on {c.worker} in {c.seconds:.2f} s, worker "
+                        f"peak {c.peak_mib:.0f} MiB ({done}/{len(todo)})")
         except BaseException:
             for future in pending:
                 future.cancel()
@@ -471,7 +493,7 @@ def _bake(todo: list, source: str, within: str, options: dict, save_every, worke
                 c.status = "retried"
                 log(f"chunk {c.spec}: retried ({attempts[c.path] - 1} attempt"
                     f"{'s' if attempts[c.path] > 2 else ''} lost with a worker)")
-    return n_workers
+        report.baking = time.perf_counter() - start
 
 
 # --- distributed bind -------------------------------------------------------------------
