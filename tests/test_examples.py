@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tolerances as tol
 from cages import SHARED_DATA
 from pxr import Sdf, Usd, UsdGeom
 
@@ -173,3 +174,30 @@ def test_pipeline_hook_rebind_keeps_every_binding_and_authored_parameter(tmp_pat
     assert su.binding_status(prim) == []
     assert prim.GetAttribute("somigliana:envelope").GetTimeSamples() == [1.0, 4.0]
     assert prim.GetAttribute("somigliana:bulgeType").Get() == "sweptVolume"
+
+
+def test_farm_submit_runs_the_plan_as_farm_tasks(tmp_path):
+    out = demo.run_demo(tmp_path / "demo")
+    env_path = os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", "")
+    target = tmp_path / "farm.usda"
+    old = os.environ.get("PATH", "")
+    os.environ["PATH"] = env_path  # the plan's commands name usdsomigliana, as farms run it
+    try:
+        result = run_example("farm_submit.py", out.bind, "--frames", "1:20", "--chunk", "8",
+                             "-o", target, "--local", cwd=tmp_path)
+    finally:
+        os.environ["PATH"] = old
+    assert result.returncode == 0, result.stderr
+    assert "layer bake: 3 task(s)" in result.stdout
+    assert "layer stitch (after bake): 1 task(s)" in result.stdout
+    single = tmp_path / "single.usdc"
+    usd_somigliana.usd.deform_file(out.bind, single, "1:20")
+    a, b = Usd.Stage.Open(str(single)), Usd.Stage.Open(str(target))
+    per_second = a.GetTimeCodesPerSecond()
+    for t in (1.0, 8.0, 8.5, 9.0, 20.0):
+        limb_a, limb_b = a.GetPrimAtPath("/World/Limb"), b.GetPrimAtPath("/World/Limb")
+        size = max(1.0, float(np.abs(np.asarray(limb_a.GetAttribute("points").Get(t))).max()))
+        for name, scale in (("points", size), ("velocities", 2 * per_second * size)):
+            x = np.asarray(limb_a.GetAttribute(name).Get(t))
+            y = np.asarray(limb_b.GetAttribute(name).Get(t))
+            assert np.allclose(x, y, rtol=0, atol=tol.CHUNK_ROUNDING * scale), (name, t)
