@@ -363,3 +363,12 @@ def test_a_worker_killed_mid_chunk_costs_only_its_chunk(tmp_path):
                 proc.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
+
+
+def test_the_core_the_usd_layer_and_the_cli_import_nothing_of_dask():
+    code = ("import sys, usd_somigliana, usd_somigliana.usd, usd_somigliana.cli; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('dask', 'distributed')))")
+    result = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True,
+                            text=True, timeout=120, check=True)
+    assert result.stdout.strip() == "[]"
