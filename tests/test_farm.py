@@ -372,3 +372,19 @@ def test_the_core_the_usd_layer_and_the_cli_import_nothing_of_dask():
     result = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True,
                             text=True, timeout=120, check=True)
     assert result.stdout.strip() == "[]"
+
+
+@needs_dask
+def test_cli_bind_on_local_workers_equals_the_local_bind(bound, tmp_path):
+    bind_path, _ = bound
+    out = tmp_path / "spread.usdc"
+    result = _cli("bind", bind_path.parent / "shot.usda", "--cage", CAGE, "--meshes",
+                  f"{BODY},{DOTS}", "--time", "1", "--bulge", "0.5", "--workers", "1",
+                  "-o", out)
+    assert result.returncode == 0, result.stderr
+    a, b = Usd.Stage.Open(str(bind_path)), Usd.Stage.Open(str(out))
+    for prim in (BODY, DOTS):
+        for name in ("somigliana:vertexCoordinates", "somigliana:faceCoordinates"):
+            x = np.asarray(a.GetPrimAtPath(prim).GetAttribute(name).Get())
+            y = np.asarray(b.GetPrimAtPath(prim).GetAttribute(name).Get())
+            assert np.array_equal(x, y), (prim, name)

@@ -246,9 +246,15 @@ def cluster(workers: int | None = None, scheduler: str | None = None):
     # one task thread per worker; the kernels' threads share the cores among the workers
     env = {"NUMBA_NUM_THREADS": threads, "OMP_NUM_THREADS": threads,
            "OPENBLAS_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
-    local = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1,
-                                     processes=True, dashboard_address=None,
-                                     silence_logs=logging.ERROR, env=env)
+    import dask
+
+    # BLAS reads its thread count when numpy loads: it must be in the environment the
+    # worker process is spawned with (Dask's own default there is 1 thread)
+    spawn = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}), **env)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": spawn}):
+        local = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1,
+                                         processes=True, dashboard_address=None,
+                                         silence_logs=logging.ERROR)
     try:
         client = distributed.Client(local)
         try:
