@@ -373,7 +373,7 @@ def _deform_chunked(args, prims, start: float) -> int:
     from .farm import chunk_folder, plan_chunks
 
     if args.plan:
-        return _print_plan(args, plan_chunks(args.out, args.frames, args.chunk))
+        return _print_plan(args, plan_chunks(args.out, args.frames, args.chunk), prims)
     from .farm import deform_chunked
 
     report = deform_chunked(args.input, args.out, args.frames, args.chunk,
@@ -387,7 +387,7 @@ def _deform_chunked(args, prims, start: float) -> int:
     return 0
 
 
-def _print_plan(args, chunks) -> int:
+def _print_plan(args, chunks, prims) -> int:
     """The farm plan as JSON on stdout: each chunk's command, then the stitch command. The
     chunk folder is created, so that the commands run as printed."""
     from pxr import Usd
@@ -399,8 +399,7 @@ def _print_plan(args, chunks) -> int:
     stage = Usd.Stage.Open(source)
     if stage is None:
         raise _DataError(f"{args.input}: USD could not open it")
-    plan_deform(stage, args.frames, prims=None if args.mask is None else
-                _masked_prims(args.input, args.mask), stretch_primvars=args.stretchPrimvars,
+    plan_deform(stage, args.frames, prims=prims, stretch_primvars=args.stretchPrimvars,
                 **_parameters(args))  # refuse what the chunks would refuse, before printing
     options = []
     if args.mask:

@@ -578,7 +578,3 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
         log(f"bound {len(bound)} prims on {len(client.scheduler_info(n_workers=-1)['workers'])} "
             f"workers in {time.perf_counter() - start:.2f} s")
     return bound
-
-
-def _stderr_line(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)
