@@ -388,3 +388,31 @@ def test_cli_bind_on_local_workers_equals_the_local_bind(bound, tmp_path):
             x = np.asarray(a.GetPrimAtPath(prim).GetAttribute(name).Get())
             y = np.asarray(b.GetPrimAtPath(prim).GetAttribute(name).Get())
             assert np.array_equal(x, y), (prim, name)
+
+
+@needs_dask
+def test_a_terminated_farm_run_leaves_no_partial_file_and_a_rerun_finishes_it(tmp_path):
+    bind_path = _scene(tmp_path, n_dots=60_000)
+    out = tmp_path / "farm.usda"
+    args = [sys.executable, "-m", "usd_somigliana.cli", "deform", str(bind_path), "--frames",
+            "1:96", "--chunk", "8", "--workers", "1", "-o", str(out)]
+    run = subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    lines = []
+    for line in run.stderr:  # one line per chunk in logs: stop after the first
+        lines.append(line)
+        if line.startswith("chunk "):
+            run.send_signal(signal.SIGTERM)
+            break
+    _, rest = run.communicate(timeout=300)
+    assert run.returncode == 143, "".join(lines) + rest
+    assert "terminated by SIGTERM" in rest
+    assert not out.exists()
+    assert _leftovers(tmp_path) == []
+    done = sorted(p.name for p in (tmp_path / "farm.chunks").glob("*.usdc"))
+    assert 1 <= len(done) < 12
+    again = subprocess.run(args, env=_env(), capture_output=True, text=True, timeout=600,
+                           check=False)
+    assert again.returncode == 0, again.stderr
+    assert f"{len(done)} reused" in again.stderr.splitlines()[-1]
+    assert out.exists() and _leftovers(tmp_path) == []
