@@ -105,7 +105,7 @@ def _override(base: Path, out: Path, edit) -> Path:
     (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--bulge", "1e9"],
      r"argument --bulge: gamma must be in \[0, 100\]"),
     (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--saveEvery", "0"],
-     "--saveEvery must be an integer >= 1"),
+     "argument --saveEvery: must be an integer >= 1"),
     (["deform", "x.usda", "--frames", "10:1x", "-o", "o.usdc"], "--frames"),
     (["deform", "x.usda", "--frames", "1:3", "-o", "x.usda"], "is the input"),
     (["check"], "required: FILE"),

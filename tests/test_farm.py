@@ -159,6 +159,29 @@ def test_stitch_refuses_chunks_of_another_binding_overlaps_and_other_files(tmp_p
     su.deform_file(other, elsewhere / "c.usdc", "12:16", within=FRAMES)
     with pytest.raises(ValueError, match="stitch the chunks of one input"):
         su.stitch_files([second, elsewhere / "c.usdc"], out)
+    # a chunk missing between two others, or chunks of two different whole ranges
+    late = tmp_path / "late.usdc"
+    su.deform_file(bind_path, late, "14:16", within=FRAMES)
+    with pytest.raises(ValueError, match="no chunk holds the frames between 11 .* and 14"):
+        su.stitch_files([second, late], out)
+    other_range = tmp_path / "other_range.usdc"
+    su.deform_file(bind_path, other_range, "12:16", within="1:20")
+    with pytest.raises(ValueError, match="baked as part of frames 1 to 20 .*one range"):
+        su.stitch_files([second, other_range], out)
+    tail = tmp_path / "tail.usdc"
+    su.deform_file(bind_path, tail, "12:13", within=FRAMES)
+    with pytest.raises(ValueError, match=r"8 of those frames are in no chunk \(first 1, last 16\)"):
+        su.stitch_files([second, tail], out)
+    # the manifest never replaces the output, the input, a chunk or another file
+    keep = tmp_path / "notes.usda"
+    keep.write_text("#usda 1.0\n")
+    plain = tmp_path / "plain.usdc"
+    su.deform_file(bind_path, plain, "1:4")
+    for manifest, match in ((plain, "is a chunk"), (out, "is the output"),
+                            (bind_path, "is the input"), (keep, "not a clip manifest")):
+        with pytest.raises(ValueError, match=match):
+            su.stitch_files([plain], out, manifest_path=manifest)
+    assert keep.read_text() == "#usda 1.0\n"
     assert not out.exists() and not (tmp_path / "stitched.manifest.usda").exists()
 
 
@@ -287,7 +310,7 @@ def test_cli_refuses_bad_farm_input_with_one_line_and_leaves_nothing(bound, tmp_
     bind_path, _ = bound
     out = tmp_path / "x.usda"
     zero = _cli("deform", bind_path, "--frames", FRAMES, "--chunk", "0", "-o", out)
-    assert zero.returncode == 2 and "--chunk must be an integer >= 1" in zero.stderr
+    assert zero.returncode == 2 and "argument --chunk: must be an integer >= 1" in zero.stderr
     alone = _cli("deform", bind_path, "--frames", FRAMES, "--workers", "2", "-o", out)
     assert alone.returncode == 2 and "--workers needs --chunk" in alone.stderr
     unreachable = _cli("deform", bind_path, "--frames", FRAMES, "--chunk", "4",
@@ -416,3 +439,22 @@ def test_a_terminated_farm_run_leaves_no_partial_file_and_a_rerun_finishes_it(tm
     assert again.returncode == 0, again.stderr
     assert f"{len(done)} reused" in again.stderr.splitlines()[-1]
     assert out.exists() and _leftovers(tmp_path) == []
+
+
+@needs_dask
+def test_ctrl_c_on_the_process_group_gives_one_error_line(tmp_path):
+    bind_path = _scene(tmp_path, n_dots=60_000)
+    out = tmp_path / "farm.usda"
+    run = subprocess.Popen([sys.executable, "-m", "usd_somigliana.cli", "deform",
+                            str(bind_path), "--frames", "1:400", "--chunk", "4", "--workers",
+                            "2", "-o", str(out)], env=_env(), stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, start_new_session=True)
+    for line in run.stderr:  # a terminal's Ctrl-C reaches the client and every worker
+        if line.startswith("chunk "):
+            os.killpg(run.pid, signal.SIGINT)
+            break
+    _, rest = run.communicate(timeout=300)
+    assert run.returncode == 130
+    others = [line for line in rest.splitlines() if not line.startswith("chunk ")]
+    assert others == ["error: interrupted"]
+    assert not out.exists() and _leftovers(tmp_path) == []

@@ -84,7 +84,7 @@ def _positive_int(option: str):
         except ValueError:
             value = 0
         if value < 1:
-            raise argparse.ArgumentTypeError(f"{option} must be an integer >= 1; got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be an integer >= 1; got {text!r}")
         return value
 
     parse.__name__ = option.lstrip("-")
@@ -128,16 +128,16 @@ def _frames(text: str) -> str:
 
 # --- the parser --------------------------------------------------------------------------
 
-def _add_cluster(parser, what: str, group: bool = False) -> None:
+def _add_cluster(parser, what: str, workers_default: str, group: bool = False) -> None:
     """--workers K | --scheduler ADDRESS (the Dask cluster of a farm run)."""
     target = parser if group else parser.add_argument_group("farm runs")
     both = target.add_mutually_exclusive_group()
     both.add_argument("--workers", type=_positive_int("--workers"), metavar="K",
-                      help=f"{what}: a local cluster of K worker processes (default for "
-                           f"farm runs: the cores)")
+                      help=f"{what} on a local Dask cluster of K worker processes "
+                           f"{workers_default}")
     both.add_argument("--scheduler", type=_address, metavar="ADDRESS",
-                      help=f"{what}: the running Dask scheduler at ADDRESS "
-                           f"(tcp://host:8786)")
+                      help=f"{what} on the running Dask cluster whose scheduler is at "
+                           f"ADDRESS (tcp://host:8786)")
 
 
 def _add_parameters(parser: argparse.ArgumentParser, what: str, stored: bool) -> None:
@@ -185,7 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="points outside, on, or in an overlap of the cage: bind them anchored "
                         "to their closest face (extend, the default) or refuse them (error)")
     _add_parameters(p, "stored on the binding", stored=False)
-    _add_cluster(p, "spread the coordinate rows of the prims over a Dask cluster")
+    _add_cluster(p, "compute the coordinate rows block by block",
+                 "(the bind layer is written here)")
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the binding layer to write")
     p.set_defaults(func=_cmd_bind, usage_error=p.error)
@@ -214,13 +215,16 @@ def build_parser() -> argparse.ArgumentParser:
     farm = p.add_argument_group("farm runs")
     farm.add_argument("--chunk", type=_positive_int("--chunk"), metavar="N",
                       help="cut the frames into chunks of N, bake each into its own layer in "
-                           "OUTPUT_STEM.chunks/ on a Dask cluster and make OUTPUT a layer "
-                           "that stitches them as value clips; a rerun keeps the chunks that "
-                           "are complete and up to date")
-    _add_cluster(farm, "with --chunk: where the chunks are baked", group=True)
+                           "OUTPUT_STEM.chunks/ on a Dask cluster (without --workers or "
+                           "--scheduler: a local one, one worker per core) and make OUTPUT a "
+                           "layer that stitches them as value clips; a rerun keeps the "
+                           "chunks that are complete and up to date")
+    _add_cluster(farm, "with --chunk: bake the chunks",
+                 "(default: one per core)", group=True)
     farm.add_argument("--plan", action="store_true",
                       help="with --chunk: print the chunk and stitch commands as JSON for a "
-                           "farm manager, and run nothing")
+                           "farm manager and run nothing (the chunk folder is created, so "
+                           "that the commands run as printed)")
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the layer of deformed points to write")
     p.set_defaults(func=_cmd_deform, usage_error=p.error)
@@ -232,7 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "clips, so that it reads as one bake of all their frames.")
     p.add_argument("chunks", nargs="+", metavar="CHUNK", help="the chunk layers, any order")
     p.add_argument("--manifest", metavar="PATH",
-                   help="the clip manifest to write (default: OUTPUT_STEM.manifest.usda)")
+                   help="the clip manifest to write, a second small layer (default: "
+                        "OUTPUT_STEM.manifest.usda; an existing file is replaced only if an "
+                        "earlier stitch wrote it)")
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the stitching layer to write")
     p.set_defaults(func=_cmd_stitch, usage_error=p.error)
@@ -382,6 +388,8 @@ def _deform_chunked(args, prims, start: float) -> int:
                             progress=_progress(), log=_log_lines(), **_parameters(args))
     counts = ", ".join(f"{report.count(s)} {s}" for s in ("baked", "reused", "retried")
                        if report.count(s))
+    for line in report.notes:
+        print(f"note: {line}", file=sys.stderr)
     print(f"{plural(len(report.chunks), 'chunk')} ({counts}) in {chunk_folder(args.out)}; "
           f"stitched into {args.out} in {time.perf_counter() - start:.2f} s", file=sys.stderr)
     return 0
@@ -566,7 +574,7 @@ def _cmd_demo(args) -> int:
 _OPTIONS = {"cage_path": "--cage", "mesh_paths": "--meshes", "prims": "--mask",
             "save_every": "--saveEvery", "time": "--time", "coordinates": "--coordinates",
             "chunk": "--chunk", "workers": "--workers", "scheduler": "--scheduler",
-            "within": "--within",
+            "within": "--within", "chunk_paths": "CHUNK", "manifest_path": "--manifest",
             **{entry.name: entry.flag for entry in OVERRIDABLE}}
 
 #: The location part of a pxr.Tf error ("Error in 'Func' at line 12 in file f.cpp : ").

@@ -28,7 +28,9 @@ from __future__ import annotations
 import logging
 import os
 import secrets
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -40,6 +42,7 @@ from ._progress import make_progress
 from .atomic import remove_stale
 from .checks import ParameterError
 from .signals import check_terminated
+from .text import plural
 
 __all__ = ["Chunk", "FarmError", "FarmReport", "bake_chunk", "bind_distributed", "cluster",
            "deform_chunked", "plan_chunks"]
@@ -113,7 +116,8 @@ class FarmReport:
     """What :func:`deform_chunked` did: the ``chunks`` (in frame order), the ``output`` and
     its clip ``manifest``, the seconds spent ``planning`` (checks and fingerprints on the
     client), starting or reaching the cluster (``startup``), ``baking`` (from the cluster
-    being ready to the last chunk) and ``stitching``, and the ``workers`` the cluster had."""
+    being ready to the last chunk) and ``stitching``, the ``workers`` the cluster had, and
+    the ``notes`` of the chunks baked (each once, as ``"<path>: <note>"``)."""
 
     chunks: list = field(default_factory=list)
     output: str = ""
@@ -121,6 +125,7 @@ class FarmReport:
     planning: float = 0.0
     startup: float = 0.0
     baking: float = 0.0
+    notes: list = field(default_factory=list)
     stitching: float = 0.0
     workers: int = 0
 
@@ -251,10 +256,20 @@ def cluster(workers: int | None = None, scheduler: str | None = None):
     # BLAS reads its thread count when numpy loads: it must be in the environment the
     # worker process is spawned with (Dask's own default there is 1 thread)
     spawn = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}), **env)
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": spawn}):
-        local = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1,
-                                         processes=True, dashboard_address=None,
-                                         silence_logs=logging.ERROR)
+    # The worker processes ignore SIGINT (a disposition they inherit from the process that
+    # spawns them): a Ctrl-C reaches the whole process group, and the client alone should
+    # handle it, and stop them, rather than every worker printing its traceback. So the
+    # client ignores it too while the cluster starts (about a second).
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": spawn}):
+            local = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1,
+                                             processes=True, dashboard_address=None,
+                                             silence_logs=logging.CRITICAL)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
     try:
         client = distributed.Client(local)
         try:
@@ -304,7 +319,8 @@ def bake_chunk(source: str, path: str, spec: str, within: str, options: dict,
 
     Calls :func:`usd_somigliana.usd.deform_file` with ``within`` (so the end velocities
     use the neighbouring frames) and checks that the run's fingerprint is the one the
-    client planned; returns ``{"worker", "seconds"}``. Each attempt logs an event on the
+    client planned; returns ``{"worker", "seconds", "peak_mib", "notes"}`` (the notes of
+    its :class:`usd_somigliana.usd.DeformReport`). Each attempt logs an event on the
     scheduler (topic :data:`EVENT_TOPIC`, with the ``run`` id), by which the client counts
     the attempts lost with a worker.
 
@@ -323,7 +339,7 @@ def bake_chunk(source: str, path: str, spec: str, within: str, options: dict,
         raise ValueError(f"the input of chunk {os.path.basename(path)} changed after the run "
                          f"was planned (its fingerprint differs): run again")
     return {"worker": _worker_address(), "seconds": time.perf_counter() - start,
-            "peak_mib": _peak_mib()}
+            "peak_mib": _peak_mib(), "notes": report.lines()}
 
 
 def _peak_mib() -> float:
@@ -479,6 +495,7 @@ def _bake(report: FarmReport, todo: list, source: str, within: str, options: dic
                                         f"{exc}") from exc
                     c.worker, c.seconds = result["worker"], result["seconds"]
                     c.peak_mib = result["peak_mib"]
+                    report.notes += [n for n in result["notes"] if n not in report.notes]
                     c.status = "baked"
                     done += 1
                     reporter(done)
@@ -575,6 +592,7 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
 
         start = time.perf_counter()
         bound = bind_file(input_path, output_path, cage, meshes, rows_map=rows_map, **options)
-        log(f"bound {len(bound)} prims on {len(client.scheduler_info(n_workers=-1)['workers'])} "
-            f"workers in {time.perf_counter() - start:.2f} s")
+        n = len(client.scheduler_info(n_workers=-1)["workers"])
+        log(f"bound {plural(len(bound), 'prim')} on {plural(n, 'worker')} in "
+            f"{time.perf_counter() - start:.2f} s")
     return bound

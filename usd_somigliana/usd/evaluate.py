@@ -97,6 +97,8 @@ class DeformReport:
         Equal fingerprints mean equal results, so a farm rerun can keep a chunk.
     bindings : dict of str to str
         Per prim path, its :func:`binding_fingerprint`.
+    within : list of float or None
+        The whole range the frames were baked as a chunk of, when one was given.
     """
 
     prims: list = field(default_factory=list)
@@ -105,6 +107,7 @@ class DeformReport:
     n_points: int = 0
     notes: dict = field(default_factory=dict)
     neighbours: tuple = (None, None)
+    within: list | None = None
     fingerprint: str = ""
     bindings: dict = field(default_factory=dict)
 
@@ -645,6 +648,7 @@ def _run(stage, frames, layer, prims, poisson_ratio, bulge, blend, save_every, p
          stretch_primvars, within) -> DeformReport:
     stride = frame_stride(within if within is not None else frames)
     frames = as_frames(frames)
+    given_within = within is not None
     within = frames if within is None else as_frames(within, "within")
     given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend}
     overrides = {p.name: p.check(given[p.name]) for p in OVERRIDABLE if given[p.name] is not None}
@@ -663,6 +667,7 @@ def _run(stage, frames, layer, prims, poisson_ratio, bulge, blend, save_every, p
     finally:
         reporter.close()
     report.neighbours = (before, after)
+    report.within = list(within) if given_within else None
     return report
 
 

@@ -40,6 +40,8 @@ def chunk_data(report: DeformReport, input_path: str) -> dict:
     """What a deform output records of its run (``customLayerData[CHUNK_DATA]``)."""
     data = {"fingerprint": report.fingerprint, "bindings": dict(report.bindings),
             "frames": Vt.DoubleArray(report.frames), "input": input_path}
+    if report.within is not None:
+        data["within"] = Vt.DoubleArray(report.within)
     for key, t in zip(("neighbourBefore", "neighbourAfter"), report.neighbours):
         if t is not None:
             data[key] = float(t)
@@ -175,7 +177,8 @@ def deform_file(input_path, output_path, frames, *, sublayer_input: bool = True,
     The output's ``customLayerData`` records, under ``usdSomigliana``, what
     :func:`usd_somigliana.usd.stitch_files` and farm reruns check: the run's
     ``fingerprint``, the ``bindings`` fingerprint of every prim, the ``frames`` written,
-    the ``neighbours`` evaluated for the end velocities and the ``input`` it sublayers.
+    the ``within`` range when one was given, the neighbours evaluated for the end velocities
+    (``neighbourBefore``, ``neighbourAfter``) and the ``input`` it sublayers.
 
     Raises
     ------
@@ -324,7 +327,8 @@ def stitch_files(chunk_paths, output_path, *, manifest_path=None) -> StitchRepor
         reads every chunk as a value clip of the prims they deform (see
         :mod:`usd_somigliana.usd.clips`); replaced if it exists, only once complete.
     manifest_path : str or os.PathLike, optional
-        The clip manifest to write (default: ``STEM.manifest.usda`` next to the output).
+        The clip manifest to write (default: ``STEM.manifest.usda`` next to the output);
+        replaced if it is a manifest an earlier stitch wrote, refused if it is another file.
 
     Returns
     -------
@@ -335,7 +339,10 @@ def stitch_files(chunk_paths, output_path, *, manifest_path=None) -> StitchRepor
     ValueError
         Before anything is written: no chunks; a chunk is missing, not a deform output, of
         another input, of another binding (its binding fingerprints differ) or of other
-        prims; two chunks share a frame; the paths are invalid (as :func:`deform_file`).
+        prims; two chunks share a frame; frames between two chunks (or of the ``within``
+        range they were baked in) are in no chunk; two chunks were baked within different
+        ranges; the paths are invalid (as :func:`deform_file`); the manifest path is the
+        output, the input or a chunk, or an existing file that is not a clip manifest.
     """
     if isinstance(chunk_paths, (str, os.PathLike)):
         chunk_paths = [chunk_paths]
@@ -343,7 +350,8 @@ def stitch_files(chunk_paths, output_path, *, manifest_path=None) -> StitchRepor
     if not paths:
         raise ParameterError("chunk_paths", "is empty: give at least one chunk")
     if len(set(paths)) != len(paths):
-        raise ParameterError("chunk_paths", "lists a chunk more than once")
+        twice = next(p for p in paths if paths.count(p) > 1)
+        raise ParameterError("chunk_paths", f"lists {twice} more than once")
     records = [(p, *_chunk_record(p)) for p in paths]
     first_path, _, first_data, source = records[0]
     source, target = check_paths(source, output_path)
@@ -359,20 +367,33 @@ def stitch_files(chunk_paths, output_path, *, manifest_path=None) -> StitchRepor
                              f"{first_path} (prim {prims[0]} differs): rebake it from the "
                              f"current binding")
     records.sort(key=lambda r: r[2]["frames"][0])
+    within = _common_within(records)
     for (p, _, a, _s), (q, _, b, _t) in itertools.pairwise(records):
         if b["frames"][0] <= a["frames"][-1]:
             raise ValueError(f"chunks {p} and {q} overlap (frames {a['frames'][0]:g} to "
                              f"{a['frames'][-1]:g} and {b['frames'][0]:g} to "
                              f"{b['frames'][-1]:g}): give each frame to one chunk")
-    manifest = os.path.abspath(os.fspath(manifest_path)) if manifest_path else \
-        os.path.splitext(target)[0] + ".manifest.usda"
+        expected = _next_frame(a, b, within)
+        if b["frames"][0] > expected + 1e-9:
+            raise ValueError(f"no chunk holds the frames between {a['frames'][-1]:g} (the last "
+                             f"of {p}) and {b['frames'][0]:g} (the first of {q}): bake them "
+                             f"too, or stitch the runs of chunks apart")
+    if within is not None:
+        held = {float(t) for r in records for t in r[2]["frames"]}
+        missing = [t for t in within if t not in held]
+        if missing:
+            raise ValueError(f"the chunks were baked as parts of frames {within[0]:g} to "
+                             f"{within[-1]:g}, but {len(missing)} of those frames are in no "
+                             f"chunk (first {missing[0]:g}, last {missing[-1]:g}): bake them "
+                             f"too")
+    manifest = _manifest_path(manifest_path, target, source, paths)
     prims = [Sdf.Path(p) for p in first_data["bindings"]]
     roots = clip_roots(prims)
     layers = [r[1] for r in records]
     frames = [float(t) for r in records for t in r[2]["frames"]]
     with atomic_output(manifest) as temp:
         made = manifest_layer(layers, roots, temp)
-        made.comment = f"Generated by usd_somigliana {_version()} (stitch): clip manifest"
+        made.comment = f"Generated by usd_somigliana {_version()} {_MANIFEST_COMMENT}"
         if not made.Save():
             raise OSError(f"could not save the clip manifest {temp}")
         del made
@@ -391,3 +412,72 @@ def stitch_files(chunk_paths, output_path, *, manifest_path=None) -> StitchRepor
             "chunks": Vt.StringArray([_sublayer_path(r[0], target) for r in records])}}
     return StitchReport(target, manifest, [r[0] for r in records], prims, frames)
 
+
+
+def _common_within(records) -> list | None:
+    """The whole range the chunks were baked within (``--within``), or None when none
+    says; ValueError when two chunks name different ones."""
+    found = None
+    for path, _, data, _s in records:
+        if "within" not in data:
+            continue
+        within = [float(t) for t in data["within"]]
+        if found is None:
+            found = (path, within)
+        elif within != found[1]:
+            raise ValueError(f"chunk {path} was baked as part of frames {within[0]:g} to "
+                             f"{within[-1]:g} ({len(within)} frames), chunk {found[0]} of "
+                             f"{found[1][0]:g} to {found[1][-1]:g} ({len(found[1])} frames): "
+                             f"their velocities at the ends differ; stitch the chunks of "
+                             f"one range")
+    return None if found is None else found[1]
+
+
+def _next_frame(a: dict, b: dict, within: list | None) -> float:
+    """The frame after chunk ``a``'s last in the whole range (``within``), or one spacing
+    after it (the spacing of ``a``'s last two frames, else ``b``'s first two, else 1)."""
+    last = float(a["frames"][-1])
+    if within is not None and last in within:
+        i = within.index(last)
+        return within[i + 1] if i + 1 < len(within) else last
+    if len(a["frames"]) > 1:
+        step = last - float(a["frames"][-2])
+    elif len(b["frames"]) > 1:
+        step = float(b["frames"][1]) - float(b["frames"][0])
+    else:
+        step = 1.0
+    return last + step
+
+
+def _manifest_path(manifest_path, target: str, source: str, chunks: list) -> str:
+    """The clip manifest's absolute path: refused when it is the output, the input or a
+    chunk, has another extension than USD's, or names an existing file that is not a clip
+    manifest written by :func:`stitch_files` (which it would replace)."""
+    if manifest_path is None:
+        return os.path.splitext(target)[0] + ".manifest.usda"
+    if not isinstance(manifest_path, (str, os.PathLike)) or not os.fspath(manifest_path):
+        raise ParameterError("manifest_path", f"must be a file path; got {manifest_path!r}")
+    path = os.path.abspath(os.fspath(manifest_path))
+    ext = os.path.splitext(path)[1].lstrip(".").lower()
+    if ext not in _WRITABLE:
+        raise ParameterError("manifest_path", f"must end in .usda, .usdc or .usd; got {path}")
+    for what, other in [("the output", target), ("the input", source)] + \
+            [("a chunk", c) for c in chunks]:
+        if path == other or (os.path.exists(path) and os.path.exists(other)
+                             and os.path.samefile(path, other)):
+            raise ParameterError("manifest_path", f"{path} is {what}; give the manifest a "
+                                                  f"file of its own")
+    if not os.path.isdir(os.path.dirname(path)):
+        raise ValueError(f"manifest folder {os.path.dirname(path)} does not exist")
+    if os.path.exists(path):
+        try:
+            existing = Sdf.Layer.OpenAsAnonymous(path, metadataOnly=True)
+        except Tf.ErrorException:
+            existing = None
+        if existing is None or not existing.comment.endswith(_MANIFEST_COMMENT):
+            raise ValueError(f"manifest {path} exists and is not a clip manifest written by "
+                             f"stitch: it would be replaced; give another --manifest path")
+    return path
+
+
+_MANIFEST_COMMENT = "(stitch): clip manifest"

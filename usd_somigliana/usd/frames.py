@@ -158,11 +158,16 @@ def velocity_neighbours(frames: list, within: list, span: tuple | None,
         If ``frames`` is not a contiguous run of ``within`` (naming ``within``).
     """
     index = {t: i for i, t in enumerate(within)}
-    first = index.get(frames[0])
-    if first is None or within[first:first + len(frames)] != list(frames):
-        raise ParameterError("within", f"must contain the frames written as one run of "
-                                       f"consecutive frames; {frames[0]:g} to {frames[-1]:g} "
-                                       f"({len(frames)} frames) is not one")
+    outside = [t for t in frames if t not in index]
+    if outside:
+        raise ParameterError("within", f"must contain every frame written; {len(outside)} of "
+                                       f"them are not among its frames {within[0]:g} to "
+                                       f"{within[-1]:g} (first {outside[0]:g})")
+    first = index[frames[0]]
+    if within[first:first + len(frames)] != list(frames):
+        skipped = next(t for t in within[first:] if t not in set(frames))
+        raise ParameterError("within", f"must hold the frames written as one run of "
+                                       f"consecutive frames; they skip its frame {skipped:g}")
     last = first + len(frames) - 1
 
     def outward(end: float, inner: float | None, sign: float) -> float | None:
