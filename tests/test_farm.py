@@ -458,3 +458,30 @@ def test_ctrl_c_on_the_process_group_gives_one_error_line(tmp_path):
     others = [line for line in rest.splitlines() if not line.startswith("chunk ")]
     assert others == ["error: interrupted"]
     assert not out.exists() and _leftovers(tmp_path) == []
+
+
+def test_check_reports_a_stale_bake_and_a_missing_chunk(tmp_path):
+    from usd_somigliana.usd.validation import validate
+
+    bind_path = _scene(tmp_path, n_dots=20)
+    chunks = [tmp_path / "a.usdc", tmp_path / "b.usdc"]
+    su.deform_file(bind_path, chunks[0], "1:8", within=FRAMES)
+    su.deform_file(bind_path, chunks[1], "9:16", within=FRAMES)
+    stitched = tmp_path / "stitched.usda"
+    su.stitch_files(chunks, stitched)
+    single = tmp_path / "single.usdc"
+    su.deform_file(bind_path, single, FRAMES)
+
+    def found(path):
+        return sorted({e.GetName() for e in validate(Usd.Stage.Open(str(path)))
+                       if e.GetName() in ("BakeStale", "ChunkMissing")})
+
+    assert found(stitched) == [] and found(single) == []
+    chunks[1].unlink()
+    assert found(stitched) == ["ChunkMissing"]
+    # rebinding the file the bakes sublayer makes them stale
+    su.bind_file(tmp_path / "shot.usda", bind_path, CAGE, [BODY, DOTS], time=1,
+                 coordinates="green")
+    assert found(single) == ["BakeStale"]
+    result = _cli("check", single, "--strict")
+    assert result.returncode == 1 and "BakeStale" in result.stdout

@@ -28,19 +28,29 @@ bindings the way ``usdchecker`` checks core schemas:
 ``usdSomigliana:SchemaNotAppliedValidator`` (warnings)
     ``SchemaNotApplied``: a prim has ``somigliana:*`` properties but not the API schema (an
     ``apiSchemas`` edit lost in composition, for instance), so nothing evaluates it.
+``usdSomigliana:BakeValidator``
+    For the bakes in the stage's layer stack (deform outputs and stitched farm bakes, which
+    record the binding fingerprint of every prim they bake): a warning ``BakeStale`` when a
+    bake, or a chunk of a stitched one, was computed from another binding than the one the
+    stage holds now (the prim was rebound since); an error ``ChunkMissing`` when a stitched
+    bake names a chunk layer that does not exist.
 
-Registration happens on import and is idempotent; :func:`validate` runs all five on a stage.
+Registration happens on import and is idempotent; :func:`validate` runs all six on a stage.
 """
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
-from pxr import Gf, Usd, UsdGeom, UsdValidation
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdValidation
 
 from .. import tolerances as tol
 from ..extension import overlapping_faces
 from ..text import plural
-from .read import extended_summary
+from .evaluate import binding_fingerprint
+from .files import CHUNK_DATA
+from .read import extended_summary, read_binding_info
 from .schema import BIND_TIME, CAGE_REST_POINTS, REST_POINTS, SCHEMA_NAME, is_bound
 from .stage_geometry import describe_time, world_points
 from .status import binding_status, cage_target, inspect_binding
@@ -61,9 +71,10 @@ _CAGE_ANIMATION = f"{KEYWORD}:CageAnimationValidator"
 _REST_POSE = f"{KEYWORD}:RestPoseValidator"
 _NOT_APPLIED = f"{KEYWORD}:SchemaNotAppliedValidator"
 _CAGE_FIT = f"{KEYWORD}:CageFitValidator"
+_BAKE = f"{KEYWORD}:BakeValidator"
 
 #: The registered validator names, in the order :func:`validate` runs them.
-VALIDATOR_NAMES = (_BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED, _CAGE_FIT)
+VALIDATOR_NAMES = (_BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED, _CAGE_FIT, _BAKE)
 
 _ERROR = UsdValidation.ValidationErrorType.Error
 _WARN = UsdValidation.ValidationErrorType.Warn
@@ -217,6 +228,56 @@ def _check_cage_fit(prim: Usd.Prim, _time_range=None):
     return errors
 
 
+def _check_bake(prim: Usd.Prim, _time_range=None):
+    if not is_bound(prim):
+        return []
+    try:
+        current = binding_fingerprint(read_binding_info(prim))
+    except ValueError:
+        return []  # an unreadable binding: the BindingValidator reports it
+    path = str(prim.GetPath())
+    errors = []
+    for layer in prim.GetStage().GetLayerStack(includeSessionLayers=False):
+        data = layer.customLayerData.get(CHUNK_DATA) or {}
+        baked = dict(data.get("bindings") or {})
+        if path not in baked:
+            continue
+        name = layer.realPath or layer.identifier
+        if baked[path] != current:
+            errors.append(_error(
+                "BakeStale", _WARN, prim,
+                f"the points of {path} baked in {name} were computed from another binding "
+                f"than the one the stage holds now (it was rebound since): bake it again"))
+            continue
+        folder = os.path.dirname(layer.realPath) if layer.realPath else None
+        for chunk in list(data.get("chunks") or []) if folder else []:
+            file = os.path.normpath(os.path.join(folder, chunk))
+            recorded = _chunk_binding(file, path)
+            if recorded is None:
+                errors.append(_error(
+                    "ChunkMissing", _ERROR, prim,
+                    f"the stitched bake {name} reads chunk {file}, which does not exist (or "
+                    f"is not a chunk): bake its frames again and stitch"))
+            elif recorded != current:
+                errors.append(_error(
+                    "BakeStale", _WARN, prim,
+                    f"chunk {file} of the stitched bake {name} was computed from another "
+                    f"binding of {path} than the one the stage holds now: bake it again"))
+    return errors
+
+
+def _chunk_binding(path: str, prim_path: str) -> str | None:
+    """The binding fingerprint a chunk layer records for a prim, or None (no such chunk)."""
+    if not os.path.isfile(path):
+        return None
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(path, metadataOnly=True)
+    except Tf.ErrorException:
+        return None
+    data = (layer.customLayerData.get(CHUNK_DATA) or {}) if layer else {}
+    return dict(data.get("bindings") or {}).get(prim_path)
+
+
 _DOCS = {
     _BINDING: ("Bound prims: the SomiglianaBindingAPI bind data is complete, its cage exists "
                "and is a closed triangle Mesh whose topology and point count, and the prim's "
@@ -228,6 +289,8 @@ _DOCS = {
     _NOT_APPLIED: "Prims with somigliana:* properties have SomiglianaBindingAPI applied.",
     _CAGE_FIT: ("Bound prims: no point was bound farther outside the cage than OUTSIDE_WARN of "
                 "its size or in an overlap, and the cage does not intersect itself."),
+    _BAKE: ("Bound prims: the bakes in the layer stack (and the chunks of stitched ones) "
+            "were computed from the binding the stage holds, and every chunk exists."),
 }
 
 #: name -> (task, time dependent?)
@@ -237,6 +300,7 @@ _TASKS = {
     _REST_POSE: (_check_rest_pose, False),
     _NOT_APPLIED: (_check_schema_applied, False),
     _CAGE_FIT: (_check_cage_fit, False),
+    _BAKE: (_check_bake, False),
 }
 
 
