@@ -20,6 +20,7 @@ from ._progress import make_progress
 from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
 from .cage import as_query_points, validate_cage
 from .checks import check_choice, check_chunk_size, check_dtype
+from .compression import check_tolerance
 from .signals import check_terminated
 
 __all__ = [
@@ -29,6 +30,7 @@ __all__ = [
     "PreparedPoints",
     "SomiglianaBinding",
     "block_rows",
+    "check_tolerance",
     "coordinate_chunks",
     "fill_chunks",
     "green_coordinates",
@@ -110,6 +112,18 @@ def _prepare_3d(cage_points, cage_faces, points, chunk_size, outside: str = "err
         farthest = float(np.linalg.norm(pts[bad] - q, axis=1).max()) / cage.size
         refuse_outside(winding, on_cage, farthest=farthest)
     return cage, geo, pts, pts, None
+
+
+def _compressed(kind_name, cage_points, cage_faces, points, chunk_size, outside, tolerance,
+                dtype, progress):
+    """The compressed binding of a kind (:mod:`usd_somigliana.compression`)."""
+    from .compression import compress
+    from .kinds import kind
+
+    prepared = prepare_points(cage_points, cage_faces, points, chunk_size=chunk_size,
+                              outside=outside)
+    return compress(kind(kind_name), prepared, tolerance, dtype=dtype, progress=progress,
+                    label=f"{kind_name} compressed bind")
 
 
 def _extended(binding, extension):
@@ -275,7 +289,8 @@ def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel)
 
 def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                            progress: bool | Callable[[int, int], None] | None = None,
-                           dtype=np.float64, outside: str = "extend") -> SomiglianaBinding:
+                           dtype=np.float64, outside: str = "extend",
+                           tolerance: float | None = None) -> SomiglianaBinding:
     """Somigliana coordinates of points inside a closed triangle cage, in closed form.
 
     Parameters
@@ -304,6 +319,13 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         anchor just inside its closest face, whose coordinates are stored, and is carried by
         that face's deformation gradient at every frame (:mod:`usd_somigliana.extension`;
         docs/theory.md section 10); ``binding.extension`` says which points and how far.
+    tolerance : float in [0, 0.1), optional
+        None (or 0): the dense binding, exact to float64 round-off. A number: a
+        :class:`usd_somigliana.compression.CompressedBinding`, whose deformed points stay
+        within ``tolerance`` x the largest extent of the cage's bounding box of the dense
+        result; bounded on every point for probe motions of the cage and every variant (see
+        :func:`usd_somigliana.compression.compress` for exactly what is checked and how).
+        Computed one leaf of points at a time: the dense rows never exist.
 
     Returns
     -------
@@ -340,6 +362,10 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     from . import _kernels3d as k3
 
     dtype = check_dtype(dtype)
+    tolerance = check_tolerance(tolerance)
+    if tolerance is not None:
+        return _compressed("somigliana", cage_points, cage_faces, points, chunk_size,
+                           outside, tolerance, dtype, progress)
     cage, geo, pts, at, ext = _prepare_3d(cage_points, cage_faces, points, chunk_size, outside)
     (data,) = fill_chunks(pts.shape[0], [10 * cage.n_vertices + 7 * cage.n_faces], dtype,
                           chunk_size, progress, "somigliana bind",
@@ -349,7 +375,8 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
 
 def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                       progress: bool | Callable[[int, int], None] | None = None,
-                      dtype=np.float64, outside: str = "extend") -> GreenBinding:
+                      dtype=np.float64, outside: str = "extend",
+                      tolerance: float | None = None) -> GreenBinding:
     """Green coordinates of points inside a closed triangle cage (Lipman et al. 2008).
 
     Parameters
@@ -361,6 +388,8 @@ def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None
         Query points strictly inside the cage.
     chunk_size, progress, dtype
         As in :func:`somigliana_coordinates`.
+    tolerance : float in [0, 0.1), optional
+        As in :func:`somigliana_coordinates`: a compressed binding within it.
 
     Returns
     -------
@@ -387,6 +416,10 @@ def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None
     from . import _kernels3d as k3
 
     dtype = check_dtype(dtype)
+    tolerance = check_tolerance(tolerance)
+    if tolerance is not None:
+        return _compressed("green", cage_points, cage_faces, points, chunk_size,
+                           outside, tolerance, dtype, progress)
     cage, geo, pts, at, ext = _prepare_3d(cage_points, cage_faces, points, chunk_size, outside)
     phi, psi = fill_chunks(pts.shape[0], [cage.n_vertices, cage.n_faces], dtype, chunk_size,
                            progress, "green bind",
@@ -397,7 +430,8 @@ def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None
 
 def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                            progress: bool | Callable[[int, int], None] | None = None,
-                           dtype=np.float64, outside: str = "extend") -> MeanValueBinding:
+                           dtype=np.float64, outside: str = "extend",
+                           tolerance: float | None = None) -> MeanValueBinding:
     """Mean value coordinates of points inside a closed triangle cage (Ju et al. 2005).
 
     Parameters
@@ -409,6 +443,8 @@ def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         Query points strictly inside the cage.
     chunk_size, progress, dtype
         As in :func:`somigliana_coordinates`.
+    tolerance : float in [0, 0.1), optional
+        As in :func:`somigliana_coordinates`: a compressed binding within it.
 
     Returns
     -------
@@ -429,6 +465,10 @@ def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     from . import _mvc
 
     dtype = check_dtype(dtype)
+    tolerance = check_tolerance(tolerance)
+    if tolerance is not None:
+        return _compressed("meanValue", cage_points, cage_faces, points, chunk_size,
+                           outside, tolerance, dtype, progress)
     cage, _, pts, at, ext = _prepare_3d(cage_points, cage_faces, points, chunk_size, outside)
     (w,) = fill_chunks(pts.shape[0], [cage.n_vertices], dtype, chunk_size, progress,
                        "mean value bind",

@@ -139,6 +139,11 @@ def kind_of(binding) -> CoordinateKind:
     """
     entry = _BY_CLASS.get(type(binding))
     if entry is None:
+        from .compression import CompressedBinding
+
+        if isinstance(binding, CompressedBinding):
+            return kind(binding.kind)
+    if entry is None:
         names = ", ".join(k.binding.__name__ for k in KINDS[:-1])
         raise ParameterError("binding", f"must be a {names} or {KINDS[-1].binding.__name__}; "
                                         f"got {type(binding).__name__}")

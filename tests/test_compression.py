@@ -1,0 +1,171 @@
+"""Compressed bindings: deformed points within the tolerance of the dense binding's, for
+every kind and variant and for motions the compressor never probed; rest pose and
+similarities; sizes; refusals.
+
+The reference is always the dense binding of the same points (exact to float64 round-off),
+deformed with the same options; the error is measured relative to the largest extent of
+the cage's bounding box, the quantity the tolerance bounds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tolerances as tol
+from cages import clothing_asset, icosphere, inside_points_3d
+
+import usd_somigliana as us
+from usd_somigliana import compression
+
+TOLERANCE = 1e-5
+
+
+def _ellipsoid(subdivisions: int = 2):
+    v, f = icosphere(subdivisions)
+    return v * [1.0, 0.7, 1.3], f
+
+
+def _surface(n: int) -> np.ndarray:
+    """A closed bumpy surface inside the ellipsoid cage (points 0.2 of its size from it)."""
+    i = np.arange(n) + 0.5
+    polar, azim = np.arccos(1.0 - 2.0 * i / n), np.pi * (1.0 + 5.0 ** 0.5) * i
+    r = 0.8 * (1.0 + 0.05 * np.sin(5.0 * polar) * np.sin(3.0 * azim))
+    d = np.c_[np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)]
+    return 0.95 * r[:, None] * d * [1.0, 0.7, 1.3]
+
+
+def _unprobed_motions(v: np.ndarray, seed: int = 7) -> np.ndarray:
+    """(4, V, 3): a 60-degree twist with a 1.6x stretch, a 75-degree bend, noise on a bend,
+    and a 0.6x squash: none of them is a probe of the compressor."""
+    rng = np.random.default_rng(seed)
+    z = (v[:, 2] - v[:, 2].min()) / np.ptp(v[:, 2])
+    out = []
+    for twist, bend, stretch, noise in ((np.pi / 3, 0, 1.6, 0), (0, 1.3, 1, 0),
+                                        (0.4, 0.9, 1.2, 0.03), (0, 0, 0.6, 0)):
+        a = twist * z
+        w = np.c_[np.cos(a) * v[:, 0] - np.sin(a) * v[:, 1],
+                  np.sin(a) * v[:, 0] + np.cos(a) * v[:, 1], v[:, 2] * (1 + (stretch - 1) * z)]
+        b = bend * z
+        w = np.c_[w[:, 0], np.cos(b) * w[:, 1] - np.sin(b) * w[:, 2],
+                  np.sin(b) * w[:, 1] + np.cos(b) * w[:, 2]]
+        out.append(w + noise * rng.standard_normal(v.shape))
+    return np.stack(out)
+
+
+def _error(dense, compressed, frames, **options) -> float:
+    extent = np.ptp(dense.cage.points, axis=0).max()
+    return float(np.abs(us.deform(compressed, frames, **options)
+                        - us.deform(dense, frames, **options)).max() / extent)
+
+
+SOMIGLIANA_VARIANTS = [{"poisson_ratio": nu, "blend": blend, "bulge": bulge}
+                       for nu in (0.0, 0.25, 0.45) for blend in (0.0, 0.5, 1.0)
+                       for bulge in (0.0, 0.7, 2.0)]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    v, f = _ellipsoid(2)
+    x = _surface(6000)
+    return v, f, x, us.somigliana_coordinates(v, f, x)
+
+
+@pytest.fixture(scope="module")
+def compressed(scene):
+    v, f, x, _ = scene
+    return us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
+
+
+def test_somigliana_within_the_tolerance_for_every_variant_and_unprobed_motion(scene,
+                                                                              compressed):
+    v, _, _, dense = scene
+    frames = _unprobed_motions(v)
+    worst = max(_error(dense, compressed, frames, **o) for o in SOMIGLIANA_VARIANTS)
+    assert worst <= TOLERANCE
+    assert compressed.ratio > 1.5          # it compressed (measured: 2.2x on this scene)
+    assert compressed.nbytes < compressed.dense_nbytes == dense.data.nbytes
+
+
+@pytest.mark.parametrize("function", [us.green_coordinates, us.mean_value_coordinates])
+def test_green_and_mean_value_within_the_tolerance(scene, function):
+    v, f, x, _ = scene
+    dense = function(v, f, x)
+    small = function(v, f, x, tolerance=TOLERANCE)
+    assert _error(dense, small, _unprobed_motions(v)) <= TOLERANCE
+
+
+def test_rest_pose_and_similarities_are_reproduced_within_the_tolerance(scene, compressed):
+    v, _, x, _ = scene
+    extent = np.ptp(v, axis=0).max()
+    rot = np.array([[0.0, -0.6, 0.8], [1.0, 0.0, 0.0], [0.0, 0.8, 0.6]])
+    moved = 2.0 * v @ rot.T + [3.0, -1.0, 0.5]
+    for o in SOMIGLIANA_VARIANTS[::4]:
+        assert np.abs(us.deform(compressed, v, **o) - x).max() <= TOLERANCE * extent
+        want = 2.0 * x @ rot.T + [3.0, -1.0, 0.5]
+        assert np.abs(us.deform(compressed, moved, **o) - want).max() <= 2 * TOLERANCE * extent
+
+
+def test_compressed_deform_batches_and_precisions_agree(scene, compressed):
+    v, _, _, dense = scene
+    frames = np.repeat(_unprobed_motions(v)[:2], 20, axis=0)        # 40 frames
+    one = us.deform(compressed, frames, dtype=np.float64)
+    from usd_somigliana.deform import _evaluate
+
+    batched = _evaluate(compressed, frames, dtype=np.float64, product_bytes=2 ** 16)
+    extent = np.ptp(v, axis=0).max()
+    assert np.abs(one - batched).max() <= tol.FLOAT64_EVAL * extent   # other BLAS shapes
+    single = us.deform(compressed, frames[0], dtype=np.float32)
+    assert np.abs(single - one[0]).max() <= TOLERANCE * extent
+    assert _error(dense, compressed, frames[:1]) <= TOLERANCE
+
+
+def test_float32_storage_and_points_bound_outside(scene):
+    v, f, x, _ = scene
+    outside = np.vstack([x[:2000], 1.05 * v[:40]])                  # 40 points past the cage
+    dense = us.somigliana_coordinates(v, f, outside)
+    small = us.somigliana_coordinates(v, f, outside, tolerance=TOLERANCE, dtype=np.float32)
+    assert small.dtype == np.float32 and small.extension is not None
+    assert small.extension.index.size == dense.extension.index.size == 40
+    assert _error(dense, small, _unprobed_motions(v), blend=1.0, bulge=0.7) <= TOLERANCE
+
+
+def test_the_garment_asset(tmp_path):
+    cv, cf, dv, mv, _ = clothing_asset()
+    dense = us.somigliana_coordinates(cv, cf, mv)
+    small = us.somigliana_coordinates(cv, cf, mv, tolerance=TOLERANCE)
+    for o in SOMIGLIANA_VARIANTS[::3]:
+        assert _error(dense, small, dv[None], **o) <= TOLERANCE
+
+
+def test_another_cage_and_volume_points():
+    v, f = icosphere(1)
+    x = inside_points_3d(v, f, 3000, np.random.default_rng(2))
+    dense = us.somigliana_coordinates(v, f, x)
+    small = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
+    frames = _unprobed_motions(v)
+    assert max(_error(dense, small, frames, **o) for o in SOMIGLIANA_VARIANTS[::2]) <= TOLERANCE
+
+
+@pytest.mark.parametrize("bad", [-1e-5, float("nan"), float("inf"), 0.1, 0.5, True, "1e-5"])
+def test_bad_tolerances_are_refused_naming_the_parameter(scene, bad):
+    v, f, x, _ = scene
+    with pytest.raises(us.ParameterError, match="tolerance"):
+        us.somigliana_coordinates(v, f, x[:10], tolerance=bad)
+
+
+def test_zero_tolerance_is_the_dense_binding(scene):
+    v, f, x, _ = scene
+    assert isinstance(us.somigliana_coordinates(v, f, x[:10], tolerance=0),
+                      us.SomiglianaBinding)
+    assert compression.check_tolerance(None) is None
+
+
+def test_dense_rows_of_the_blocks_are_within_the_truncation(scene, compressed):
+    _, _, _, dense = scene
+    rows = compressed.dense_rows()
+    exact = dense.data
+    assert rows.shape == exact.shape
+    # singular values below TRUNCATION x tolerance x the leaf's largest entry are dropped:
+    # an entry moves by at most that much per dropped value, far less than the entries
+    assert np.abs(rows - exact).max() <= 0.01 * np.abs(exact).max()
+    assert np.abs(rows - exact).max() > 0.0            # it is not the dense binding
