@@ -266,13 +266,14 @@ class CompressedBinding:
         return out
 
 
-def _low_rank(block: np.ndarray, threshold: float, rng) -> tuple | None:
+def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48) -> tuple | None:
     """(U, Vt) with block ~ U @ Vt keeping singular values above ``threshold`` (a randomized
-    range finder that doubles its sample until it sees one below), or None when storing it
-    so is not smaller than dense."""
+    range finder that starts from ``guess`` + 16 samples, the rank of a similar block, and
+    doubles its sample until it sees values below), or None when storing it so is not
+    smaller than dense."""
     m, n = block.shape
     limit = (m * n) // (m + n)          # ranks at or above this save nothing
-    sample = min(limit, 64)
+    sample = min(limit, max(16, guess + 16))
     while sample > 0:
         omega = rng.standard_normal((n, min(n, sample + 8)))
         Q, _ = np.linalg.qr(block @ omega)
@@ -330,6 +331,7 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     rng = np.random.default_rng(0)
     buffer = np.empty((min(LEAF_POINTS, max(1, len(pts))), width))
     blocks = []
+    ranks = [48] * len(groups)          # each group's last rank: the next leaf's first guess
     report = make_progress(progress, len(pts), label)
     done = 0
     try:
@@ -344,12 +346,14 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
                 stored, approx = [], np.zeros_like(exact)
                 for g, cols in enumerate(groups):
                     block = rows[:, cols]
-                    low = _low_rank(block, truncation * tolerance * scale, rng)
+                    low = _low_rank(block, truncation * tolerance * scale, rng, ranks[g])
                     if low is None:
+                        ranks[g] = min(block.shape)
                         stored.append((g, block.astype(dtype), None))
                         approx += block @ probes[cols]
                     else:
                         U, Vt = (x.astype(dtype) for x in low)
+                        ranks[g] = U.shape[1]
                         stored.append((g, U, Vt))
                         approx += U.astype(np.float64) @ (Vt.astype(np.float64) @ probes[cols])
                 error = np.abs(approx - exact).max(initial=0.0)

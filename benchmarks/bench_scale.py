@@ -1,0 +1,114 @@
+"""Scale benchmark: compressed bindings (``tolerance=``) against dense ones, in one run.
+
+Scenes: ``big`` (by default 300,000 points on the closed bumpy surface of bench_memory.py
+inside the hull cage of 502 vertices / 1,000 faces) and ``paper`` (39,000 points filling
+the paper-size 184-face cage). For the chosen scene it prints:
+
+- the compressed bind's time and peak memory (the process's peak RSS right after it);
+- the dense bind's time, estimated from a subset and scaled by the point count;
+- the compressed size against the dense size (computed, not allocated) and the ratio;
+- the largest deformed-point error against dense coordinates on --sample points (dense
+  rows for those only), relative to the cage's largest extent, for the global variant and
+  the local variant with bulge, on a twisted, bent and stretched cage;
+- deform time per frame: compressed on all points against dense (float32, as USD stores
+  it) on a --subset of points, scaled by the point count.
+
+The machine is shared and noisy: compare the ratios within one run. Never asserts.
+Run: python benchmarks/bench_scale.py [--scene big|paper] [--points N] [--tolerance 1e-5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_memory import bumpy_surface
+from bench_usd import posed
+from scene import hull_cage, paper_cage, paper_points
+
+
+def _peak_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", choices=("big", "paper"), default="big")
+    ap.add_argument("--points", type=int, default=None)
+    ap.add_argument("--cage-vertices", type=int, default=502)
+    ap.add_argument("--tolerance", type=float, default=1e-5)
+    ap.add_argument("--sample", type=int, default=2000)
+    ap.add_argument("--subset", type=int, default=30000)
+    ap.add_argument("--frames", type=int, default=8)
+    args = ap.parse_args()
+    import usd_somigliana as us
+
+    if args.scene == "big":
+        v, f = hull_cage(args.cage_vertices)
+        x = bumpy_surface(args.points or 300_000)
+    else:
+        v, f = paper_cage()
+        x = paper_points(v, f, args.points or 39_000)
+    n = len(x)
+    extent = float(np.ptp(v, axis=0).max())
+    us.somigliana_coordinates(v, f, x[:500], tolerance=args.tolerance)   # compile, warm
+    base = _peak_mib()
+
+    t = time.perf_counter()
+    compressed = us.somigliana_coordinates(v, f, x, tolerance=args.tolerance,
+                                           dtype=np.float32)
+    t_bind = time.perf_counter() - t
+    peak_bind = _peak_mib()
+
+    sub = min(n, 10_000)
+    t = time.perf_counter()
+    us.somigliana_coordinates(v, f, x[:sub], dtype=np.float32)
+    t_dense = (time.perf_counter() - t) * n / sub
+
+    rng = np.random.default_rng(0)
+    sample = np.sort(rng.choice(n, size=min(n, args.sample), replace=False))
+    dense_sample = us.somigliana_coordinates(v, f, x[sample])
+    frames = np.stack([posed(v, (k + 1) / args.frames) * [1.0, 1.0, 1.0 + 0.8 * k / args.frames]
+                       for k in range(args.frames)])
+    errors = {}
+    for name, options in (("global", {"blend": 0.0}),
+                          ("local + bulge 1", {"blend": 1.0, "bulge": 1.0})):
+        got = us.deform(compressed, frames[-1:], **options)[0][sample]
+        want = us.deform(dense_sample, frames[-1:], **options)[0]
+        errors[name] = float(np.abs(got - want).max() / extent)
+
+    us.deform(compressed, frames[:1])
+    t = time.perf_counter()
+    us.deform(compressed, frames)
+    per_frame = (time.perf_counter() - t) / len(frames)
+    part = x[: min(n, args.subset)]
+    dense_part = us.somigliana_coordinates(v, f, part, dtype=np.float32)
+    us.deform(dense_part, frames[:1])
+    t = time.perf_counter()
+    us.deform(dense_part, frames)
+    dense_per_frame = (time.perf_counter() - t) / len(frames) * n / len(part)
+
+    print(f"scene {args.scene}: {n} points, cage {len(v)} vertices / {len(f)} faces, "
+          f"tolerance {args.tolerance:g}")
+    print(f"compressed bind {t_bind:8.1f} s, peak RSS {peak_bind:6.0f} MiB "
+          f"({peak_bind - base:+.0f} over the warm process); dense bind (estimated from "
+          f"{sub} points) {t_dense:6.1f} s: x{t_bind / t_dense:.2f}")
+    print(f"size: compressed {compressed.nbytes / 2**20:8.0f} MiB, dense "
+          f"{compressed.dense_nbytes / 2**20:8.0f} MiB (float32): {compressed.ratio:.2f}x smaller")
+    for name, err in errors.items():
+        print(f"largest deformed error / extent on {len(sample)} points, {name}: {err:.2e} "
+              f"({'within' if err <= args.tolerance else 'OVER'} the tolerance)")
+    print(f"deform per frame: compressed {per_frame * 1e3:8.1f} ms, dense (from {len(part)} "
+          f"points, scaled) {dense_per_frame * 1e3:8.1f} ms: x{dense_per_frame / per_frame:.2f} "
+          f"faster")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
