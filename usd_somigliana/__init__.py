@@ -9,6 +9,7 @@ from ._plugin_path import schema_plugin_path
 from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
 from .cage import validate_cage, validate_polygon
 from .checks import ParameterError
+from .compression import CompressedBinding
 from .coordinates import green_coordinates, mean_value_coordinates, somigliana_coordinates
 from .coordinates2d import (
     green_coordinates_2d,
@@ -20,6 +21,7 @@ from .deform import deform
 __version__ = "0.1.0"
 
 __all__ = [
+    "CompressedBinding",
     "GreenBinding",
     "MeanValueBinding",
     "ParameterError",

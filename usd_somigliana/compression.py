@@ -201,7 +201,7 @@ class CompressedBinding:
         self.tolerance, self._dtype = tolerance, np.dtype(dtype)
         self.row_order, self.leaf_starts = row_order, leaf_starts
         self.column_groups = column_groups
-        self.blocks = blocks            # per leaf: list of (group, U or dense, Vt or None)
+        self.blocks = blocks            # per leaf: (U_all (m, K), [(group, Vt or None, offset)])
         self.extension = extension
 
     @property
@@ -222,8 +222,8 @@ class CompressedBinding:
 
     @property
     def nbytes(self) -> int:
-        stored = sum(a.nbytes + (0 if b is None else b.nbytes)
-                     for leaf in self.blocks for _, a, b in leaf)
+        stored = sum(U.nbytes + sum(0 if Vt is None else Vt.nbytes for _, Vt, _ in parts)
+                     for U, parts in self.blocks)
         return int(stored + self.row_order.nbytes + self.leaf_starts.nbytes
                    + sum(g.nbytes for g in self.column_groups))
 
@@ -242,28 +242,47 @@ class CompressedBinding:
                 f"{self.ratio:.1f}x smaller than dense)")
 
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
-        """The rows times coefficients, (N, B) @ (B, k) -> (N, k), block by block in the
-        storage precision (one pass over the stored numbers per call)."""
+        """The rows times coefficients, (N, B) @ (B, k) -> (N, k), in the storage precision:
+        per leaf, the groups' ``Vt @ C_g`` (or ``C_g`` for a dense block) stacked, then one
+        product with the leaf's stored columns (one pass over the stored numbers)."""
         dt = self._dtype
         C = np.ascontiguousarray(coefficients, dtype=dt)
         parts = [np.ascontiguousarray(C[g]) for g in self.column_groups]
         out = np.empty((self.n_points, C.shape[1]), dtype=dt)
-        for leaf, (a, b) in enumerate(zip(self.leaf_starts[:-1], self.leaf_starts[1:])):
-            acc = np.zeros((b - a, C.shape[1]), dtype=dt)
-            for g, U, Vt in self.blocks[leaf]:
-                acc += U @ parts[g] if Vt is None else U @ (Vt @ parts[g])
-            out[self.row_order[a:b]] = acc
+        for (U, groups), a, b in zip(self.blocks, self.leaf_starts[:-1], self.leaf_starts[1:]):
+            check_terminated()
+            T = np.empty((U.shape[1], C.shape[1]), dtype=dt)
+            for g, Vt, offset in groups:
+                if Vt is None:
+                    T[offset:offset + len(parts[g])] = parts[g]
+                else:
+                    np.matmul(Vt, parts[g], out=T[offset:offset + Vt.shape[0]])
+            out[self.row_order[a:b]] = U @ T
         return out if np.dtype(dtype) == dt else out.astype(dtype)
 
     def dense_rows(self) -> np.ndarray:
         """(N, B) float64: the rows the blocks hold (for checks; allocates N B numbers)."""
         out = np.zeros((self.n_points, self.n_columns))
-        for leaf, (a, b) in enumerate(zip(self.leaf_starts[:-1], self.leaf_starts[1:])):
+        for (U, groups), a, b in zip(self.blocks, self.leaf_starts[:-1], self.leaf_starts[1:]):
             rows = self.row_order[a:b]
-            for g, U, Vt in self.blocks[leaf]:
-                block = U if Vt is None else U.astype(np.float64) @ Vt
+            for g, Vt, offset in groups:
+                width = len(self.column_groups[g]) if Vt is None else Vt.shape[0]
+                block = U[:, offset:offset + width].astype(np.float64)
+                if Vt is not None:
+                    block = block @ Vt
                 out[np.ix_(rows, self.column_groups[g])] = block
         return out
+
+
+def _pack(stored: list, dtype) -> tuple:
+    """A leaf's blocks [(group, U or dense block, Vt or None)] as (U_all, [(group, Vt,
+    offset)]): the column parts side by side in one (m, K) array of ``dtype``."""
+    U_all = np.ascontiguousarray(np.hstack([U for _, U, _ in stored]), dtype=dtype)
+    groups, offset = [], 0
+    for g, U, Vt in stored:
+        groups.append((g, None if Vt is None else np.ascontiguousarray(Vt, dtype=dtype), offset))
+        offset += U.shape[1]
+    return U_all, groups
 
 
 def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48) -> tuple | None:
@@ -362,7 +381,7 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
                 truncation /= 10.0
             else:
                 stored = [(g, rows[:, cols].astype(dtype), None) for g, cols in enumerate(groups)]
-            blocks.append(stored)
+            blocks.append(_pack(stored, dtype))
             done += len(leaf)
             report(done)
     finally:
