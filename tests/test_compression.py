@@ -169,3 +169,32 @@ def test_dense_rows_of_the_blocks_are_within_the_truncation(scene, compressed):
     # an entry moves by at most that much per dropped value, far less than the entries
     assert np.abs(rows - exact).max() <= 0.01 * np.abs(exact).max()
     assert np.abs(rows - exact).max() > 0.0            # it is not the dense binding
+
+
+def test_negligible_blocks_of_rank_zero_multiply_to_zero():
+    from usd_somigliana.compression import CompressedBinding
+
+    v, f = _ellipsoid(1)
+    x = _surface(50)
+    dense = us.somigliana_coordinates(v, f, x)
+    small = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
+    # the same rows with one group stored at rank 0 in every leaf: its columns contribute
+    # nothing, which the product must give (not uninitialised memory)
+    rows = small.dense_rows()
+    g0 = small.column_groups[0]
+    leaves = []
+    for leaf in range(len(small.leaf_widths)):
+        r = small.row_order[small.leaf_starts[leaf]:small.leaf_starts[leaf + 1]]
+        parts = [(0, np.zeros((len(r), 0)), np.zeros((0, len(g0))))]
+        parts += [(g, rows[np.ix_(r, cols)], None)
+                  for g, cols in enumerate(small.column_groups) if g]
+        from usd_somigliana.compression import _pack
+
+        leaves.append(_pack(parts, np.float64))
+    zeroed = CompressedBinding("somigliana", dense.cage, dense.points, TOLERANCE, np.float64,
+                               small.row_order, small.leaf_starts, small.column_groups,
+                               leaves)
+    C = np.random.default_rng(0).standard_normal((zeroed.n_columns, 5))
+    want = rows.copy()
+    want[:, g0] = 0.0
+    assert np.allclose(zeroed.product(C, np.float64), want @ C, rtol=0, atol=tol.FLOAT64_EVAL)

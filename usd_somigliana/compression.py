@@ -196,13 +196,38 @@ class CompressedBinding:
     """
 
     def __init__(self, kind, cage, points, tolerance, dtype, row_order, leaf_starts,
-                 column_groups, blocks, extension=None):
+                 column_groups, leaves, extension=None):
         self.kind, self.cage, self.points = kind, cage, points
         self.tolerance, self._dtype = tolerance, np.dtype(dtype)
         self.row_order, self.leaf_starts = row_order, leaf_starts
         self.column_groups = column_groups
-        self.blocks = blocks            # per leaf: (U_all (m, K), [(group, Vt or None, offset)])
         self.extension = extension
+        # flat storage, read by the compiled product: the columns permuted so that every
+        # group is a contiguous range; per leaf its stored columns U (m, K) side by side;
+        # per block (group, offset of its Vt or -1 for dense, rank, row offset in T)
+        sizes = [len(g) for g in column_groups]
+        self.column_order = (np.concatenate(column_groups) if column_groups
+                             else np.zeros(0, dtype=np.int64))
+        self.group_starts = np.cumsum([0] + sizes).astype(np.int64)
+        u_sizes = [U.size for U, _ in leaves]
+        self.u_starts = np.cumsum([0] + u_sizes).astype(np.int64)
+        self.leaf_widths = np.array([U.shape[1] for U, _ in leaves], dtype=np.int64)
+        self.u_data = (np.concatenate([U.ravel() for U, _ in leaves]) if leaves
+                       else np.zeros(0, dtype=self._dtype)).astype(self._dtype, copy=False)
+        table, vts, offset = [], [], 0
+        for _, groups in leaves:
+            for g, Vt, t_offset in groups:
+                if Vt is None:
+                    table.append((g, -1, sizes[g], t_offset))
+                else:
+                    table.append((g, offset, Vt.shape[0], t_offset))
+                    vts.append(Vt.ravel())
+                    offset += Vt.size
+        self.block_table = np.array(table, dtype=np.int64).reshape(-1, 4)
+        self.block_starts = np.cumsum([0] + [len(groups) for _, groups in leaves]).astype(
+            np.int64)
+        self.vt_data = (np.concatenate(vts) if vts else np.zeros(0)).astype(self._dtype,
+                                                                            copy=False)
 
     @property
     def dim(self) -> int:
@@ -222,10 +247,10 @@ class CompressedBinding:
 
     @property
     def nbytes(self) -> int:
-        stored = sum(U.nbytes + sum(0 if Vt is None else Vt.nbytes for _, Vt, _ in parts)
-                     for U, parts in self.blocks)
-        return int(stored + self.row_order.nbytes + self.leaf_starts.nbytes
-                   + sum(g.nbytes for g in self.column_groups))
+        arrays = (self.u_data, self.vt_data, self.block_table, self.block_starts,
+                  self.u_starts, self.leaf_widths, self.row_order, self.leaf_starts,
+                  self.column_order, self.group_starts)
+        return int(sum(a.nbytes for a in arrays))
 
     @property
     def dense_nbytes(self) -> int:
@@ -243,34 +268,37 @@ class CompressedBinding:
 
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
         """The rows times coefficients, (N, B) @ (B, k) -> (N, k), in the storage precision:
-        per leaf, the groups' ``Vt @ C_g`` (or ``C_g`` for a dense block) stacked, then one
-        product with the leaf's stored columns (one pass over the stored numbers)."""
+        per leaf, the groups' ``Vt @ C_g`` (``C_g`` for a dense block) stacked, then one
+        product with the leaf's stored columns. One compiled pass over the stored numbers
+        (:func:`usd_somigliana._compressed_kernels.leaf_products`; BLAS for each product)."""
+        from ._compressed_kernels import leaf_products
+
         dt = self._dtype
-        C = np.ascontiguousarray(coefficients, dtype=dt)
-        parts = [np.ascontiguousarray(C[g]) for g in self.column_groups]
-        out = np.empty((self.n_points, C.shape[1]), dtype=dt)
-        for (U, groups), a, b in zip(self.blocks, self.leaf_starts[:-1], self.leaf_starts[1:]):
-            check_terminated()
-            T = np.empty((U.shape[1], C.shape[1]), dtype=dt)
-            for g, Vt, offset in groups:
-                if Vt is None:
-                    T[offset:offset + len(parts[g])] = parts[g]
-                else:
-                    np.matmul(Vt, parts[g], out=T[offset:offset + Vt.shape[0]])
-            out[self.row_order[a:b]] = U @ T
+        C = np.ascontiguousarray(np.asarray(coefficients)[self.column_order], dtype=dt)
+        permuted = np.empty((self.n_points, C.shape[1]), dtype=dt)
+        if self.n_points:
+            leaf_products(self.u_data, self.u_starts, self.leaf_widths, self.leaf_starts,
+                          self.block_table, self.block_starts, self.vt_data, C,
+                          self.group_starts, permuted)
+        out = np.empty_like(permuted)
+        out[self.row_order] = permuted
         return out if np.dtype(dtype) == dt else out.astype(dtype)
 
     def dense_rows(self) -> np.ndarray:
         """(N, B) float64: the rows the blocks hold (for checks; allocates N B numbers)."""
         out = np.zeros((self.n_points, self.n_columns))
-        for (U, groups), a, b in zip(self.blocks, self.leaf_starts[:-1], self.leaf_starts[1:]):
-            rows = self.row_order[a:b]
-            for g, Vt, offset in groups:
-                width = len(self.column_groups[g]) if Vt is None else Vt.shape[0]
-                block = U[:, offset:offset + width].astype(np.float64)
-                if Vt is not None:
-                    block = block @ Vt
-                out[np.ix_(rows, self.column_groups[g])] = block
+        for leaf in range(len(self.leaf_widths)):
+            a, b = self.leaf_starts[leaf], self.leaf_starts[leaf + 1]
+            width = self.leaf_widths[leaf]
+            U = self.u_data[self.u_starts[leaf]:self.u_starts[leaf + 1]].reshape(b - a, width)
+            for g, vt_offset, rank, t_offset in self.block_table[
+                    self.block_starts[leaf]:self.block_starts[leaf + 1]]:
+                cols = self.column_groups[g]
+                block = U[:, t_offset:t_offset + rank].astype(np.float64)
+                if vt_offset >= 0:
+                    Vt = self.vt_data[vt_offset:vt_offset + rank * len(cols)]
+                    block = block @ Vt.reshape(rank, len(cols))
+                out[np.ix_(self.row_order[a:b], cols)] = block
         return out
 
 
@@ -386,5 +414,7 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
             report(done)
     finally:
         report.close()
-    return CompressedBinding(entry.name, cage, prepared.points, tolerance, dtype, row_order,
-                             leaf_starts, groups, blocks, prepared.extension)
+    binding = CompressedBinding(entry.name, cage, prepared.points, tolerance, dtype,
+                                row_order, leaf_starts, groups, blocks, prepared.extension)
+    del blocks
+    return binding
