@@ -202,32 +202,28 @@ class CompressedBinding:
         self.row_order, self.leaf_starts = row_order, leaf_starts
         self.column_groups = column_groups
         self.extension = extension
-        # flat storage, read by the compiled product: the columns permuted so that every
-        # group is a contiguous range; per leaf its stored columns U (m, K) side by side;
-        # per block (group, offset of its Vt or -1 for dense, rank, row offset in T)
+        # storage the compiled product reads: the columns permuted so that every group is a
+        # contiguous range; per leaf its stored columns U (m, K) side by side; per block
+        # (group, index of its Vt or -1 for dense, rank, row offset in T). The leaves' arrays
+        # are kept as computed (no concatenated copy: the binding is held once).
         sizes = [len(g) for g in column_groups]
         self.column_order = (np.concatenate(column_groups) if column_groups
                              else np.zeros(0, dtype=np.int64))
         self.group_starts = np.cumsum([0] + sizes).astype(np.int64)
-        u_sizes = [U.size for U, _ in leaves]
-        self.u_starts = np.cumsum([0] + u_sizes).astype(np.int64)
-        self.leaf_widths = np.array([U.shape[1] for U, _ in leaves], dtype=np.int64)
-        self.u_data = (np.concatenate([U.ravel() for U, _ in leaves]) if leaves
-                       else np.zeros(0, dtype=self._dtype)).astype(self._dtype, copy=False)
-        table, vts, offset = [], [], 0
+        self.leaf_u = [np.ascontiguousarray(U, dtype=self._dtype) for U, _ in leaves]
+        self.leaf_widths = np.array([U.shape[1] for U in self.leaf_u], dtype=np.int64)
+        table, self.block_vt = [], []
         for _, groups in leaves:
             for g, Vt, t_offset in groups:
                 if Vt is None:
                     table.append((g, -1, sizes[g], t_offset))
                 else:
-                    table.append((g, offset, Vt.shape[0], t_offset))
-                    vts.append(Vt.ravel())
-                    offset += Vt.size
+                    table.append((g, len(self.block_vt), Vt.shape[0], t_offset))
+                    self.block_vt.append(np.ascontiguousarray(Vt, dtype=self._dtype))
         self.block_table = np.array(table, dtype=np.int64).reshape(-1, 4)
         self.block_starts = np.cumsum([0] + [len(groups) for _, groups in leaves]).astype(
             np.int64)
-        self.vt_data = (np.concatenate(vts) if vts else np.zeros(0)).astype(self._dtype,
-                                                                            copy=False)
+        self._typed = None
 
     @property
     def dim(self) -> int:
@@ -247,9 +243,9 @@ class CompressedBinding:
 
     @property
     def nbytes(self) -> int:
-        arrays = (self.u_data, self.vt_data, self.block_table, self.block_starts,
-                  self.u_starts, self.leaf_widths, self.row_order, self.leaf_starts,
-                  self.column_order, self.group_starts)
+        arrays = [*self.leaf_u, *self.block_vt, self.block_table, self.block_starts,
+                  self.leaf_widths, self.row_order, self.leaf_starts, self.column_order,
+                  self.group_starts]
         return int(sum(a.nbytes for a in arrays))
 
     @property
@@ -271,15 +267,16 @@ class CompressedBinding:
         per leaf, the groups' ``Vt @ C_g`` (``C_g`` for a dense block) stacked, then one
         product with the leaf's stored columns. One compiled pass over the stored numbers
         (:func:`usd_somigliana._compressed_kernels.leaf_products`; BLAS for each product)."""
-        from ._compressed_kernels import leaf_products
+        from ._compressed_kernels import leaf_products, typed_arrays
 
         dt = self._dtype
+        if self._typed is None:   # numba's typed lists of the arrays, made once
+            self._typed = typed_arrays(self.leaf_u, dt), typed_arrays(self.block_vt, dt)
         C = np.ascontiguousarray(np.asarray(coefficients)[self.column_order], dtype=dt)
         permuted = np.empty((self.n_points, C.shape[1]), dtype=dt)
         if self.n_points:
-            leaf_products(self.u_data, self.u_starts, self.leaf_widths, self.leaf_starts,
-                          self.block_table, self.block_starts, self.vt_data, C,
-                          self.group_starts, permuted)
+            leaf_products(self._typed[0], self.leaf_starts, self.block_table,
+                          self.block_starts, self._typed[1], C, self.group_starts, permuted)
         out = np.empty_like(permuted)
         out[self.row_order] = permuted
         return out if np.dtype(dtype) == dt else out.astype(dtype)
@@ -289,15 +286,13 @@ class CompressedBinding:
         out = np.zeros((self.n_points, self.n_columns))
         for leaf in range(len(self.leaf_widths)):
             a, b = self.leaf_starts[leaf], self.leaf_starts[leaf + 1]
-            width = self.leaf_widths[leaf]
-            U = self.u_data[self.u_starts[leaf]:self.u_starts[leaf + 1]].reshape(b - a, width)
-            for g, vt_offset, rank, t_offset in self.block_table[
+            U = self.leaf_u[leaf]
+            for g, vt_index, rank, t_offset in self.block_table[
                     self.block_starts[leaf]:self.block_starts[leaf + 1]]:
                 cols = self.column_groups[g]
                 block = U[:, t_offset:t_offset + rank].astype(np.float64)
-                if vt_offset >= 0:
-                    Vt = self.vt_data[vt_offset:vt_offset + rank * len(cols)]
-                    block = block @ Vt.reshape(rank, len(cols))
+                if vt_index >= 0:
+                    block = block @ self.block_vt[vt_index]
                 out[np.ix_(self.row_order[a:b], cols)] = block
         return out
 
