@@ -28,8 +28,10 @@ def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.0, bulge: 
 
     Parameters
     ----------
-    binding : SomiglianaBinding, GreenBinding or MeanValueBinding
-        The coordinates of the points (3D or 2D, dispatched on ``binding.dim``).
+    binding : SomiglianaBinding, GreenBinding, MeanValueBinding or CompressedBinding
+        The coordinates of the points (3D or 2D, dispatched on ``binding.dim``); a
+        compressed binding (``tolerance=`` of the coordinate functions) deforms within its
+        tolerance of the dense one, with the same options.
     deformed_cage_points : (V, d) or (frames, V, d) float array
         The deformed cage vertices, in the order of the bound cage; finite.
     poisson_ratio : float in (-1, 0.5), default 0.0
