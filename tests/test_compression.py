@@ -198,3 +198,13 @@ def test_negligible_blocks_of_rank_zero_multiply_to_zero():
     want = rows.copy()
     want[:, g0] = 0.0
     assert np.allclose(zeroed.product(C, np.float64), want @ C, rtol=0, atol=tol.FLOAT64_EVAL)
+
+
+def test_a_compressed_binding_pickles_and_deforms_the_same(scene, compressed):
+    import pickle
+
+    v = scene[0]
+    frames = _unprobed_motions(v)[:1]
+    before = us.deform(compressed, frames)            # builds the compiled product's lists
+    again = pickle.loads(pickle.dumps(compressed))
+    assert np.array_equal(us.deform(again, frames), before)

@@ -225,6 +225,11 @@ class CompressedBinding:
             np.int64)
         self._typed = None
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_typed"] = None          # numba's typed lists are remade on first use
+        return state
+
     @property
     def dim(self) -> int:
         return 3
