@@ -133,22 +133,6 @@ class FarmReport:
         return sum(c.status == status for c in self.chunks)
 
 
-def _number(t: float) -> str:
-    return format(float(t), ".15g")
-
-
-def _frames_spec(frames: list) -> str:
-    """A frame spec of ascending frames: ``A:B``, ``A:BxS`` when evenly spaced, else a list."""
-    if len(frames) == 1:
-        return _number(frames[0])
-    steps = np.diff(frames)
-    if np.allclose(steps, steps[0], rtol=0, atol=1e-9):
-        stride = float(steps[0])
-        tail = "" if abs(stride - 1.0) < 1e-12 else f"x{_number(stride)}"
-        return f"{_number(frames[0])}:{_number(frames[-1])}{tail}"
-    return ",".join(_number(t) for t in frames)
-
-
 def chunk_folder(output_path) -> str:
     """The folder of a chunked bake's chunk layers: ``OUTPUT_STEM.chunks`` next to it."""
     output = os.path.abspath(os.fspath(output_path))
@@ -177,7 +161,7 @@ def plan_chunks(output_path, frames, chunk: int) -> list[Chunk]:
     -------
     list of Chunk
     """
-    from .usd.frames import as_frames
+    from .usd.frames import as_frames, frame_text, frames_spec
 
     chunk = _check_chunk(chunk)
     frames = as_frames(frames)
@@ -186,35 +170,24 @@ def plan_chunks(output_path, frames, chunk: int) -> list[Chunk]:
     out = []
     for a in range(0, len(frames), chunk):
         part = frames[a:a + chunk]
-        name = f"{stem}.{_number(part[0])}-{_number(part[-1])}.usdc"
-        out.append(Chunk(frames=part, spec=_frames_spec(part),
+        name = f"{stem}.{frame_text(part[0])}-{frame_text(part[-1])}.usdc"
+        out.append(Chunk(frames=part, spec=frames_spec(part),
                          path=os.path.join(folder, name)))
     return out
 
 
 def _whole_spec(frames) -> str:
     """The whole range as the chunks' ``within`` (the caller's spec keeps its stride)."""
-    from .usd.frames import as_frames
+    from .usd.frames import as_frames, frames_spec
 
-    return frames if isinstance(frames, str) else _frames_spec(as_frames(frames))
+    return frames if isinstance(frames, str) else frames_spec(as_frames(frames))
 
 
 def _recorded_fingerprint(path: str) -> str | None:
     """The fingerprint a complete chunk layer records, or None (no file, not a chunk)."""
-    from pxr import Sdf, Tf
+    from .usd.files import recorded_chunk_data
 
-    from .usd.files import CHUNK_DATA
-
-    if not os.path.isfile(path):
-        return None
-    try:
-        layer = Sdf.Layer.OpenAsAnonymous(path, metadataOnly=True)
-    except Tf.ErrorException:
-        return None
-    if layer is None:
-        return None
-    data = layer.customLayerData.get(CHUNK_DATA) or {}
-    return data.get("fingerprint")
+    return recorded_chunk_data(path).get("fingerprint")
 
 
 # --- clusters ---------------------------------------------------------------------------
@@ -280,14 +253,24 @@ def cluster(workers: int | None = None, scheduler: str | None = None):
         local.close()
 
 
-def _wait_some(distributed, pending: set, timeout: float = 0.5) -> set:
-    """The futures of ``pending`` that are done, waiting at most ``timeout`` s for one (so
-    that the caller sees termination signals between waits)."""
+def _as_done(distributed, futures, timeout: float = 0.5):
+    """Yield the futures as they finish, seeing termination signals between waits of at
+    most ``timeout`` s; the ones not yet yielded are cancelled when the generator is closed
+    early (the callers close it after an error or a signal)."""
+    pending = set(futures)
     try:
-        distributed.wait(list(pending), timeout=timeout, return_when="FIRST_COMPLETED")
-    except TimeoutError:
-        pass
-    return {f for f in pending if f.done()}
+        while pending:
+            check_terminated()
+            try:
+                distributed.wait(list(pending), timeout=timeout, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                pass
+            finished = {f for f in pending if f.done()}
+            pending -= finished
+            yield from finished
+    finally:
+        for future in pending:
+            future.cancel()
 
 
 def _event(message: dict) -> None:
@@ -477,35 +460,28 @@ def _bake(report: FarmReport, todo: list, source: str, within: str, options: dic
             futures[future] = c
         reporter = make_progress(progress, len(todo), "chunks")
         done = 0
-        pending = set(futures)
+        finishing = _as_done(distributed, futures)
         try:
-            while pending:
-                check_terminated()
-                finished = _wait_some(distributed, pending)
-                pending -= finished
-                for future in finished:
-                    c = futures[future]
-                    try:
-                        result = future.result()
-                    except distributed.KilledWorker as exc:
-                        raise FarmError(f"chunk {c.spec} ({c.path}): every worker that ran "
-                                        f"it died ({exc})") from None
-                    except Exception as exc:
-                        raise FarmError(f"chunk {c.spec} ({os.path.basename(c.path)}): "
-                                        f"{exc}") from exc
-                    c.worker, c.seconds = result["worker"], result["seconds"]
-                    c.peak_mib = result["peak_mib"]
-                    report.notes += [n for n in result["notes"] if n not in report.notes]
-                    c.status = "baked"
-                    done += 1
-                    reporter(done)
-                    log(f"chunk {c.spec}: baked on {c.worker} in {c.seconds:.2f} s, worker "
-                        f"peak {c.peak_mib:.0f} MiB ({done}/{len(todo)})")
-        except BaseException:
-            for future in pending:
-                future.cancel()
-            raise
+            for future in finishing:
+                c = futures[future]
+                try:
+                    result = future.result()
+                except distributed.KilledWorker as exc:
+                    raise FarmError(f"chunk {c.spec} ({c.path}): every worker that ran "
+                                    f"it died ({exc})") from None
+                except Exception as exc:
+                    raise FarmError(f"chunk {c.spec} ({os.path.basename(c.path)}): "
+                                    f"{exc}") from exc
+                c.worker, c.seconds = result["worker"], result["seconds"]
+                c.peak_mib = result["peak_mib"]
+                report.notes += [n for n in result["notes"] if n not in report.notes]
+                c.status = "baked"
+                done += 1
+                reporter(done)
+                log(f"chunk {c.spec}: baked on {c.worker} in {c.seconds:.2f} s, worker "
+                    f"peak {c.peak_mib:.0f} MiB ({done}/{len(todo)})")
         finally:
+            finishing.close()   # cancels what is left after an error or a signal
             reporter.close()
         attempts: dict = {}
         for _, message in client.get_events(EVENT_TOPIC):
@@ -575,20 +551,14 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
                     future = client.submit(_bind_rows, kind_name, remote_points, remote_faces,
                                            points[a:b], pure=False)
                     futures[future] = (j, a, b)
-            pending = set(futures)
+            finishing = _as_done(distributed, futures)
             try:
-                while pending:
-                    check_terminated()
-                    finished = _wait_some(distributed, pending)
-                    pending -= finished
-                    for future in finished:
-                        j, a, b = futures.pop(future)
-                        yield j, a, b, future.result()
-                        future.release()
-            except BaseException:
-                for future in pending:
-                    future.cancel()
-                raise
+                for future in finishing:
+                    j, a, b = futures.pop(future)
+                    yield j, a, b, future.result()
+                    future.release()
+            finally:
+                finishing.close()   # cancels what is left after an error or a signal
 
         start = time.perf_counter()
         bound = bind_file(input_path, output_path, cage, meshes, rows_map=rows_map, **options)

@@ -308,13 +308,7 @@ def _cage_samples_note(cage: _Cage, frames: list, report: DeformReport) -> None:
     points = UsdGeom.Mesh(prim).GetPointsAttr().GetTimeSamples()
     if points:
         ranges.append(("points", points[0], points[-1]))
-    xform_times = []
-    p = prim
-    while p and not p.IsPseudoRoot():
-        xformable = UsdGeom.Xformable(p)
-        if xformable:
-            xform_times += xformable.GetTimeSamples()
-        p = p.GetParent()
+    xform_times = _transform_samples(prim)
     if xform_times:
         ranges.append(("transforms", min(xform_times), max(xform_times)))
     for what, lo, hi in ranges:
@@ -339,22 +333,24 @@ def _animation_span(targets: list) -> tuple | None:
             if cage:
                 prims.append(cage)
     times: list = []
-    seen = set()
     for prim in prims:
         for attr in prim.GetAttributes():
             samples = attr.GetTimeSamples()
             if samples:
                 times += [samples[0], samples[-1]]
-        parent = prim.GetParent()
-        while parent and not parent.IsPseudoRoot() and parent.GetPath() not in seen:
-            seen.add(parent.GetPath())
-            xformable = UsdGeom.Xformable(parent)
-            if xformable:
-                samples = xformable.GetTimeSamples()
-                if samples:
-                    times += [samples[0], samples[-1]]
-            parent = parent.GetParent()
+        times += _transform_samples(prim)
     return (min(times), max(times)) if times else None
+
+
+def _transform_samples(prim: Usd.Prim) -> list:
+    """The authored time samples of the transforms of a prim and its ancestors."""
+    times = []
+    while prim and not prim.IsPseudoRoot():
+        xformable = UsdGeom.Xformable(prim)
+        if xformable:
+            times += xformable.GetTimeSamples()
+        prim = prim.GetParent()
+    return times
 
 
 def _hash_arrays(h, *arrays) -> None:

@@ -30,10 +30,22 @@ from .clips import author_clips, clip_roots, copy_specs, manifest_layer
 from .evaluate import DeformReport, deform_stage
 
 __all__ = ["CHUNK_DATA", "StitchReport", "bind_file", "check_paths", "chunk_data",
-           "deform_file", "stitch_files"]
+           "deform_file", "recorded_chunk_data", "stitch_files"]
 
 #: The key of a deform output's ``customLayerData`` that records what produced it.
 CHUNK_DATA = "usdSomigliana"
+
+
+def recorded_chunk_data(path) -> dict:
+    """What a deform output at ``path`` records of its run (``customLayerData[CHUNK_DATA]``,
+    read from the layer's metadata only); {} when there is no such file or record."""
+    if not os.path.isfile(path):
+        return {}
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(os.fspath(path), metadataOnly=True)
+    except Tf.ErrorException:
+        return {}
+    return dict(layer.customLayerData.get(CHUNK_DATA) or {}) if layer else {}
 
 
 def chunk_data(report: DeformReport, input_path: str) -> dict:

@@ -15,8 +15,8 @@ from pxr import Tf, UsdUtils
 
 from ..checks import ParameterError
 
-__all__ = ["FRAME_DECIMALS", "MAX_FRAMES", "as_frames", "frame_stride", "parse_frames",
-           "velocity_neighbours"]
+__all__ = ["FRAME_DECIMALS", "MAX_FRAMES", "as_frames", "frame_stride", "frame_text",
+           "frames_spec", "parse_frames", "velocity_neighbours"]
 
 #: Frame values are rounded to this many decimals, so that a spec's accumulated strides
 #: (1 + 7 x 0.1 = 1.7000000000000002) and the same frame written directly (1.7) are one frame.
@@ -112,6 +112,24 @@ def as_frames(frames, name: str = "frames") -> list[float]:
     if bad:
         raise ParameterError(name, f"must be finite; got {bad[0]!r}")
     return sorted({round(t, FRAME_DECIMALS) + 0.0 for t in values})
+
+
+def frame_text(t: float) -> str:
+    """A frame as specs and file names write it: ``1001``, ``1001.25`` (15 digits)."""
+    return format(float(t), ".15g")
+
+
+def frames_spec(frames: list) -> str:
+    """A frame spec of ascending frames, the inverse of :func:`parse_frames`: ``A:B``,
+    ``A:BxS`` when they are evenly spaced, else a comma-separated list."""
+    if len(frames) == 1:
+        return frame_text(frames[0])
+    steps = np.diff(frames)
+    if np.allclose(steps, steps[0], rtol=0, atol=1e-9):
+        stride = float(steps[0])
+        tail = "" if abs(stride - 1.0) < 1e-12 else f"x{frame_text(stride)}"
+        return f"{frame_text(frames[0])}:{frame_text(frames[-1])}{tail}"
+    return ",".join(frame_text(t) for t in frames)
 
 
 def frame_stride(spec) -> float | None:

@@ -43,13 +43,13 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdValidation
+from pxr import Gf, Usd, UsdGeom, UsdValidation
 
 from .. import tolerances as tol
 from ..extension import overlapping_faces
 from ..text import plural
 from .evaluate import binding_fingerprint
-from .files import CHUNK_DATA
+from .files import CHUNK_DATA, recorded_chunk_data
 from .read import extended_summary, read_binding_info
 from .schema import BIND_TIME, CAGE_REST_POINTS, REST_POINTS, SCHEMA_NAME, is_bound
 from .stage_geometry import describe_time, world_points
@@ -268,14 +268,7 @@ def _check_bake(prim: Usd.Prim, _time_range=None):
 
 def _chunk_binding(path: str, prim_path: str) -> str | None:
     """The binding fingerprint a chunk layer records for a prim, or None (no such chunk)."""
-    if not os.path.isfile(path):
-        return None
-    try:
-        layer = Sdf.Layer.OpenAsAnonymous(path, metadataOnly=True)
-    except Tf.ErrorException:
-        return None
-    data = (layer.customLayerData.get(CHUNK_DATA) or {}) if layer else {}
-    return dict(data.get("bindings") or {}).get(prim_path)
+    return dict(recorded_chunk_data(path).get("bindings") or {}).get(prim_path)
 
 
 _DOCS = {
