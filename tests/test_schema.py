@@ -56,6 +56,15 @@ EXPECTED = {
     "somigliana:extendedOffsets": (T.Vector3fArray, U, None, None),
     "somigliana:extendedCategories": (T.IntArray, U, None, None),
     "somigliana:extendedDistances": (T.FloatArray, U, None, None),
+    "somigliana:tolerance": (T.Double, U, None, None),
+    "somigliana:compressed:rowOrder": (T.IntArray, U, None, None),
+    "somigliana:compressed:leafStarts": (T.IntArray, U, None, None),
+    "somigliana:compressed:columnOrder": (T.IntArray, U, None, None),
+    "somigliana:compressed:groupStarts": (T.IntArray, U, None, None),
+    "somigliana:compressed:blockGroups": (T.IntArray, U, None, None),
+    "somigliana:compressed:blockRanks": (T.IntArray, U, None, None),
+    "somigliana:compressed:leftFactors": (T.FloatArray, U, None, None),
+    "somigliana:compressed:rightFactors": (T.FloatArray, U, None, None),
 }
 
 

@@ -13,8 +13,11 @@ from numba.typed import List
 
 
 def typed_arrays(arrays, dtype) -> List:
-    """A numba typed list of 2D C-contiguous arrays of ``dtype`` (empty lists typed too)."""
-    out = List.empty_list(types.Array(from_dtype(np.dtype(dtype)), 2, "C"))
+    """A numba typed list of 2D C-contiguous arrays of ``dtype`` (empty lists typed too),
+    typed read-only when any of them is (arrays viewing a file's data)."""
+    readonly = any(not a.flags.writeable for a in arrays)
+    out = List.empty_list(types.Array(from_dtype(np.dtype(dtype)), 2, "C",
+                                      readonly=readonly))
     for a in arrays:
         out.append(a)
     return out

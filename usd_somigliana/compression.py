@@ -35,9 +35,13 @@ __all__ = [
     "MAX_TOLERANCE",
     "REFINEMENTS",
     "TRUNCATION",
+    "LAYOUT_ARRAYS",
+    "MIN_RATIO",
     "CompressedBinding",
     "check_tolerance",
     "compress",
+    "factor_problems",
+    "layout_problems",
 ]
 
 #: Points per leaf at most (the rows one kernel call computes).
@@ -60,6 +64,30 @@ MAX_TOLERANCE = 0.1
 #: The share of the tolerance the a-posteriori check allows on the probe motions, leaving
 #: the rest for motions between them.
 CHECK_SHARE = 0.5
+
+#: The least saving (dense size over compressed size) a ``min_ratio`` bind asks for by
+#: default (``usdsomigliana bind --tolerance``): below it the binding is stored dense.
+MIN_RATIO = 2.0
+
+#: Leaves compressed first, spread over the points, to estimate the saving before the rest
+#: (a ``min_ratio`` compression gives up early when the estimate falls short of it).
+SAMPLE_LEAVES = 4
+
+#: The storage layout of a compressed binding: flat arrays that hold it without any Python
+#: object (what the USD layer stores, docs/schema.md). Integer arrays, then the two float
+#: arrays of factors:
+#:
+#: - ``rowOrder`` (N,): the points in leaf order (a permutation of 0..N-1);
+#: - ``leafStarts`` (L + 1,): leaf l holds rows ``rowOrder[leafStarts[l]:leafStarts[l+1]]``;
+#: - ``columnOrder`` (B,): the columns in group order (a permutation of 0..B-1);
+#: - ``groupStarts`` (G + 1,): group g is ``columnOrder[groupStarts[g]:groupStarts[g+1]]``;
+#: - ``blockGroups`` (L G,): leaf-major, each leaf's blocks list every group once;
+#: - ``blockRanks`` (L G,): the rank of each block, or -1 for a block stored dense;
+#: - ``leftFactors``: per leaf, its (m, K) columns row-major, K the sum over its blocks of
+#:   the rank (the dense block itself for -1: its group's width), in block order;
+#: - ``rightFactors``: per low-rank block in block order, its (rank, width) rows row-major.
+LAYOUT_ARRAYS = ("rowOrder", "leafStarts", "columnOrder", "groupStarts", "blockGroups",
+                 "blockRanks", "leftFactors", "rightFactors")
 
 
 def check_tolerance(tolerance, name: str = "tolerance") -> float | None:
@@ -286,6 +314,119 @@ class CompressedBinding:
         out[self.row_order] = permuted
         return out if np.dtype(dtype) == dt else out.astype(dtype)
 
+    # --- the storage layout (LAYOUT_ARRAYS) ---------------------------------------------
+
+    def layout_indices(self) -> dict:
+        """The integer arrays of :data:`LAYOUT_ARRAYS` (int64), by name."""
+        ranks = np.where(self.block_table[:, 1] < 0, -1, self.block_table[:, 2])
+        return {
+            "rowOrder": np.asarray(self.row_order, dtype=np.int64),
+            "leafStarts": np.asarray(self.leaf_starts, dtype=np.int64),
+            "columnOrder": np.asarray(self.column_order, dtype=np.int64),
+            "groupStarts": np.asarray(self.group_starts, dtype=np.int64),
+            "blockGroups": self.block_table[:, 0].copy(),
+            "blockRanks": ranks.astype(np.int64),
+        }
+
+    def layout(self) -> dict:
+        """The binding as the flat arrays of :data:`LAYOUT_ARRAYS` (int64 indices, factors
+        in the storage precision; the factors are copied into two flat arrays)."""
+        empty = np.zeros(0, dtype=self._dtype)
+        return {
+            **self.layout_indices(),
+            "leftFactors": np.concatenate([u.ravel() for u in self.leaf_u] or [empty]),
+            "rightFactors": np.concatenate([v.ravel() for v in self.block_vt] or [empty]),
+        }
+
+    def _factor_shapes(self) -> tuple[list, list]:
+        """The shapes of the leaves' stored columns and of the blocks' rows (from the
+        tables, so that they hold while a writer has released the arrays)."""
+        rows = np.diff(self.leaf_starts)
+        left = [(int(m), int(k)) for m, k in zip(rows, self.leaf_widths)]
+        sizes = np.diff(self.group_starts)
+        right = [(int(rank), int(sizes[g])) for g, vt, rank, _ in self.block_table if vt >= 0]
+        return left, right
+
+    def factor_sizes(self) -> tuple[int, int]:
+        """The lengths of the flat ``leftFactors`` and ``rightFactors`` arrays."""
+        left, right = self._factor_shapes()
+        return sum(m * k for m, k in left), sum(r * w for r, w in right)
+
+    def adopt_factors(self, left: np.ndarray, right: np.ndarray) -> None:
+        """Hold the factors as views of the flat arrays ``left`` and ``right`` (the layout's
+        ``leftFactors`` and ``rightFactors``, of the storage dtype, for example arrays a
+        file maps), in place of the binding's own: writers copy the factors out piece by
+        piece (``leaf_u[i]``, ``block_vt[i]``), releasing each (set it to None), and then
+        call this, so the binding is never held twice."""
+        left, right = np.asarray(left), np.asarray(right)
+        if (left.dtype != self._dtype or right.dtype != self._dtype
+                or (left.size, right.size) != self.factor_sizes()):
+            raise ValueError(f"adopt_factors needs {self._dtype} arrays of lengths "
+                             f"{self.factor_sizes()}; got {left.dtype} {left.size} and "
+                             f"{right.dtype} {right.size}")
+        left_shapes, right_shapes = self._factor_shapes()
+        for flat, shapes, out in ((left, left_shapes, self.leaf_u),
+                                  (right, right_shapes, self.block_vt)):
+            pos = 0
+            for i, shape in enumerate(shapes):
+                size = shape[0] * shape[1]
+                out[i] = flat[pos:pos + size].reshape(shape)
+                pos += size
+        self._typed = None
+
+    @classmethod
+    def from_layout(cls, kind: str, cage, points: np.ndarray, tolerance: float,
+                    arrays: dict, *, dtype=None, extension=None) -> CompressedBinding:
+        """A binding from the flat arrays of :data:`LAYOUT_ARRAYS` (see :meth:`layout`).
+
+        The factors are viewed, not copied, where they already have ``dtype`` (default:
+        theirs) and are contiguous.
+
+        Raises
+        ------
+        ValueError
+            If the arrays do not form a compressed binding of ``len(points)`` points and
+            the kind's columns on ``cage`` (:func:`layout_problems`: every problem, each
+            naming its array).
+        """
+        from .kinds import kind as kind_entry
+
+        nv, nf = kind_entry(kind).field_counts(3)
+        n_columns = nv * cage.n_vertices + nf * cage.n_faces
+        problems = layout_problems(arrays, len(points), n_columns)
+        if problems:
+            raise ValueError("compressed binding: " + "; ".join(f"{name} {why}"
+                                                                  for name, why in problems))
+        left = np.asarray(arrays["leftFactors"])
+        right = np.asarray(arrays["rightFactors"])
+        dtype = left.dtype if dtype is None else np.dtype(dtype)
+        ints = {name: np.asarray(arrays[name], dtype=np.int64) for name in LAYOUT_ARRAYS[:6]}
+        starts, order = ints["groupStarts"], ints["columnOrder"]
+        widths = np.diff(starts)
+        column_groups = [order[a:b] for a, b in zip(starts[:-1], starts[1:])]
+        G = len(column_groups)
+        leaf_starts = ints["leafStarts"]
+        groups, ranks = ints["blockGroups"], ints["blockRanks"]
+        leaves, lpos, rpos = [], 0, 0
+        for leaf in range(len(leaf_starts) - 1):
+            m = int(leaf_starts[leaf + 1] - leaf_starts[leaf])
+            blocks, offset = [], 0
+            for b in range(leaf * G, (leaf + 1) * G):
+                g, r = int(groups[b]), int(ranks[b])
+                if r < 0:
+                    blocks.append((g, None, offset))
+                    offset += int(widths[g])
+                else:
+                    size = r * int(widths[g])
+                    blocks.append((g, right[rpos:rpos + size].reshape(r, int(widths[g])),
+                                   offset))
+                    rpos += size
+                    offset += r
+            leaves.append((left[lpos:lpos + m * offset].reshape(m, offset), blocks))
+            lpos += m * offset
+        return cls(kind, cage, np.asarray(points, dtype=np.float64), float(tolerance), dtype,
+                   ints["rowOrder"], leaf_starts, column_groups, leaves, extension)
+
     def dense_rows(self) -> np.ndarray:
         """(N, B) float64: the rows the blocks hold (for checks; allocates N B numbers)."""
         out = np.zeros((self.n_points, self.n_columns))
@@ -300,6 +441,111 @@ class CompressedBinding:
                     block = block @ self.block_vt[vt_index]
                 out[np.ix_(self.row_order[a:b], cols)] = block
         return out
+
+
+def layout_problems(arrays: dict, n_points: int, n_columns: int) -> list[tuple[str, str]]:
+    """What keeps flat arrays from being a compressed binding's layout (:data:`LAYOUT_ARRAYS`)
+    of ``n_points`` rows and ``n_columns`` columns: [(array name, what is wrong)], empty when
+    they form one. Checks presence, integer and finite types, lengths, permutations, starts,
+    that every leaf lists every group once, ranks and the factor lengths; not the factors'
+    values (a scan: see :func:`factor_problems`)."""
+    missing = [name for name in LAYOUT_ARRAYS if arrays.get(name) is None]
+    if missing:
+        return [(name, "is missing") for name in missing]
+    a = {name: np.asarray(arrays[name]) for name in LAYOUT_ARRAYS}
+    problems = []
+    for name in LAYOUT_ARRAYS[:6]:
+        if a[name].ndim != 1 or not (a[name].size == 0 or np.issubdtype(a[name].dtype,
+                                                                          np.integer)):
+            problems.append((name, f"must be a 1D integer array; got {a[name].dtype} "
+                                   f"{a[name].shape}"))
+    for name in LAYOUT_ARRAYS[6:]:
+        if a[name].ndim != 1 or not (a[name].size == 0 or np.issubdtype(a[name].dtype,
+                                                                          np.floating)):
+            problems.append((name, f"must be a 1D float array; got {a[name].dtype} "
+                                   f"{a[name].shape}"))
+    if problems:
+        return problems
+
+    def permutation(name, size):
+        v = a[name]
+        if v.size != size:
+            return f"has {v.size} entries; expected {size}"
+        if size and (v.min() < 0 or v.max() >= size):
+            bad = int(v.max()) if v.max() >= size else int(v.min())
+            return f"indexes {bad}, outside 0..{size - 1}"
+        if size and np.any(np.bincount(v, minlength=size) != 1):
+            return f"is not a permutation of 0..{size - 1} (an index repeats)"
+        return None
+
+    def starts(name, total):
+        v = a[name]
+        if v.size < 1 or v[0] != 0 or v[-1] != total or np.any(np.diff(v) < 0):
+            head = v[:4].tolist()
+            return (f"must rise from 0 to {total}; got {v.size} entries "
+                    f"{head}{'...' if v.size > 4 else ''}")
+        return None
+
+    for name, why in (("rowOrder", permutation("rowOrder", n_points)),
+                      ("leafStarts", starts("leafStarts", n_points)),
+                      ("columnOrder", permutation("columnOrder", n_columns)),
+                      ("groupStarts", starts("groupStarts", n_columns))):
+        if why:
+            problems.append((name, why))
+    if problems:
+        return problems
+    L, G = a["leafStarts"].size - 1, a["groupStarts"].size - 1
+    groups, ranks = a["blockGroups"], a["blockRanks"]
+    for name in ("blockGroups", "blockRanks"):
+        if a[name].size != L * G:
+            problems.append((name, f"has {a[name].size} entries; expected {L * G} ({L} "
+                                   f"leaves x {G} groups)"))
+    if problems:
+        return problems
+    if groups.size:
+        if groups.min() < 0 or groups.max() >= G:
+            return [("blockGroups", f"indexes group {int(groups.max())}, outside "
+                                    f"0..{G - 1}")]
+        listed = np.sort(groups.reshape(L, G), axis=1)
+        bad = np.flatnonzero(np.any(listed != np.arange(G), axis=1))
+        if bad.size:
+            return [("blockGroups", f"of leaf {int(bad[0])} do not list every group once")]
+    widths = np.diff(a["groupStarts"])
+    rows = np.diff(a["leafStarts"])
+    if ranks.size:
+        block_width = widths[groups]
+        block_rows = np.repeat(rows, G)
+        bad = np.flatnonzero((ranks < -1) | (ranks > np.minimum(block_rows, block_width)))
+        if bad.size:
+            b = int(bad[0])
+            return [("blockRanks", f"[{b}] is {int(ranks[b])}: a rank from 0 to "
+                                   f"{int(min(block_rows[b], block_width[b]))} or -1 (dense)")]
+        stored = np.where(ranks < 0, block_width, ranks)
+        left = int(np.sum(block_rows * stored))
+        right = int(np.sum(np.where(ranks < 0, 0, ranks) * block_width))
+    else:
+        left = right = 0
+    for name, size in (("leftFactors", left), ("rightFactors", right)):
+        if a[name].size != size:
+            problems.append((name, f"has {a[name].size} values; the blocks need {size}"))
+    return problems
+
+
+def factor_problems(arrays: dict, slice_size: int = 1 << 24) -> list[tuple[str, str]]:
+    """[(array name, what is wrong)] for factors holding NaN or infinite values (scanned
+    ``slice_size`` values at a time)."""
+    problems = []
+    for name in LAYOUT_ARRAYS[6:]:
+        values = np.asarray(arrays[name]).ravel()
+        count, first = 0, None
+        for start in range(0, values.size, slice_size):
+            bad = np.flatnonzero(~np.isfinite(values[start:start + slice_size]))
+            if bad.size and first is None:
+                first = start + int(bad[0])
+            count += bad.size
+        if count:
+            problems.append((name, f"holds {count} non-finite values (first: value {first})"))
+    return problems
 
 
 def _pack(stored: list, dtype) -> tuple:
@@ -337,7 +583,8 @@ def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48) -> tupl
 
 
 def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=None,
-             label: str = "compressed bind") -> CompressedBinding:
+             label: str = "compressed bind",
+             min_ratio: float | None = None) -> CompressedBinding | None:
     """Compute and compress the rows of prepared points, one leaf at a time.
 
     What is bounded: for every bound point and every probe motion of the cage (a
@@ -362,6 +609,15 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     dtype : {numpy.float64, numpy.float32}
         Storage of the blocks.
     progress : bool or callable(done, total), optional
+    min_ratio : float >= 1, optional
+        Give up (return None) unless the compressed binding is at least this many times
+        smaller than the dense one: judged first on :data:`SAMPLE_LEAVES` leaves spread
+        over the points (compressed first; a binding whose estimate falls short stops
+        there) and then on the whole binding.
+
+    Returns
+    -------
+    CompressedBinding, or None when ``min_ratio`` is not reached
     """
     from ._progress import make_progress
 
@@ -377,12 +633,23 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     allowed = CHECK_SHARE * tolerance * extent
     rng = np.random.default_rng(0)
     buffer = np.empty((min(LEAF_POINTS, max(1, len(pts))), width))
-    blocks = []
+    blocks: list = [None] * len(leaves)
     ranks = [48] * len(groups)          # each group's last rank: the next leaf's first guess
+    sample = sorted(set(np.linspace(0, len(leaves) - 1, min(len(leaves), SAMPLE_LEAVES))
+                        .round().astype(int).tolist())) if leaves else []
+    order = sample + [i for i in range(len(leaves)) if i not in set(sample)]
+    itemsize = np.dtype(dtype).itemsize
     report = make_progress(progress, len(pts), label)
     done = 0
     try:
-        for leaf in leaves:
+        for step, index in enumerate(order):
+            if min_ratio is not None and step == len(sample) and sample:
+                dense = sum(len(leaves[i]) for i in sample) * width * itemsize
+                stored = sum(blocks[i][0].nbytes + sum(vt.nbytes for _, vt, _ in blocks[i][1]
+                                                       if vt is not None) for i in sample)
+                if dense < min_ratio * stored:
+                    return None
+            leaf = leaves[index]
             check_terminated()
             rows = buffer[: len(leaf)]
             entry.rows(cage, geo, pts[leaf], rows)
@@ -409,7 +676,7 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
                 truncation /= 10.0
             else:
                 stored = [(g, rows[:, cols].astype(dtype), None) for g, cols in enumerate(groups)]
-            blocks.append(_pack(stored, dtype))
+            blocks[index] = _pack(stored, dtype)
             done += len(leaf)
             report(done)
     finally:
@@ -417,4 +684,6 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     binding = CompressedBinding(entry.name, cage, prepared.points, tolerance, dtype,
                                 row_order, leaf_starts, groups, blocks, prepared.extension)
     del blocks
+    if min_ratio is not None and binding.ratio < min_ratio:
+        return None
     return binding

@@ -18,6 +18,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 from .. import tolerances as tol
 from ..cage import thin_faces, validate_cage
 from ..checks import ParameterError, check_choice, check_chunk_size
+from ..compression import MIN_RATIO, check_tolerance, compress
 from ..coordinates import coordinate_chunks, prepare_points
 from ..extension import OUTSIDE_MODES
 from ..kinds import kind
@@ -32,15 +33,19 @@ from .schema import (
     CAGE_FACE_COUNT,
     CAGE_REST_POINTS,
     CAGE_TOPOLOGY_HASH,
+    COMPRESSED_ARRAYS,
+    COMPRESSED_DATA,
+    COMPRESSED_FORMAT,
     COORDINATES,
+    DENSE_FORMAT,
     FACE_COORDINATES,
     FACE_COORDINATES_SHAPE,
-    FORMAT_VERSION,
     FORMAT_VERSION_ATTR,
     GEOM_BIND_TRANSFORM,
     OPTIONAL_BIND_DATA,
     PARAMETERS_BY_ATTRIBUTE,
     REST_POINTS,
+    TOLERANCE,
     VERTEX_COORDINATES,
     VERTEX_COORDINATES_SHAPE,
     extension_values,
@@ -70,7 +75,7 @@ class _Prepared:
     matrix: np.ndarray
     rest: np.ndarray
     binding: object
-    arrays: tuple         # (vertex, face) Vt.FloatArray and their shapes, as authored
+    arrays: dict          # the coordinate data as authored: attribute name -> Vt value
     authored: frozenset  # evaluation parameters that already have a value on the stage
 
 
@@ -79,7 +84,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          poisson_ratio: float | None = None, bulge: float | None = None,
          blend: float | None = None,
          progress: bool | Callable[[int, int], None] | None = None,
-         chunk_size: int | None = None, outside: str = "extend", rows_map=None) -> dict:
+         chunk_size: int | None = None, outside: str = "extend", rows_map=None,
+         tolerance: float | None = None, min_ratio: float | None = MIN_RATIO) -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -127,6 +133,17 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         evaluate), ``widths`` the row width of each; it yields (job index, start, stop,
         (stop - start, width) float32 rows of :func:`usd_somigliana.coordinates.block_rows`)
         in any order until every row is given. Default: computed here, chunk by chunk.
+        Not with ``tolerance``.
+    tolerance : float in [0, 0.1), optional
+        Compress the coordinates within this fraction of the cage's largest extent
+        (:func:`usd_somigliana.somigliana_coordinates`, ``tolerance=``): stored as
+        ``somigliana:formatVersion`` 2 (docs/schema.md). None or 0 (default): dense and
+        exact, formatVersion 1.
+    min_ratio : float >= 1 or None, default 2
+        With ``tolerance``: a prim whose compressed coordinates would not be at least this
+        many times smaller than dense ones is stored dense (exact) instead, with a note
+        (judged on a few leaves first, so hopeless compressions stop early); None
+        compresses every prim.
 
     Returns
     -------
@@ -184,6 +201,14 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
                 if given[p.name] is not None}
     check_chunk_size(chunk_size)
     check_choice(outside, "outside", OUTSIDE_MODES)
+    tolerance = check_tolerance(tolerance)
+    if min_ratio is not None and (isinstance(min_ratio, bool)
+                                  or not isinstance(min_ratio, (int, float, np.number))
+                                  or not min_ratio >= 1.0 or not np.isfinite(min_ratio)):
+        raise ParameterError("min_ratio", f"must be None or a number >= 1; got {min_ratio!r}")
+    if tolerance is not None and rows_map is not None:
+        raise ParameterError("tolerance", "cannot be combined with rows_map (bindings "
+                                          "computed elsewhere are dense); give one or the other")
     if not (progress is None or isinstance(progress, bool) or callable(progress)):
         raise ParameterError("progress", f"must be a bool, a callable(done, total) or None; "
                                          f"got {progress!r}")
@@ -273,7 +298,10 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
             if callable(progress):
                 def report(d, _t, _offset=done):
                     progress(_offset + d, total)
-            item.compute(chunk_size, report)
+            if tolerance is not None:
+                notes.append(item.compress(prim.GetPath(), tolerance, min_ratio, report))
+            if item.compressed is None:
+                item.compute(chunk_size, report)
             done += item.n
     else:
         _map_rows(rows_map, entry, rest_cage, arrays, progress, total)
@@ -294,7 +322,6 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
                                   arrays=item.arrays(), authored=authored))
 
     common = {
-        FORMAT_VERSION_ATTR: FORMAT_VERSION,
         COORDINATES: entry.name,
         BIND_TIME: time.GetValue(),
         CAGE_REST_POINTS: Vt.Vec3fArray.FromNumpy(
@@ -384,9 +411,10 @@ def resolve_bind_time(stage: Usd.Stage, cage: Usd.Prim, time) -> tuple[Usd.TimeC
 
 
 class _CoordinateArrays:
-    """The float32 coordinate arrays of one prim, filled block by block straight into the
-    Vt arrays the layer stores, and the numpy binding viewing them (read only): the binding
-    is held once, not as a numpy array and its copy."""
+    """The coordinate data of one prim as the layer stores them: dense float32 arrays filled
+    block by block straight into the Vt arrays the layer stores (allocated on first use), or
+    a compressed binding whose factors move into Vt arrays; the binding views them (read
+    only), so it is held once, not as numpy arrays and their copy."""
 
     def __init__(self, entry, cage, points: np.ndarray, chunk_size, outside):
         nv, nf = entry.field_counts(3)
@@ -395,7 +423,9 @@ class _CoordinateArrays:
         self.vw, self.fw = nv * cage.n_vertices, nf * cage.n_faces
         self.prepared = prepare_points(cage.points, cage.faces, points,
                                        chunk_size=chunk_size, outside=outside)
-        self.vertex, self.face = Vt.FloatArray(self.n * self.vw), Vt.FloatArray(self.n * self.fw)
+        self.vertex = self.face = None
+        self.compressed = None
+        self._stored = None
 
     @property
     def width(self) -> int:
@@ -403,6 +433,9 @@ class _CoordinateArrays:
 
     def fill(self, a: int, b: int, rows: np.ndarray) -> None:
         """Store the rows of points a..b (float64 or float32, (b - a, width))."""
+        if self.vertex is None:
+            self.vertex = Vt.FloatArray(self.n * self.vw)
+            self.face = Vt.FloatArray(self.n * self.fw)
         vw, fw = self.vw, self.fw
         self.vertex[a * vw:b * vw] = Vt.FloatArray.FromNumpy(
             np.ascontiguousarray(rows[:, :vw], dtype=np.float32).ravel())
@@ -416,17 +449,63 @@ class _CoordinateArrays:
                                             chunk_size=chunk_size, progress=progress,
                                             label=f"{self.entry.name} bind"):
             self.fill(a, b, rows)
+        if self.vertex is None:     # no points
+            self.fill(0, 0, np.zeros((0, self.width)))
+
+    def compress(self, path, tolerance: float, min_ratio, progress) -> str:
+        """Compress the rows (float32 blocks); the note that says how it went."""
+        self.compressed = compress(self.entry, self.prepared, tolerance, dtype=np.float32,
+                                   progress=progress, min_ratio=min_ratio,
+                                   label=f"{self.entry.name} compressed bind")
+        if self.compressed is None:
+            return (f"{path}: compressed within {tolerance:g} its coordinates would not be "
+                    f"{min_ratio:g}x smaller than dense ({self.n} points): stored dense and "
+                    f"exact (formatVersion {DENSE_FORMAT})")
+        b = self.compressed
+        return (f"{path}: coordinates compressed within {tolerance:g} of the cage's extent: "
+                f"{b.nbytes / 2**20:,.1f} MiB instead of {b.dense_nbytes / 2**20:,.1f} MiB "
+                f"dense ({b.ratio:.1f}x smaller; formatVersion {COMPRESSED_FORMAT})")
 
     def binding(self):
+        if self.compressed is not None:
+            self.arrays()       # the binding then views the layer's arrays
+            return self.compressed
         binding = self.entry.binding.from_fields(
             self.cage, self.points, np.asarray(self.vertex).reshape(self.n, self.vw),
             np.asarray(self.face).reshape(self.n, self.fw), dtype=np.float32)
         binding.extension = self.prepared.extension
         return binding
 
-    def arrays(self) -> tuple:
+    def arrays(self) -> dict:
+        """The coordinate data to author, attribute name -> Vt value."""
+        if self._stored is not None:
+            return self._stored
         V, F = self.cage.n_vertices, self.cage.n_faces
-        return (self.vertex, [self.n, V, self.nv]), (self.face, [self.n, F, self.nf])
+        shapes = {VERTEX_COORDINATES_SHAPE: Vt.IntArray([self.n, V, self.nv]),
+                  FACE_COORDINATES_SHAPE: Vt.IntArray([self.n, F, self.nf])}
+        b = self.compressed
+        if b is None:
+            self._stored = {FORMAT_VERSION_ATTR: DENSE_FORMAT, VERTEX_COORDINATES: self.vertex,
+                            FACE_COORDINATES: self.face, **shapes}
+            return self._stored
+        stored = {FORMAT_VERSION_ATTR: COMPRESSED_FORMAT, VERTEX_COORDINATES: Vt.FloatArray(),
+                  FACE_COORDINATES: Vt.FloatArray(), TOLERANCE: float(b.tolerance), **shapes}
+        for name, values in b.layout_indices().items():
+            stored[COMPRESSED_ARRAYS[name]] = Vt.IntArray.FromNumpy(values.astype(np.int32))
+        sizes = b.factor_sizes()
+        flats = []
+        for pieces, size in ((b.leaf_u, sizes[0]), (b.block_vt, sizes[1])):
+            flat, pos = Vt.FloatArray(size), 0
+            for i, piece in enumerate(pieces):
+                flat[pos:pos + piece.size] = Vt.FloatArray.FromNumpy(piece.ravel())
+                pos += piece.size
+                pieces[i] = None            # released: the binding is held once
+            flats.append(flat)
+        stored[COMPRESSED_ARRAYS["leftFactors"]] = flats[0]
+        stored[COMPRESSED_ARRAYS["rightFactors"]] = flats[1]
+        b.adopt_factors(np.asarray(flats[0]), np.asarray(flats[1]))
+        self._stored = stored
+        return stored
 
 
 def _map_rows(rows_map, entry, cage, arrays: list, progress, total: int) -> None:
@@ -485,17 +564,19 @@ def _author(layer: Sdf.Layer, item: _Prepared, cage_target: Sdf.Path, common: di
     rel.targetPathList.ClearEdits()
     rel.targetPathList.explicitItems = [cage_target]
 
-    (vertex, vertex_shape), (face, face_shape) = item.arrays
     values = dict(common)
     values[GEOM_BIND_TRANSFORM] = Gf.Matrix4d(item.matrix.tolist())
     values[REST_POINTS] = Vt.Vec3fArray.FromNumpy(
         np.ascontiguousarray(item.rest, dtype=np.float32))
-    values[VERTEX_COORDINATES] = vertex
-    values[VERTEX_COORDINATES_SHAPE] = Vt.IntArray(vertex_shape)
-    values[FACE_COORDINATES] = face
-    values[FACE_COORDINATES_SHAPE] = Vt.IntArray(face_shape)
+    values.update(item.arrays)
     for name, type_name in BIND_DATA.items():
         set_value(prim_spec, name, type_name, True, values[name])
+    compressed = values[FORMAT_VERSION_ATTR] == COMPRESSED_FORMAT
+    for name, type_name in COMPRESSED_DATA.items():
+        if compressed:
+            set_value(prim_spec, name, type_name, True, values[name])
+        elif name in prim_spec.properties:      # an earlier compressed binding's
+            prim_spec.RemoveProperty(prim_spec.properties[name])
     for name, value in extension_values(item.binding.extension).items():
         set_value(prim_spec, name, OPTIONAL_BIND_DATA[name], True, value)
 

@@ -33,6 +33,7 @@ from pxr import Sdf, Usd, UsdGeom
 from .. import tolerances as tol
 from .._progress import make_progress
 from ..checks import ParameterError, check_bool
+from ..compression import CompressedBinding
 from ..deform import deform
 from ..extension import Extension
 from ..kinds import kind
@@ -364,14 +365,17 @@ def binding_fingerprint(info: BindingInfo) -> str:
     """SHA-256 (hex) of what a stored binding was computed from and how it is laid out.
 
     Covers the coordinate kind, the format version, the bind time, the rest points, the
-    rest cage (points and triangles), both bind transforms, the coordinate array sizes and
-    the extension data (the ``somigliana:extended*`` arrays). Binding is deterministic, so
+    rest cage (points and triangles), both bind transforms, the coordinate array sizes (for
+    a compressed binding also its tolerance and stored size) and the extension data (the
+    ``somigliana:extended*`` arrays). Binding is deterministic, so
     two bindings with equal fingerprints hold the same coordinates; the coordinate arrays
     themselves (gigabytes for a production prim) are not read.
     """
     h = hashlib.sha256(b"usd_somigliana binding 1\0")
     h.update(f"{info.coordinates}|{info.format_version}|{info.bind_time}|"
              f"{info.coordinate_bytes()}|{info.cage_topology_hash}".encode())
+    if info.compressed:     # the tolerance and the stored layout's size (not its values)
+        h.update(f"|{info.tolerance!r}|{info.stored_bytes}".encode())
     _hash_arrays(h, info.rest_points, info.cage_rest_points, info.cage_faces,
                  info.geom_bind_transform, info.cage_bind_transform)
     for name in OPTIONAL_BIND_DATA:
@@ -443,6 +447,9 @@ def _units(plans: list) -> list:
         key = (info.coordinates, info.cage_rest_points.tobytes(), info.cage_faces.tobytes(),
                tuple(plan.keys))
         unit = open_units.get(key)
+        if info.compressed:     # compressed bindings are not stacked: each is a unit
+            units.append([plan])
+            continue
         if unit is None or unit[0] + plan.nbytes > UNIT_BYTES:
             unit = [0, []]
             open_units[key] = unit
@@ -463,7 +470,17 @@ def _frame_groups(keys: list) -> list:
 def _raise_not_finite(unit: list, binding, offsets, cage: _Cage, t: float) -> None:
     """Say why a deformation is not finite: a binding holding non-finite numbers (named), or
     else the cage at that frame."""
-    vertex, face = binding.fields()
+    if isinstance(binding, CompressedBinding):     # alone in its unit
+        for name, pieces in (("leftFactors", binding.leaf_u), ("rightFactors",
+                                                              binding.block_vt)):
+            if not all(np.isfinite(piece).all() for piece in pieces):
+                raise ValueError(f"the binding of {unit[0].path} holds non-finite numbers in "
+                                 f"somigliana:compressed:{name}, so its deformed points are "
+                                 f"not finite; rebind it ('usdsomigliana check' reports the "
+                                 f"binding)")
+        unit = []
+    else:
+        vertex, face = binding.fields()
     for plan, lo, hi in zip(unit, offsets[:-1], offsets[1:]):
         for what, array in (("vertexCoordinates", vertex), ("faceCoordinates", face)):
             if not np.isfinite(array[lo:hi]).all():

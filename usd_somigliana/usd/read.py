@@ -26,6 +26,8 @@ from .schema import (
     CAGE_FACE_COUNT,
     CAGE_REST_POINTS,
     CAGE_TOPOLOGY_HASH,
+    COMPRESSED_ARRAYS,
+    COMPRESSED_FORMAT,
     COORDINATE_KINDS,
     COORDINATES,
     EXTENDED_CATEGORIES,
@@ -38,6 +40,7 @@ from .schema import (
     FORMAT_VERSION_ATTR,
     GEOM_BIND_TRANSFORM,
     REST_POINTS,
+    TOLERANCE,
     VERTEX_COORDINATES,
     VERTEX_COORDINATES_SHAPE,
     is_bound,
@@ -149,6 +152,10 @@ class BindingInfo:
         Local-to-world transforms at bind time (row-vector convention).
     rest_points : (N, 3) float64 array
         The bound points in world space at bind time.
+    tolerance : float or None
+        The tolerance of a compressed (formatVersion 2) binding; None for a dense one.
+    stored_bytes : int
+        Bytes of the stored coordinate arrays (dense, or the compressed layout's).
     """
 
     prim: Usd.Prim
@@ -163,6 +170,13 @@ class BindingInfo:
     geom_bind_transform: np.ndarray
     cage_bind_transform: np.ndarray
     rest_points: np.ndarray
+    tolerance: float | None = None
+    stored_bytes: int = 0
+
+    @property
+    def compressed(self) -> bool:
+        """True for a compressed (formatVersion 2) binding."""
+        return self.tolerance is not None
 
     @property
     def path(self) -> Sdf.Path:
@@ -173,7 +187,8 @@ class BindingInfo:
         return self.cage.GetPath()
 
     def coordinate_bytes(self, itemsize: int = 4) -> int:
-        """Size of the coordinate arrays, N (nv V + nf F) x ``itemsize`` bytes."""
+        """Size of the dense coordinate arrays, N (nv V + nf F) x ``itemsize`` bytes (for a
+        compressed binding, the size it would have dense)."""
         nv, nf = kind(self.coordinates).field_counts(3)
         return itemsize * len(self.rest_points) * (nv * len(self.cage_rest_points)
                                                    + nf * self.cage_face_count)
@@ -225,10 +240,12 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64):
 
     Returns
     -------
-    binding : SomiglianaBinding, GreenBinding or MeanValueBinding
+    binding : SomiglianaBinding, GreenBinding, MeanValueBinding or CompressedBinding
         Coordinate arrays in ``dtype`` rebuilt from the stored float32 ones, with the cage
         made of ``cageRestPoints`` and the cage's current triangles, and the points
-        ``restPoints``.
+        ``restPoints``; a :class:`usd_somigliana.CompressedBinding` for a formatVersion 2
+        binding (its float32 factors viewed where the file maps them when ``dtype`` is
+        float32).
     info : BindingInfo
         The rest of the bind data.
 
@@ -241,6 +258,13 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64):
     """
     dtype = check_dtype(dtype)
     info, stored = _read_info(prim)
+    if info.compressed:
+        from ..compression import CompressedBinding
+
+        binding = CompressedBinding.from_layout(
+            info.coordinates, stored.rest_cage, info.rest_points, info.tolerance,
+            stored.layout(), dtype=dtype, extension=_extension(stored.values))
+        return binding, info
     n = len(info.rest_points)
     # float32 views of the stored arrays (no copy), converted once into the final arrays.
     vertex = np.asarray(stored.values[VERTEX_COORDINATES]).reshape(n, -1)
@@ -285,8 +309,17 @@ def _read_info(prim: Usd.Prim):
         cage_rest_points=stored.rest_cage.points,
         geom_bind_transform=np.array(values[GEOM_BIND_TRANSFORM], dtype=np.float64),
         cage_bind_transform=np.array(values[CAGE_BIND_TRANSFORM], dtype=np.float64),
-        rest_points=np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3))
+        rest_points=np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3),
+        tolerance=float(values[TOLERANCE]) if stored.compressed else None,
+        stored_bytes=_stored_bytes(values, stored.compressed))
     return info, stored
+
+
+def _stored_bytes(values: dict, compressed: bool) -> int:
+    """Bytes of the stored coordinate arrays (float32 and int32 values)."""
+    names = list(COMPRESSED_ARRAYS.values()) if compressed else [VERTEX_COORDINATES,
+                                                                   FACE_COORDINATES]
+    return 4 * sum(len(values[name]) for name in names if values.get(name) is not None)
 
 
 def bound_prims(stage: Usd.Stage, root=Sdf.Path.absoluteRootPath) -> list:
@@ -314,13 +347,17 @@ def binding_summary(prim: Usd.Prim) -> dict:
     dict
         ``prim``, ``cage`` (a path, or the list of targets when there is not exactly one),
         ``coordinates``, ``bindTime`` (None for the default time), ``N``, ``V``, ``F``,
-        ``MB`` (the stored coordinate arrays), ``parameters`` (USD name -> ``{"value",
+        ``MB`` (the stored coordinate arrays), ``denseMB`` (their dense size),
+        ``storage`` ("dense" or "compressed"), ``tolerance`` (None when dense),
+        ``parameters`` (USD name -> ``{"value",
         "authored"[, "timeSamples"]}``, only the parameters the coordinate kind reads and
         those of every kind) and ``problems`` (:func:`usd_somigliana.usd.binding_status`).
     """
     def get(name):
         attr = prim.GetAttribute(name)
         return attr.Get() if attr else None
+
+    compressed = get(FORMAT_VERSION_ATTR) == COMPRESSED_FORMAT
 
     rel = prim.GetRelationship(CAGE)
     targets = [str(t) for t in rel.GetTargets()] if rel else []
@@ -350,7 +387,11 @@ def binding_summary(prim: Usd.Prim) -> dict:
         "N": vshape[0] if vshape else None,
         "V": vshape[1] if len(vshape) > 1 else None,
         "F": fshape[1] if len(fshape) > 1 else None,
-        "MB": 4 * n_values / 1e6,
+        "MB": (_stored_bytes({a: get(a) for a in COMPRESSED_ARRAYS.values()}, True)
+               if compressed else 4 * n_values) / 1e6,
+        "denseMB": 4 * n_values / 1e6,
+        "storage": "compressed" if compressed else "dense",
+        "tolerance": _plain(get(TOLERANCE)) if compressed else None,
         "parameters": parameters,
         "extended": extended_summary(prim),
         "problems": binding_status(prim),

@@ -12,25 +12,36 @@ from __future__ import annotations
 
 from pxr import Sdf
 
+from ..compression import LAYOUT_ARRAYS
 from ..kinds import KIND_NAMES
 from ..parameters import NAMESPACE, PARAMETERS, Parameter
 from ._registration import SCHEMA_NAME
 
 __all__ = [
     "BIND_DATA",
+    "COMPRESSED_DATA",
+    "COMPRESSED_FORMAT",
     "COORDINATE_KINDS",
+    "DENSE_FORMAT",
     "FORMAT_VERSION",
     "OPTIONAL_BIND_DATA",
     "PARAMETERS_BY_ATTRIBUTE",
     "PARAMETER_FALLBACKS",
+    "READABLE_FORMATS",
     "SCHEMA_NAME",
     "extension_values",
     "is_bound",
     "value_type",
 ]
 
-#: Layout version written to ``somigliana:formatVersion``; readers refuse others.
-FORMAT_VERSION = 1
+#: The newest layout of the bind data, ``somigliana:formatVersion``: 1 stores the coordinate
+#: arrays dense, 2 compressed (the arrays of :data:`COMPRESSED_DATA`). A bind writes the
+#: oldest version that holds its binding (1 for dense ones, which readers of version 1 still
+#: read); readers read :data:`READABLE_FORMATS` and refuse others.
+FORMAT_VERSION = 2
+DENSE_FORMAT = 1
+COMPRESSED_FORMAT = 2
+READABLE_FORMATS = (DENSE_FORMAT, COMPRESSED_FORMAT)
 
 #: Allowed values of ``somigliana:coordinates`` (the kinds of :mod:`usd_somigliana.kinds`).
 COORDINATE_KINDS = KIND_NAMES
@@ -69,6 +80,20 @@ BIND_DATA = {
     VERTEX_COORDINATES_SHAPE: _T.IntArray,
     FACE_COORDINATES: _T.FloatArray,
     FACE_COORDINATES_SHAPE: _T.IntArray,
+}
+
+TOLERANCE = f"{NAMESPACE}:tolerance"
+
+#: The compressed binding's layout (:data:`usd_somigliana.compression.LAYOUT_ARRAYS`) as
+#: ``somigliana:compressed:<name>`` attributes, layout name -> attribute name.
+COMPRESSED_ARRAYS = {name: f"{NAMESPACE}:compressed:{name}" for name in LAYOUT_ARRAYS}
+
+#: Bind data of formatVersion 2 (compressed) bindings, besides :data:`BIND_DATA` (whose
+#: coordinate arrays are then empty, their shape attributes still the dense shapes).
+COMPRESSED_DATA = {
+    TOLERANCE: _T.Double,
+    **{attr: _T.FloatArray if name.endswith("Factors") else _T.IntArray
+       for name, attr in COMPRESSED_ARRAYS.items()},
 }
 
 EXTENDED_POINTS = f"{NAMESPACE}:extendedPoints"

@@ -31,6 +31,9 @@ from .schema import (
     CAGE_FACE_COUNT,
     CAGE_REST_POINTS,
     CAGE_TOPOLOGY_HASH,
+    COMPRESSED_ARRAYS,
+    COMPRESSED_DATA,
+    COMPRESSED_FORMAT,
     COORDINATE_KINDS,
     COORDINATES,
     EXTENDED_FACES,
@@ -38,12 +41,13 @@ from .schema import (
     EXTENDED_POINTS,
     FACE_COORDINATES,
     FACE_COORDINATES_SHAPE,
-    FORMAT_VERSION,
     FORMAT_VERSION_ATTR,
     OPTIONAL_BIND_DATA,
     PARAMETERS_BY_ATTRIBUTE,
+    READABLE_FORMATS,
     REST_POINTS,
     SCHEMA_NAME,
+    TOLERANCE,
     VERTEX_COORDINATES,
     VERTEX_COORDINATES_SHAPE,
     is_bound,
@@ -123,6 +127,16 @@ class StoredBinding:
     def n_cage_points(self) -> int | None:
         rest = self.values.get(CAGE_REST_POINTS)
         return None if rest is None else len(rest)
+
+    @property
+    def compressed(self) -> bool:
+        """True for a formatVersion 2 (compressed) binding."""
+        return self.values.get(FORMAT_VERSION_ATTR) == COMPRESSED_FORMAT
+
+    def layout(self) -> dict:
+        """The compressed layout's arrays (numpy views) by layout name, as far as read."""
+        return {name: np.asarray(self.values[attr]) for name, attr in COMPRESSED_ARRAYS.items()
+                if attr in self.values}
 
     @cached_property
     def kind(self) -> str | None:
@@ -212,10 +226,24 @@ class BindDataMissing(Checker):
             else:
                 stored.values[name] = value
         version = stored.values.get(FORMAT_VERSION_ATTR)
-        if version is not None and version != FORMAT_VERSION:
+        if version is not None and version not in READABLE_FORMATS:
             raise _Unreadable(self.problem(
                 f"{stored.attr_path(FORMAT_VERSION_ATTR)} is {version}; this usd_somigliana "
-                f"reads version {FORMAT_VERSION}"))
+                f"reads versions {', '.join(map(str, READABLE_FORMATS))}"))
+        if stored.compressed:
+            for name, type_name in COMPRESSED_DATA.items():
+                attr = prim.GetAttribute(name)
+                value = attr.Get() if attr else None
+                if value is None:
+                    problems.append(self.problem(
+                        f"{stored.attr_path(name)} is not authored (a formatVersion "
+                        f"{COMPRESSED_FORMAT} binding needs it; rebind)"))
+                elif attr.GetTypeName() != type_name:
+                    problems.append(self.problem(
+                        f"{stored.attr_path(name)} is {attr.GetTypeName()}, expected "
+                        f"{type_name}"))
+                else:
+                    stored.values[name] = value
         value = stored.values.get(COORDINATES)
         if value is not None and stored.kind is None:
             problems.append(self.problem(
@@ -250,7 +278,12 @@ class ArrayShape(Checker):
                     f"{stored.attr_path(shape_name)} is {shape}; expected 3 sizes >= 0"))
                 continue
             length = len(values[array])
-            if shape[0] * shape[1] * shape[2] != length:
+            if stored.compressed:
+                if length:
+                    problems.append(self.problem(
+                        f"{stored.attr_path(array)} has {length} values; a formatVersion "
+                        f"{COMPRESSED_FORMAT} (compressed) binding keeps it empty"))
+            elif shape[0] * shape[1] * shape[2] != length:
                 problems.append(self.problem(
                     f"{stored.attr_path(array)} has {length} values but {shape_name} "
                     f"{shape} needs {shape[0] * shape[1] * shape[2]}"))
@@ -287,6 +320,37 @@ class ArrayShape(Checker):
         if offsets.size and not np.isfinite(offsets).all():
             problems.append(self.problem(
                 f"{stored.attr_path(EXTENDED_OFFSETS)} holds non-finite values; rebind"))
+        return problems
+
+
+class CompressedStructure(Checker):
+    kind = "CompressedStructure"
+    description = ("a compressed (formatVersion 2) binding's somigliana:compressed:* arrays "
+                   "form its blocks: permutations of the points and columns, leaf and group "
+                   "offsets, every group once per leaf, ranks in range, factor lengths, and a "
+                   "tolerance in (0, 0.1)")
+
+    def check(self, stored):
+        from ..compression import MAX_TOLERANCE, layout_problems
+
+        if not stored.compressed:
+            return []
+        layout = stored.layout()
+        if len(layout) < len(COMPRESSED_ARRAYS):
+            return []   # BindDataMissing said which
+        problems = []
+        tolerance = stored.values.get(TOLERANCE)
+        if tolerance is not None and not (0.0 < tolerance < MAX_TOLERANCE):
+            problems.append(self.problem(
+                f"{stored.attr_path(TOLERANCE)} is {tolerance:g}; expected a number in "
+                f"(0, {MAX_TOLERANCE:g})"))
+        n, v, f = stored.n_points, stored.n_cage_points, stored.values.get(CAGE_FACE_COUNT)
+        if n is None or v is None or f is None or stored.kind is None:
+            return problems
+        nv, nf = kind(stored.kind).field_counts(3)
+        for name, why in layout_problems(layout, n, nv * v + nf * f):
+            problems.append(self.problem(f"{stored.attr_path(COMPRESSED_ARRAYS[name])} {why}; "
+                                         f"rebind"))
         return problems
 
 
@@ -400,7 +464,15 @@ class NonFiniteCoordinates(Checker):
     SLICE = 1 << 24
 
     def check(self, stored):
+        from ..compression import factor_problems
+
         problems = []
+        if stored.compressed:
+            layout = stored.layout()
+            if "leftFactors" in layout and "rightFactors" in layout:
+                for name, why in factor_problems(layout, self.SLICE):
+                    problems.append(self.problem(
+                        f"{stored.attr_path(COMPRESSED_ARRAYS[name])} {why}; rebind"))
         for name, shape_name in ((VERTEX_COORDINATES, VERTEX_COORDINATES_SHAPE),
                                  (FACE_COORDINATES, FACE_COORDINATES_SHAPE)):
             if name not in stored.values:
@@ -460,7 +532,8 @@ class ParameterOutOfRange(Checker):
 
 
 #: Every checker, in the order problems are reported.
-CHECKERS: tuple[Checker, ...] = (BindDataMissing(), ArrayShape(), CageMissing(),
+CHECKERS: tuple[Checker, ...] = (BindDataMissing(), ArrayShape(), CompressedStructure(),
+                                 CageMissing(),
                                  CageNotClosedTriangleMesh(), CageThinFaces(),
                                  CageTopologyChanged(), PointCountChanged(),
                                  NonFiniteCoordinates(), ParameterOutOfRange())
