@@ -47,7 +47,7 @@ def main() -> int:
         write_shot(d / "shot.usdc", args.points, args.frames)
         subprocess.run(exe + ["demo", str(d / "warm")], check=True, capture_output=True)
         subprocess.run(exe + ["bind", str(d / "shot.usdc"), "--cage", "/World/Cage",
-                              "--meshes", "/World/Body", "--time", "1",
+                              "--meshes", "/World/Body", "--time", "1", "--tolerance", "0",
                               "-o", str(d / "bind.usdc")], check=True)
         t_one, rss_one = run(exe + ["deform", str(d / "bind.usdc"), "--frames", frames,
                                     "-o", str(d / "single.usdc")])

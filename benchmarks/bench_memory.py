@@ -9,6 +9,7 @@ shot), and that as a multiple of the binding's size. Before the chunked bind and
 two-array read, this scene peaked at 14.4 GB (bind) and 9.9 GB (deform, 10 frames).
 
 Run: python benchmarks/bench_memory.py [--points 200000] [--cage-vertices 252] [--frames 10]
+[--tolerance 0]
 (``--points 30000`` for a quick look; the default needs about 6 GB of memory and of disk).
 """
 
@@ -40,6 +41,9 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=200_000)
     ap.add_argument("--cage-vertices", type=int, default=252)
     ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--tolerance", default="0",
+                    help="bind --tolerance (default 0: the dense binding; 1e-5 for the "
+                         "compressed one, stored where it saves 2x)")
     args = ap.parse_args(argv)
     exe = [sys.executable, "-m", "usd_somigliana.cli"]
     with tempfile.TemporaryDirectory(prefix="somigliana-bench-memory-") as tmp:
@@ -54,15 +58,18 @@ def main(argv=None) -> int:
         _, floor = run(exe + ["info", str(d / "shot.usdc")])
         t_bind, rss_bind = run(exe + ["bind", str(d / "shot.usdc"), "--cage", "/World/Cage",
                                       "--meshes", "/World/Body", "--time", "1",
+                                      "--tolerance", args.tolerance,
                                       "-o", str(d / "bind.usdc")])
         stored = os.path.getsize(d / "bind.usdc") / 2**20
         t_def, rss_def = run(exe + ["deform", str(d / "bind.usdc"), "--frames",
                                     f"1:{args.frames}", "-o", str(d / "deformed.usdc")])
     print(f"process floor (info of the shot)  {floor:7.0f} MiB")
+    print(f"bind --tolerance {args.tolerance}: bind.usdc {stored:.0f} MiB "
+          f"({binding / stored:.1f}x smaller than the dense binding)")
     for what, t, rss in (("bind  ", t_bind, rss_bind), ("deform", t_def, rss_def)):
         print(f"{what} {t:7.1f} s, peak RSS {rss:7.0f} MiB = floor + {rss - floor:7.0f} MiB "
-              f"= floor + {(rss - floor) / binding:.2f} x the binding")
-    print(f"bind.usdc {stored:.0f} MiB")
+              f"= floor + {(rss - floor) / binding:.2f} x the dense binding "
+              f"= floor + {(rss - floor) / stored:.2f} x bind.usdc")
     return 0
 
 

@@ -86,7 +86,7 @@ def main() -> int:
         # the process floor: the CLI with USD and the package imported, reading the shot
         _, rss_floor = run(exe + ["info", str(d / "shot.usdc")])
         t_bind, rss_bind = run(exe + ["bind", str(d / "shot.usdc"), "--cage", "/World/Cage",
-                                      "--meshes", "/World/Body", "--time", "1",
+                                      "--meshes", "/World/Body", "--time", "1", "--tolerance", "0",
                                       "-o", str(d / "bind.usdc")])
         t_def, rss_def = run(exe + ["deform", str(d / "bind.usdc"), "--frames",
                                     f"1:{args.frames}", "-o", str(d / "deformed.usdc")])

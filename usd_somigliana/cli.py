@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from .checks import ParameterError
+from .compression import DEFAULT_TOLERANCE, MAX_TOLERANCE, MIN_RATIO
 from .extension import OUTSIDE_MODES
 from .kinds import KIND_NAMES
 from .parameters import OVERRIDABLE
@@ -89,6 +90,30 @@ def _positive_int(option: str):
 
     parse.__name__ = option.lstrip("-")
     return parse
+
+
+def _tolerance(text: str) -> float:
+    """--tolerance: a number in [0, MAX_TOLERANCE) (0: dense and exact)."""
+    from .compression import check_tolerance
+
+    try:
+        value = float(text)
+        check_tolerance(value)
+    except (ValueError, ParameterError):
+        raise argparse.ArgumentTypeError(
+            f"must be a number in [0, {MAX_TOLERANCE:g}) (a fraction of the cage's extent; 0 "
+            f"for dense, exact coordinates); got {text!r}") from None
+    return value
+
+
+def _ratio(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (value >= 1.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a number >= 1; got {text!r}")
+    return value
 
 
 def _address(text: str) -> str:
@@ -184,9 +209,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--outside", choices=OUTSIDE_MODES, default="extend",
                    help="points outside, on, or in an overlap of the cage: bind them anchored "
                         "to their closest face (extend, the default) or refuse them (error)")
+    group = p.add_argument_group("compression")
+    group.add_argument("--tolerance", type=_tolerance, metavar="T",
+                       help=f"store the coordinates compressed (formatVersion 2), the deformed "
+                            f"points within T times the cage's largest extent of the dense "
+                            f"ones; T in [0, {MAX_TOLERANCE:g}), default {DEFAULT_TOLERANCE:g}; "
+                            f"0 stores them dense and exact (formatVersion 1)")
+    group.add_argument("--min-ratio", type=_ratio, default=MIN_RATIO, metavar="R",
+                       dest="min_ratio",
+                       help=f"store a prim dense unless compression makes it R times "
+                            f"smaller (default {MIN_RATIO:g}; 1: whenever it is smaller)")
     _add_parameters(p, "stored on the binding", stored=False)
     _add_cluster(p, "compute the coordinate rows block by block",
-                 "(the bind layer is written here)")
+                 "(the bind layer is written here; dense coordinates: --tolerance 0 is the "
+                 "default there)")
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the binding layer to write")
     p.set_defaults(func=_cmd_bind, usage_error=p.error)
@@ -326,15 +362,27 @@ def _cmd_bind(args) -> int:
     if args.workers is not None or args.scheduler is not None:
         from .farm import bind_distributed
 
+        if args.tolerance:
+            args.usage_error("--tolerance with --workers or --scheduler: a farm bind "
+                             "computes dense coordinates; give --tolerance 0 or bind on one "
+                             "machine")
         bound = bind_distributed(args.input, args.out, args.cage, args.meshes,
                                  workers=args.workers, scheduler=args.scheduler,
                                  log=_log_lines(), **options)
     else:
-        bound = bind_file(args.input, args.out, args.cage, args.meshes, **options)
+        tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
+        bound = bind_file(args.input, args.out, args.cage, args.meshes, tolerance=tolerance,
+                          min_ratio=args.min_ratio, **options)
     _say(args, f"bound {', '.join(str(p) for p in bound)} to {args.cage} "
                f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
     for line in bound.notes:
         print(f"note: {line}", file=sys.stderr)
+    if args.tolerance is not None:      # asked for: say how each prim was stored
+        for line in getattr(bound, "storage", {}).values():
+            print(f"note: {line}", file=sys.stderr)
+    else:
+        for line in getattr(bound, "storage", {}).values():
+            _say(args, line)
     return 0
 
 
@@ -489,7 +537,7 @@ def _cmd_info(args) -> int:
               f"  cage         {s['cage'] or '(none)'}\n"
               f"  coordinates  {s['coordinates']}, bound at {when}\n"
               f"  binding      N={s['N']} points, V={s['V']} cage points, F={s['F']} cage "
-              f"triangles, {s['MB']:.3g} MB\n"
+              f"triangles, {_describe_storage(s)}\n"
               f"  parameters   {params}\n"
               + (f"  extended     {_describe_extended(s['extended'])}\n"
                  if s.get("extended") else "")
@@ -497,6 +545,14 @@ def _cmd_info(args) -> int:
     if any(v.get("timeSamples") for s in summaries for v in s["parameters"].values()):
         print("(* animated: the default value is shown)")
     return 0
+
+
+def _describe_storage(s: dict) -> str:
+    if s.get("storage") != "compressed":
+        return f"{s['MB']:.3g} MB dense"
+    ratio = s["denseMB"] / s["MB"] if s["MB"] else math.inf
+    return (f"{s['MB']:.3g} MB compressed within {_fmt(s['tolerance'])} ({s['denseMB']:.3g} MB "
+            f"dense, {ratio:.1f}x smaller)")
 
 
 def _describe_extended(e: dict) -> str:
@@ -575,6 +631,7 @@ _OPTIONS = {"cage_path": "--cage", "mesh_paths": "--meshes", "prims": "--mask",
             "save_every": "--saveEvery", "time": "--time", "coordinates": "--coordinates",
             "chunk": "--chunk", "workers": "--workers", "scheduler": "--scheduler",
             "within": "--within", "chunk_paths": "CHUNK", "manifest_path": "--manifest",
+            "tolerance": "--tolerance", "min_ratio": "--min-ratio",
             **{entry.name: entry.flag for entry in OVERRIDABLE}}
 
 #: The location part of a pxr.Tf error ("Error in 'Func' at line 12 in file f.cpp : ").

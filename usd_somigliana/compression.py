@@ -22,6 +22,7 @@ with a ten times smaller truncation, and stored dense after :data:`REFINEMENTS` 
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -30,13 +31,14 @@ from .checks import ParameterError
 from .signals import check_terminated
 
 __all__ = [
+    "DEFAULT_TOLERANCE",
     "GROUP_ELEMENTS",
+    "LAYOUT_ARRAYS",
     "LEAF_POINTS",
     "MAX_TOLERANCE",
+    "MIN_RATIO",
     "REFINEMENTS",
     "TRUNCATION",
-    "LAYOUT_ARRAYS",
-    "MIN_RATIO",
     "CompressedBinding",
     "check_tolerance",
     "compress",
@@ -64,6 +66,9 @@ MAX_TOLERANCE = 0.1
 #: The share of the tolerance the a-posteriori check allows on the probe motions, leaving
 #: the rest for motions between them.
 CHECK_SHARE = 0.5
+
+#: The tolerance ``usdsomigliana bind`` compresses with unless told (``--tolerance``).
+DEFAULT_TOLERANCE = 1e-5
 
 #: The least saving (dense size over compressed size) a ``min_ratio`` bind asks for by
 #: default (``usdsomigliana bind --tolerance``): below it the binding is stored dense.
@@ -403,7 +408,7 @@ class CompressedBinding:
         ints = {name: np.asarray(arrays[name], dtype=np.int64) for name in LAYOUT_ARRAYS[:6]}
         starts, order = ints["groupStarts"], ints["columnOrder"]
         widths = np.diff(starts)
-        column_groups = [order[a:b] for a, b in zip(starts[:-1], starts[1:])]
+        column_groups = [order[a:b] for a, b in itertools.pairwise(starts)]
         G = len(column_groups)
         leaf_starts = ints["leafStarts"]
         groups, ranks = ints["blockGroups"], ints["blockRanks"]
@@ -457,13 +462,13 @@ def layout_problems(arrays: dict, n_points: int, n_columns: int) -> list[tuple[s
     for name in LAYOUT_ARRAYS[:6]:
         if a[name].ndim != 1 or not (a[name].size == 0 or np.issubdtype(a[name].dtype,
                                                                           np.integer)):
-            problems.append((name, f"must be a 1D integer array; got {a[name].dtype} "
-                                   f"{a[name].shape}"))
+            problems.append((name, (f"must be a 1D integer array; got {a[name].dtype} "
+                                   f"{a[name].shape}")))
     for name in LAYOUT_ARRAYS[6:]:
         if a[name].ndim != 1 or not (a[name].size == 0 or np.issubdtype(a[name].dtype,
                                                                           np.floating)):
-            problems.append((name, f"must be a 1D float array; got {a[name].dtype} "
-                                   f"{a[name].shape}"))
+            problems.append((name, (f"must be a 1D float array; got {a[name].dtype} "
+                                   f"{a[name].shape}")))
     if problems:
         return problems
 
@@ -498,14 +503,14 @@ def layout_problems(arrays: dict, n_points: int, n_columns: int) -> list[tuple[s
     groups, ranks = a["blockGroups"], a["blockRanks"]
     for name in ("blockGroups", "blockRanks"):
         if a[name].size != L * G:
-            problems.append((name, f"has {a[name].size} entries; expected {L * G} ({L} "
-                                   f"leaves x {G} groups)"))
+            problems.append((name, (f"has {a[name].size} entries; expected {L * G} ({L} "
+                                   f"leaves x {G} groups)")))
     if problems:
         return problems
     if groups.size:
         if groups.min() < 0 or groups.max() >= G:
-            return [("blockGroups", f"indexes group {int(groups.max())}, outside "
-                                    f"0..{G - 1}")]
+            return [("blockGroups", (f"indexes group {int(groups.max())}, outside "
+                                    f"0..{G - 1}"))]
         listed = np.sort(groups.reshape(L, G), axis=1)
         bad = np.flatnonzero(np.any(listed != np.arange(G), axis=1))
         if bad.size:
@@ -518,8 +523,8 @@ def layout_problems(arrays: dict, n_points: int, n_columns: int) -> list[tuple[s
         bad = np.flatnonzero((ranks < -1) | (ranks > np.minimum(block_rows, block_width)))
         if bad.size:
             b = int(bad[0])
-            return [("blockRanks", f"[{b}] is {int(ranks[b])}: a rank from 0 to "
-                                   f"{int(min(block_rows[b], block_width[b]))} or -1 (dense)")]
+            return [("blockRanks", (f"entry {b} is {int(ranks[b])}: a rank from 0 to "
+                                   f"{int(min(block_rows[b], block_width[b]))} or -1 (dense)"))]
         stored = np.where(ranks < 0, block_width, ranks)
         left = int(np.sum(block_rows * stored))
         right = int(np.sum(np.where(ranks < 0, 0, ranks) * block_width))

@@ -291,6 +291,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
             arrays.append(_CoordinateArrays(entry, rest_cage, x, chunk_size, outside))
         except ValueError as exc:
             raise ValueError(f"{prim.GetPath()} (bound to cage {cage_path}): {exc}") from exc
+    storage = {}
     if rows_map is None:
         done = 0
         for prim, item in zip(prims, arrays):
@@ -299,7 +300,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
                 def report(d, _t, _offset=done):
                     progress(_offset + d, total)
             if tolerance is not None:
-                notes.append(item.compress(prim.GetPath(), tolerance, min_ratio, report))
+                storage[prim.GetPath()] = item.compress(prim.GetPath(), tolerance, min_ratio,
+                                                        report)
             if item.compressed is None:
                 item.compute(chunk_size, report)
             done += item.n
@@ -338,6 +340,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     result = BindResult((item.prim.GetPath(), item.binding) for item in prepared)
     result.time = time
     result.notes = notes
+    result.storage = storage
     return result
 
 
@@ -364,10 +367,13 @@ def _polygon_notes(cage: Usd.Prim, time, points: np.ndarray) -> list:
 
 class BindResult(dict):
     """What :func:`bind` returns: a dict of prim path to binding, plus :attr:`time` (the
-    time code bound at) and :attr:`notes` (what the user should know, as ``str``)."""
+    time code bound at), :attr:`notes` (what the user should know, as ``str``) and, with
+    ``tolerance``, :attr:`storage` (prim path -> how its coordinates were stored: compressed
+    and how much smaller, or dense because compression would save too little)."""
 
     time: Usd.TimeCode
     notes: list
+    storage: dict
 
 
 def resolve_bind_time(stage: Usd.Stage, cage: Usd.Prim, time) -> tuple[Usd.TimeCode, str | None]:
@@ -458,7 +464,7 @@ class _CoordinateArrays:
                                    progress=progress, min_ratio=min_ratio,
                                    label=f"{self.entry.name} compressed bind")
         if self.compressed is None:
-            return (f"{path}: compressed within {tolerance:g} its coordinates would not be "
+            return (f"{path}: compressed within {tolerance:g}, its coordinates would not be "
                     f"{min_ratio:g}x smaller than dense ({self.n} points): stored dense and "
                     f"exact (formatVersion {DENSE_FORMAT})")
         b = self.compressed

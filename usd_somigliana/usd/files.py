@@ -24,6 +24,7 @@ from pxr import Sdf, Tf, Usd, UsdUtils, Vt
 
 from ..atomic import atomic_output
 from ..checks import ParameterError
+from ..compression import MIN_RATIO
 from ..parameters import OVERRIDABLE
 from .author import bind
 from .clips import author_clips, clip_roots, copy_specs, manifest_layer
@@ -229,7 +230,8 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
               coordinates: str = "somigliana", poisson_ratio: float | None = None,
               bulge: float | None = None, blend: float | None = None,
               progress: bool | Callable[[int, int], None] | None = None,
-              outside: str = "extend", rows_map=None) -> list:
+              outside: str = "extend", rows_map=None, tolerance: float | None = None,
+              min_ratio: float | None = MIN_RATIO) -> list:
     """Bind prims of a USD file to a cage, into a new file that sublayers the input.
 
     Parameters
@@ -255,6 +257,12 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
         As in :func:`usd_somigliana.usd.bind`.
     rows_map : callable, optional
         As in :func:`usd_somigliana.usd.bind` (a cluster computes the rows).
+    tolerance : float in [0, 0.1), optional
+        Compressed coordinates within this fraction of the cage's extent, stored as
+        formatVersion 2 (see :func:`usd_somigliana.usd.bind`); None or 0: dense, exact.
+    min_ratio : float >= 1 or None, default 2
+        As in :func:`usd_somigliana.usd.bind`: prims that compression would not make this
+        many times smaller are stored dense.
 
     Returns
     -------
@@ -282,20 +290,21 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
                           time=Usd.TimeCode.Default() if time is None else time,
                           coordinates=coordinates, layer=layer, poisson_ratio=poisson_ratio,
                           bulge=bulge, blend=blend, progress=progress, outside=outside,
-                          rows_map=rows_map)
+                          rows_map=rows_map, tolerance=tolerance, min_ratio=min_ratio)
         finally:
             del stage
     bound = BoundPrims(result)
-    bound.time, bound.notes = result.time, result.notes
+    bound.time, bound.notes, bound.storage = result.time, result.notes, result.storage
     return bound
 
 
 class BoundPrims(list):
     """What :func:`bind_file` returns: the bound prim paths, plus :attr:`time` (the time code
-    bound at) and :attr:`notes` (as :class:`usd_somigliana.usd.BindResult`)."""
+    bound at), :attr:`notes` and :attr:`storage` (as :class:`usd_somigliana.usd.BindResult`)."""
 
     time: Usd.TimeCode
     notes: list
+    storage: dict
 
 
 class StitchReport:

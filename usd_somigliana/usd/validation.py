@@ -8,7 +8,8 @@ bindings the way ``usdchecker`` checks core schemas:
 ``usdSomigliana:BindingValidator`` (errors)
     Everything :func:`usd_somigliana.usd.binding_status` finds on a bound prim, one error each,
     named by the kind of the checker that found it (:data:`usd_somigliana.usd.status.CHECKERS`:
-    ``BindDataMissing``, ``ArrayShape``, ``CageMissing``, ``CageNotClosedTriangleMesh``,
+    ``BindDataMissing``, ``ArrayShape``, ``CompressedStructure``, ``CageMissing``,
+    ``CageNotClosedTriangleMesh``,
     ``CageThinFaces``, ``CageTopologyChanged``, ``PointCountChanged``, ``NonFiniteCoordinates``,
     ``ParameterOutOfRange``; ``InvalidBinding``
     for a prim that is not a readable binding).
