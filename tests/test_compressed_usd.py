@@ -127,7 +127,7 @@ def test_compressed_and_dense_bakes_agree_within_the_tolerance(binds, tmp_path):
         assert result.returncode == 0, result.stderr
         outs.append(out)
     stage_d, limb_d = _limb(outs[0])
-    stage_c, limb_c = _limb(outs[1])
+    _stage_c, limb_c = _limb(outs[1])
     cage = UsdGeom.Mesh(stage_d.GetPrimAtPath(CAGE)).GetPointsAttr()
     points_d = UsdGeom.Mesh(limb_d).GetPointsAttr()
     points_c = UsdGeom.Mesh(limb_c).GetPointsAttr()
