@@ -171,8 +171,6 @@ def test_bind_refuses_bad_tolerances_naming_the_option(scene, tmp_path):
         assert "argument --tolerance: must be a number in [0, 0.1)" in result.stderr
     result = run(*common[:-2], "--min-ratio", "0.5", "-o", out)
     assert result.returncode == 2 and "argument --min-ratio" in result.stderr
-    result = run(*common[:-2], "--tolerance", "1e-4", "--workers", "1", "-o", out)
-    assert result.returncode == 2 and "--tolerance 0" in result.stderr
     assert list(tmp_path.iterdir()) == []
     stage = Usd.Stage.Open(str(scene))
     for bad in (-1e-3, float("nan"), 0.1, True, "1e-5"):

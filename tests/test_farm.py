@@ -24,6 +24,7 @@ from numpy.testing import assert_allclose
 from pxr import Sdf, Usd, UsdGeom, Vt
 from test_usd_evaluate import BODY, CAGE, shot
 
+import usd_somigliana as us
 import usd_somigliana.usd as su
 
 DOTS = "/World/Rig/Dots"
@@ -257,6 +258,39 @@ def test_distributed_bind_equals_the_local_bind(bound, tmp_path, scheduler, monk
                 assert y is None
                 continue
             assert np.array_equal(np.asarray(x), np.asarray(y)), (prim, name)
+
+
+@needs_dask
+def test_distributed_compressed_bind_has_the_local_blocks_within_the_tolerance(
+        bound, tmp_path, scheduler, monkeypatch):
+    """Batches of leaves compressed on workers (many: small leaves, two per batch) give the
+    single-process bind's structure, and deformed points within the tolerance of it."""
+    from usd_somigliana import compression, farm
+    from usd_somigliana.usd import schema
+
+    bind_path, _ = bound
+    shot_path = bind_path.parent / "shot.usda"
+    monkeypatch.setattr(compression, "LEAF_POINTS", 32)
+    monkeypatch.setattr(compression, "LEAF_BATCH", 2)
+    options = dict(time=1, bulge=0.5, tolerance=1e-5, min_ratio=None)
+    spread, local = tmp_path / "spread.usdc", tmp_path / "local.usdc"
+    farm.bind_distributed(shot_path, spread, CAGE, [BODY, DOTS], scheduler=scheduler,
+                          **options)
+    su.bind_file(shot_path, local, CAGE, [BODY, DOTS], **options)
+    a, b = Usd.Stage.Open(str(local)), Usd.Stage.Open(str(spread))
+    for prim in (BODY, DOTS):
+        pa, pb = a.GetPrimAtPath(prim), b.GetPrimAtPath(prim)
+        assert pb.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.COMPRESSED_FORMAT
+        for name in ("rowOrder", "leafStarts", "columnOrder", "groupStarts", "blockGroups"):
+            attr = schema.COMPRESSED_ARRAYS[name]
+            assert np.array_equal(pa.GetAttribute(attr).Get(), pb.GetAttribute(attr).Get())
+        leaves = len(pa.GetAttribute(schema.COMPRESSED_ARRAYS["leafStarts"]).Get()) - 1
+        assert leaves > 4 if prim == DOTS else leaves == 1     # 200 and 9 points
+        x, info = su.read_binding(pa)
+        y, _ = su.read_binding(pb)
+        moved = info.cage_rest_points * [1.0, 1.2, 0.9]
+        extent = float(np.ptp(info.cage_rest_points, axis=0).max())
+        assert np.abs(us.deform(x, moved) - us.deform(y, moved)).max() <= 1e-5 * extent
 
 
 # --- command line -----------------------------------------------------------------------

@@ -220,9 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"store a prim dense unless compression makes it R times "
                             f"smaller (default {MIN_RATIO:g}; 1: whenever it is smaller)")
     _add_parameters(p, "stored on the binding", stored=False)
-    _add_cluster(p, "compute the coordinate rows block by block",
-                 "(the bind layer is written here; dense coordinates: --tolerance 0 is the "
-                 "default there)")
+    _add_cluster(p, "compute (and compress) the coordinate rows block by block",
+                 "(the bind layer is written here)")
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the binding layer to write")
     p.set_defaults(func=_cmd_bind, usage_error=p.error)
@@ -357,22 +356,17 @@ def _cmd_bind(args) -> int:
 
     _existing_file(args.input)
     start = time.perf_counter()
+    tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
     options = dict(time=args.time, coordinates=args.coordinates, progress=_progress(),
-                   outside=args.outside, **_parameters(args))
+                   outside=args.outside, tolerance=tolerance, min_ratio=args.min_ratio,
+                   **_parameters(args))
     if args.workers is not None or args.scheduler is not None:
         from .farm import bind_distributed
-
-        if args.tolerance:
-            args.usage_error("--tolerance with --workers or --scheduler: a farm bind "
-                             "computes dense coordinates; give --tolerance 0 or bind on one "
-                             "machine")
         bound = bind_distributed(args.input, args.out, args.cage, args.meshes,
                                  workers=args.workers, scheduler=args.scheduler,
                                  log=_log_lines(), **options)
     else:
-        tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
-        bound = bind_file(args.input, args.out, args.cage, args.meshes, tolerance=tolerance,
-                          min_ratio=args.min_ratio, **options)
+        bound = bind_file(args.input, args.out, args.cage, args.meshes, **options)
     _say(args, f"bound {', '.join(str(p) for p in bound)} to {args.cage} "
                f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
     for line in bound.notes:

@@ -34,6 +34,7 @@ __all__ = [
     "DEFAULT_TOLERANCE",
     "GROUP_ELEMENTS",
     "LAYOUT_ARRAYS",
+    "LEAF_BATCH",
     "LEAF_POINTS",
     "MAX_TOLERANCE",
     "MIN_RATIO",
@@ -42,6 +43,7 @@ __all__ = [
     "CompressedBinding",
     "check_tolerance",
     "compress",
+    "compress_batch",
     "factor_problems",
     "layout_problems",
 ]
@@ -73,6 +75,10 @@ DEFAULT_TOLERANCE = 1e-5
 #: The least saving (dense size over compressed size) a ``min_ratio`` bind asks for by
 #: default (``usdsomigliana bind --tolerance``): below it the binding is stored dense.
 MIN_RATIO = 2.0
+
+#: Leaves one batch compresses (one task of a cluster; the ranks of a leaf's blocks are
+#: the first guesses of the next leaf's in the batch).
+LEAF_BATCH = 8
 
 #: Leaves compressed first, spread over the points, to estimate the saving before the rest
 #: (a ``min_ratio`` compression gives up early when the estimate falls short of it).
@@ -588,8 +594,8 @@ def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48) -> tupl
 
 
 def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=None,
-             label: str = "compressed bind",
-             min_ratio: float | None = None) -> CompressedBinding | None:
+             label: str = "compressed bind", min_ratio: float | None = None,
+             map_batches=None) -> CompressedBinding | None:
     """Compute and compress the rows of prepared points, one leaf at a time.
 
     What is bounded: for every bound point and every probe motion of the cage (a
@@ -619,6 +625,13 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
         smaller than the dense one: judged first on :data:`SAMPLE_LEAVES` leaves spread
         over the points (compressed first; a binding whose estimate falls short stops
         there) and then on the whole binding.
+    map_batches : callable(jobs), optional
+        Compresses batches of leaves elsewhere (a cluster: see
+        :func:`usd_somigliana.farm.bind_distributed`). ``jobs`` is a list of (leaf indices,
+        list of their (m, 3) points the kernels evaluate); it yields (leaf indices, packed
+        leaves of :func:`compress_batch` for them and ``seeds=`` the indices) in any
+        order until every batch is given. Default: here, batch after batch; either way the
+        batches (:data:`LEAF_BATCH` leaves) and seeds are the same, so is the result.
 
     Returns
     -------
@@ -626,69 +639,131 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     """
     from ._progress import make_progress
 
-    cage, geo, pts = prepared.cage, prepared.geometry, prepared.evaluated
-    nv, nf = entry.field_counts(3)
-    groups = _column_groups(cage, nv, nf)
-    width = nv * cage.n_vertices + nf * cage.n_faces
+    cage, pts = prepared.cage, prepared.evaluated
+    compressor = _Compressor(entry, cage, tolerance, dtype, prepared.geometry)
     leaves = _kd_leaves(pts, LEAF_POINTS) if len(pts) else []
     row_order = np.concatenate(leaves) if leaves else np.zeros(0, dtype=np.int64)
     leaf_starts = np.cumsum([0] + [len(leaf) for leaf in leaves]).astype(np.int64)
-    probes = _probe_coefficients(entry.name, cage)
-    extent = float(np.ptp(cage.points, axis=0).max())
-    allowed = CHECK_SHARE * tolerance * extent
-    rng = np.random.default_rng(0)
-    buffer = np.empty((min(LEAF_POINTS, max(1, len(pts))), width))
-    blocks: list = [None] * len(leaves)
-    ranks = [48] * len(groups)          # each group's last rank: the next leaf's first guess
     sample = sorted(set(np.linspace(0, len(leaves) - 1, min(len(leaves), SAMPLE_LEAVES))
                         .round().astype(int).tolist())) if leaves else []
-    order = sample + [i for i in range(len(leaves)) if i not in set(sample)]
+    rest = [i for i in range(len(leaves)) if i not in set(sample)]
+    phases = [[[i] for i in sample],
+              [rest[a:a + LEAF_BATCH] for a in range(0, len(rest), LEAF_BATCH)]]
+    if map_batches is None:
+        def map_batches(jobs):
+            for indices, points in jobs:
+                yield indices, compressor.leaves(points, indices)
+    blocks: list = [None] * len(leaves)
     itemsize = np.dtype(dtype).itemsize
     report = make_progress(progress, len(pts), label)
     done = 0
     try:
-        for step, index in enumerate(order):
-            if min_ratio is not None and step == len(sample) and sample:
-                dense = sum(len(leaves[i]) for i in sample) * width * itemsize
-                stored = sum(blocks[i][0].nbytes + sum(vt.nbytes for _, vt, _ in blocks[i][1]
-                                                       if vt is not None) for i in sample)
-                if dense < min_ratio * stored:
+        for phase, batches in enumerate(phases):
+            if phase == 1 and min_ratio is not None and sample and batches:
+                dense = sum(len(leaves[i]) for i in sample) * compressor.width * itemsize
+                if dense < min_ratio * sum(_packed_bytes(blocks[i]) for i in sample):
                     return None
-            leaf = leaves[index]
-            check_terminated()
-            rows = buffer[: len(leaf)]
-            entry.rows(cage, geo, pts[leaf], rows)
-            exact = rows @ probes
-            scale = float(np.abs(rows).max()) or 1.0
-            truncation = TRUNCATION
-            for _ in range(REFINEMENTS + 1):
-                stored, approx = [], np.zeros_like(exact)
-                for g, cols in enumerate(groups):
-                    block = rows[:, cols]
-                    low = _low_rank(block, truncation * tolerance * scale, rng, ranks[g])
-                    if low is None:
-                        ranks[g] = min(block.shape)
-                        stored.append((g, block.astype(dtype), None))
-                        approx += block @ probes[cols]
-                    else:
-                        U, Vt = (x.astype(dtype) for x in low)
-                        ranks[g] = U.shape[1]
-                        stored.append((g, U, Vt))
-                        approx += U.astype(np.float64) @ (Vt.astype(np.float64) @ probes[cols])
-                error = np.abs(approx - exact).max(initial=0.0)
-                if error <= allowed:
-                    break
-                truncation /= 10.0
-            else:
-                stored = [(g, rows[:, cols].astype(dtype), None) for g, cols in enumerate(groups)]
-            blocks[index] = _pack(stored, dtype)
-            done += len(leaf)
-            report(done)
+            jobs = [(batch, [pts[leaves[i]] for i in batch]) for batch in batches]
+            for indices, packed in map_batches(jobs):
+                check_terminated()
+                for i, leaf in zip(indices, packed, strict=True):
+                    if blocks[i] is not None or leaf[0].shape[0] != len(leaves[i]):
+                        raise ValueError(f"map_batches gave leaf {i} twice or with "
+                                         f"{leaf[0].shape[0]} rows for {len(leaves[i])}")
+                    blocks[i] = leaf
+                    done += len(leaves[i])
+                report(done)
     finally:
         report.close()
+    if any(b is None for b in blocks):
+        raise ValueError(f"map_batches left {sum(b is None for b in blocks)} leaves out")
     binding = CompressedBinding(entry.name, cage, prepared.points, tolerance, dtype,
-                                row_order, leaf_starts, groups, blocks, prepared.extension)
+                                row_order, leaf_starts, compressor.groups, blocks,
+                                prepared.extension)
     del blocks
     if min_ratio is not None and binding.ratio < min_ratio:
         return None
     return binding
+
+
+def _packed_bytes(leaf) -> int:
+    U, groups = leaf
+    return U.nbytes + sum(vt.nbytes for _, vt, _ in groups if vt is not None)
+
+
+class _Compressor:
+    """What compressing leaves of points in one cage needs (column groups, probe
+    coefficients, the check's allowance), made once per cage: on the client or on a worker."""
+
+    def __init__(self, entry, cage, tolerance: float, dtype, geometry=None):
+        from . import _kernels3d as k3
+
+        self.entry, self.cage, self.tolerance = entry, cage, tolerance
+        self.dtype = np.dtype(dtype)
+        self.geometry = k3.face_geometry(cage) if geometry is None else geometry
+        nv, nf = entry.field_counts(3)
+        self.groups = _column_groups(cage, nv, nf)
+        self.width = nv * cage.n_vertices + nf * cage.n_faces
+        self.probes = _probe_coefficients(entry.name, cage)
+        extent = float(np.ptp(cage.points, axis=0).max())
+        self.allowed = CHECK_SHARE * tolerance * extent
+
+    def leaves(self, points: list, seeds: list) -> list:
+        """The packed leaves (see :func:`_pack`) of point sets of at most LEAF_POINTS each,
+        one batch: each leaf's range finder is seeded by its seed (its leaf index), and
+        each block's first rank guess is the group's rank in the batch's previous leaf."""
+        ranks = [48] * len(self.groups)
+        buffer = np.empty((max([len(x) for x in points] + [1]), self.width))
+        out = []
+        for x, seed in zip(points, seeds, strict=True):
+            check_terminated()
+            out.append(self._leaf(x, np.random.default_rng([0, int(seed)]), ranks,
+                                  buffer[: len(x)]))
+        return out
+
+    def _leaf(self, x, rng, ranks, rows) -> tuple:
+        entry, groups, probes, tolerance, dtype = (self.entry, self.groups, self.probes,
+                                                   self.tolerance, self.dtype)
+        entry.rows(self.cage, self.geometry, x, rows)
+        exact = rows @ probes
+        scale = float(np.abs(rows).max(initial=0.0)) or 1.0
+        truncation = TRUNCATION
+        for _ in range(REFINEMENTS + 1):
+            stored, approx = [], np.zeros_like(exact)
+            for g, cols in enumerate(groups):
+                block = rows[:, cols]
+                low = _low_rank(block, truncation * tolerance * scale, rng, ranks[g])
+                if low is None:
+                    ranks[g] = min(block.shape)
+                    stored.append((g, block.astype(dtype), None))
+                    approx += block @ probes[cols]
+                else:
+                    U, Vt = (y.astype(dtype) for y in low)
+                    ranks[g] = U.shape[1]
+                    stored.append((g, U, Vt))
+                    approx += U.astype(np.float64) @ (Vt.astype(np.float64) @ probes[cols])
+            if np.abs(approx - exact).max(initial=0.0) <= self.allowed:
+                return _pack(stored, dtype)
+            truncation /= 10.0
+        return _pack([(g, rows[:, cols].astype(dtype), None) for g, cols in enumerate(groups)],
+                     dtype)
+
+
+_WORKER_COMPRESSOR: list = []      # the last cage's compressor, kept by a worker process
+
+
+def compress_batch(kind_name: str, cage_points: np.ndarray, cage_faces: np.ndarray,
+                   tolerance: float, dtype, points: list, seeds: list) -> list:
+    """Compress leaves of points elsewhere (a task on a cluster): the packed leaves that
+    :func:`compress` with ``map_batches`` expects, equal to the ones it computes itself for
+    the same batch. The points are the ones the kernels evaluate (strictly inside the cage);
+    the last cage's column groups and probe coefficients are kept between calls."""
+    from .cage import validate_cage
+    from .kinds import kind
+
+    key = (kind_name, cage_points.tobytes(), cage_faces.tobytes(), float(tolerance),
+           np.dtype(dtype).str)
+    if not _WORKER_COMPRESSOR or _WORKER_COMPRESSOR[0][0] != key:
+        cage = validate_cage(cage_points, cage_faces)
+        _WORKER_COMPRESSOR[:] = [(key, _Compressor(kind(kind_name), cage, tolerance, dtype))]
+    return _WORKER_COMPRESSOR[0][1].leaves(points, seeds)

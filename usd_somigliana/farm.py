@@ -41,6 +41,7 @@ import numpy as np
 from ._progress import make_progress
 from .atomic import remove_stale
 from .checks import ParameterError
+from .compression import compress_batch
 from .signals import check_terminated
 from .text import plural
 
@@ -505,6 +506,14 @@ def _bind_rows(kind_name: str, cage_points: np.ndarray, cage_faces: np.ndarray,
     return block_rows(kind_name, cage_points, cage_faces, points)
 
 
+def _own_leaf(leaf):
+    """A packed leaf received from a worker, in arrays of its own (the received ones view
+    the message's buffers, in a buffer format USD's arrays cannot read)."""
+    U, groups = leaf
+    return np.array(U), [(g, None if vt is None else np.array(vt), offset)
+                         for g, vt, offset in groups]
+
+
 def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | None = None,
                      scheduler: str | None = None, log: Callable[[str], None] | None = None,
                      **options):
@@ -514,7 +523,11 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
     rows; each block is a task, and the client writes the rows into the one bind layer as
     they arrive, so it holds the binding once (as a local bind does) plus the blocks in
     flight. The result equals the single-process bind: each row depends on its point
-    only.
+    only. With ``tolerance`` (compressed bindings), each task compresses one batch of
+    :data:`usd_somigliana.compression.LEAF_BATCH` leaves
+    (:func:`usd_somigliana.compression.compress_batch`), the same batches and seeds as a
+    single-process bind, and the client keeps the compressed leaves; prims stored dense
+    get their rows as above.
 
     Parameters
     ----------
@@ -524,7 +537,8 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
         Receives one line when the rows are done.
     **options
         The keywords of :func:`usd_somigliana.usd.bind_file` (``time``, ``coordinates``,
-        ``poisson_ratio``, ``bulge``, ``blend``, ``progress``, ``outside``).
+        ``poisson_ratio``, ``bulge``, ``blend``, ``progress``, ``outside``, ``tolerance``,
+        ``min_ratio``).
 
     Returns
     -------
@@ -560,8 +574,30 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
             finally:
                 finishing.close()   # cancels what is left after an error or a signal
 
+        scattered: dict = {}
+
+        def batches_map(kind_name, cage_points, cage_faces, tolerance, dtype, jobs):
+            """Yield (leaf indices, packed leaves) of every batch, as they come."""
+            key = (cage_points.tobytes(), cage_faces.tobytes())
+            if key not in scattered:
+                scattered.clear()
+                scattered[key] = (client.scatter(cage_points, broadcast=True),
+                                  client.scatter(cage_faces, broadcast=True))
+            remote_points, remote_faces = scattered[key]
+            futures = {client.submit(compress_batch, kind_name, remote_points, remote_faces,
+                                     tolerance, dtype, points, indices, pure=False): indices
+                       for indices, points in jobs}
+            finishing = _as_done(distributed, futures)
+            try:
+                for future in finishing:
+                    yield futures.pop(future), [_own_leaf(leaf) for leaf in future.result()]
+                    future.release()
+            finally:
+                finishing.close()
+
         start = time.perf_counter()
-        bound = bind_file(input_path, output_path, cage, meshes, rows_map=rows_map, **options)
+        bound = bind_file(input_path, output_path, cage, meshes, rows_map=rows_map,
+                          batches_map=batches_map, **options)
         n = len(client.scheduler_info(n_workers=-1)["workers"])
         log(f"bound {plural(len(bound), 'prim')} on {plural(n, 'worker')} in "
             f"{time.perf_counter() - start:.2f} s")

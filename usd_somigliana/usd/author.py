@@ -85,7 +85,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          blend: float | None = None,
          progress: bool | Callable[[int, int], None] | None = None,
          chunk_size: int | None = None, outside: str = "extend", rows_map=None,
-         tolerance: float | None = None, min_ratio: float | None = MIN_RATIO) -> dict:
+         tolerance: float | None = None, min_ratio: float | None = MIN_RATIO,
+         batches_map=None) -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -133,7 +134,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         evaluate), ``widths`` the row width of each; it yields (job index, start, stop,
         (stop - start, width) float32 rows of :func:`usd_somigliana.coordinates.block_rows`)
         in any order until every row is given. Default: computed here, chunk by chunk.
-        Not with ``tolerance``.
+        With ``tolerance``, for the prims stored dense.
     tolerance : float in [0, 0.1), optional
         Compress the coordinates within this fraction of the cage's largest extent
         (:func:`usd_somigliana.somigliana_coordinates`, ``tolerance=``): stored as
@@ -144,6 +145,11 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         many times smaller than dense ones is stored dense (exact) instead, with a note
         (judged on a few leaves first, so hopeless compressions stop early); None
         compresses every prim.
+    batches_map : callable(kind name, cage points, cage triangles, tolerance, dtype, jobs), optional
+        With ``tolerance``: compresses every prim's leaves elsewhere (a cluster: see
+        :func:`usd_somigliana.farm.bind_distributed`), given the rest cage's (V, 3) points
+        and (F, 3) triangles; ``jobs`` and what it yields are those of ``map_batches`` in
+        :func:`usd_somigliana.compression.compress`.
 
     Returns
     -------
@@ -206,9 +212,6 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
                                   or not isinstance(min_ratio, (int, float, np.number))
                                   or not min_ratio >= 1.0 or not np.isfinite(min_ratio)):
         raise ParameterError("min_ratio", f"must be None or a number >= 1; got {min_ratio!r}")
-    if tolerance is not None and rows_map is not None:
-        raise ParameterError("tolerance", "cannot be combined with rows_map (bindings "
-                                          "computed elsewhere are dense); give one or the other")
     if not (progress is None or isinstance(progress, bool) or callable(progress)):
         raise ParameterError("progress", f"must be a bool, a callable(done, total) or None; "
                                          f"got {progress!r}")
@@ -292,21 +295,21 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         except ValueError as exc:
             raise ValueError(f"{prim.GetPath()} (bound to cage {cage_path}): {exc}") from exc
     storage = {}
-    if rows_map is None:
-        done = 0
-        for prim, item in zip(prims, arrays):
-            report = progress
-            if callable(progress):
-                def report(d, _t, _offset=done):
-                    progress(_offset + d, total)
-            if tolerance is not None:
-                storage[prim.GetPath()] = item.compress(prim.GetPath(), tolerance, min_ratio,
-                                                        report)
-            if item.compressed is None:
-                item.compute(chunk_size, report)
-            done += item.n
-    else:
-        _map_rows(rows_map, entry, rest_cage, arrays, progress, total)
+    done = 0
+    for prim, item in zip(prims, arrays):
+        report = progress
+        if callable(progress):
+            def report(d, _t, _offset=done):
+                progress(_offset + d, total)
+        if tolerance is not None:
+            storage[prim.GetPath()] = item.compress(prim.GetPath(), tolerance, min_ratio,
+                                                    report, batches_map)
+        if item.compressed is None and rows_map is None:
+            item.compute(chunk_size, report)
+        done += item.n
+    dense = [item for item in arrays if item.compressed is None]
+    if rows_map is not None and dense:
+        _map_rows(rows_map, entry, rest_cage, dense, progress, sum(item.n for item in dense))
     for prim, matrix, x, item in zip(prims, matrices, pts, arrays):
         binding = item.binding()
         if binding.extension is not None:
@@ -458,11 +461,15 @@ class _CoordinateArrays:
         if self.vertex is None:     # no points
             self.fill(0, 0, np.zeros((0, self.width)))
 
-    def compress(self, path, tolerance: float, min_ratio, progress) -> str:
+    def compress(self, path, tolerance: float, min_ratio, progress, batches_map) -> str:
         """Compress the rows (float32 blocks); the note that says how it went."""
         self.compressed = compress(self.entry, self.prepared, tolerance, dtype=np.float32,
                                    progress=progress, min_ratio=min_ratio,
-                                   label=f"{self.entry.name} compressed bind")
+                                   label=f"{self.entry.name} compressed bind",
+                                   map_batches=None if batches_map is None else
+                                   lambda jobs: batches_map(self.entry.name, self.cage.points,
+                                                            self.cage.faces, tolerance,
+                                                            np.float32, jobs))
         if self.compressed is None:
             return (f"{path}: compressed within {tolerance:g}, its coordinates would not be "
                     f"{min_ratio:g}x smaller than dense ({self.n} points): stored dense and "

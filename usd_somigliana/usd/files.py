@@ -231,7 +231,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
               bulge: float | None = None, blend: float | None = None,
               progress: bool | Callable[[int, int], None] | None = None,
               outside: str = "extend", rows_map=None, tolerance: float | None = None,
-              min_ratio: float | None = MIN_RATIO) -> list:
+              min_ratio: float | None = MIN_RATIO, batches_map=None) -> list:
     """Bind prims of a USD file to a cage, into a new file that sublayers the input.
 
     Parameters
@@ -255,8 +255,9 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
         As in :func:`usd_somigliana.usd.bind`.
     outside : {"extend", "error"}, default "extend"
         As in :func:`usd_somigliana.usd.bind`.
-    rows_map : callable, optional
-        As in :func:`usd_somigliana.usd.bind` (a cluster computes the rows).
+    rows_map, batches_map : callable, optional
+        As in :func:`usd_somigliana.usd.bind` (a cluster computes the rows, or compresses
+        them).
     tolerance : float in [0, 0.1), optional
         Compressed coordinates within this fraction of the cage's extent, stored as
         formatVersion 2 (see :func:`usd_somigliana.usd.bind`); None or 0: dense, exact.
@@ -290,7 +291,8 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
                           time=Usd.TimeCode.Default() if time is None else time,
                           coordinates=coordinates, layer=layer, poisson_ratio=poisson_ratio,
                           bulge=bulge, blend=blend, progress=progress, outside=outside,
-                          rows_map=rows_map, tolerance=tolerance, min_ratio=min_ratio)
+                          rows_map=rows_map, tolerance=tolerance, min_ratio=min_ratio,
+                          batches_map=batches_map)
         finally:
             del stage
     bound = BoundPrims(result)
