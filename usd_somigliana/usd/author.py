@@ -18,6 +18,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 from .. import tolerances as tol
 from ..cage import thin_faces, validate_cage
 from ..checks import ParameterError, check_choice, check_chunk_size
+from .._memory import release_free_memory
 from ..compression import MIN_RATIO, check_tolerance, compress
 from ..coordinates import coordinate_chunks, prepare_points
 from ..extension import OUTSIDE_MODES
@@ -508,17 +509,28 @@ class _CoordinateArrays:
         sizes = b.factor_sizes()
         flats = []
         for pieces, size in ((b.leaf_u, sizes[0]), (b.block_vt, sizes[1])):
-            flat, pos = Vt.FloatArray(size), 0
+            flat, pos, released = Vt.FloatArray(size), 0, 0
             for i, piece in enumerate(pieces):
                 flat[pos:pos + piece.size] = Vt.FloatArray.FromNumpy(piece.ravel())
                 pos += piece.size
+                released += piece.nbytes
                 pieces[i] = None            # released: the binding is held once
+                if released >= _TRIM_BYTES:
+                    release_free_memory()
+                    released = 0
             flats.append(flat)
+        release_free_memory()
         stored[COMPRESSED_ARRAYS["leftFactors"]] = flats[0]
         stored[COMPRESSED_ARRAYS["rightFactors"]] = flats[1]
         b.adopt_factors(np.asarray(flats[0]), np.asarray(flats[1]))
         self._stored = stored
         return stored
+
+
+#: Bytes of released compressed leaves after which the freed heap is handed back (see
+#: :func:`usd_somigliana._memory.release_free_memory`) while they move into the layer's
+#: arrays: the many small leaf arrays otherwise stay in the process as free heap.
+_TRIM_BYTES = 64 << 20
 
 
 def _map_rows(rows_map, entry, cage, arrays: list, progress, total: int) -> None:
