@@ -16,9 +16,9 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from .. import tolerances as tol
+from .._memory import release_free_memory
 from ..cage import thin_faces, validate_cage
 from ..checks import ParameterError, check_choice, check_chunk_size
-from .._memory import release_free_memory
 from ..compression import MIN_RATIO, check_tolerance, compress
 from ..coordinates import coordinate_chunks, prepare_points
 from ..extension import OUTSIDE_MODES
