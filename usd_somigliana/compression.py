@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 
 import numpy as np
 
@@ -651,8 +652,7 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
               [rest[a:a + LEAF_BATCH] for a in range(0, len(rest), LEAF_BATCH)]]
     if map_batches is None:
         def map_batches(jobs):
-            for indices, points in jobs:
-                yield indices, compressor.leaves(points, indices)
+            return _local_batches(compressor, jobs)
     blocks: list = [None] * len(leaves)
     itemsize = np.dtype(dtype).itemsize
     report = make_progress(progress, len(pts), label)
@@ -691,6 +691,55 @@ def _packed_bytes(leaf) -> int:
     return U.nbytes + sum(vt.nbytes for _, vt, _ in groups if vt is not None)
 
 
+def _local_batches(compressor, jobs):
+    """Yield (leaf indices, packed leaves) of the jobs' batches, compressed by one thread per
+    core. The small QR and SVD factorizations of the blocks run much faster on one BLAS
+    thread each (measured: 2.0-2.4x for 1024 x 64 and 64 x 640 on 2 cores) than on all of
+    them, so BLAS is held to one thread meanwhile and the batches run side by side; the
+    compiled kernels take turns (they use every core themselves). The blocks do not depend
+    on the threads: each batch is computed as it would be alone."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    threads = min(len(jobs), _compress_threads())
+    if threads <= 1:
+        for indices, points in jobs:
+            yield indices, compressor.leaves(points, indices)
+        return
+    from threadpoolctl import threadpool_limits
+
+    stop = threading.Event()
+    pool = ThreadPoolExecutor(threads, thread_name_prefix="somigliana-compress")
+    pending = {}
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            for indices, points in jobs:
+                future = pool.submit(compressor.leaves, points, indices, stop)
+                pending[future] = indices
+            while pending:
+                done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                check_terminated()
+                for future in done:
+                    yield pending.pop(future), future.result()
+    finally:
+        stop.set()                  # running batches stop at their next leaf
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _compress_threads() -> int:
+    """Threads a local compression uses: the cores numba uses."""
+    import numba
+
+    return max(1, int(numba.config.NUMBA_NUM_THREADS))
+
+
+#: The compiled kernels are parallel themselves: the compression threads take turns.
+_KERNEL_LOCK = threading.Lock()
+
+
+class _Stopped(Exception):
+    """A batch was told to stop (its compression was interrupted or failed elsewhere)."""
+
+
 class _Compressor:
     """What compressing leaves of points in one cage needs (column groups, probe
     coefficients, the check's allowance), made once per cage: on the client or on a worker."""
@@ -708,15 +757,19 @@ class _Compressor:
         extent = float(np.ptp(cage.points, axis=0).max())
         self.allowed = CHECK_SHARE * tolerance * extent
 
-    def leaves(self, points: list, seeds: list) -> list:
+    def leaves(self, points: list, seeds: list, stop=None) -> list:
         """The packed leaves (see :func:`_pack`) of point sets of at most LEAF_POINTS each,
         one batch: each leaf's range finder is seeded by its seed (its leaf index), and
-        each block's first rank guess is the group's rank in the batch's previous leaf."""
+        each block's first rank guess is the group's rank in the batch's previous leaf.
+        ``stop`` (a threading.Event) ends the batch before its next leaf when set."""
         ranks = [48] * len(self.groups)
         buffer = np.empty((max([len(x) for x in points] + [1]), self.width))
         out = []
         for x, seed in zip(points, seeds, strict=True):
-            check_terminated()
+            if stop is not None and stop.is_set():
+                raise _Stopped()
+            if threading.current_thread() is threading.main_thread():
+                check_terminated()
             out.append(self._leaf(x, np.random.default_rng([0, int(seed)]), ranks,
                                   buffer[: len(x)]))
         return out
@@ -724,7 +777,8 @@ class _Compressor:
     def _leaf(self, x, rng, ranks, rows) -> tuple:
         entry, groups, probes, tolerance, dtype = (self.entry, self.groups, self.probes,
                                                    self.tolerance, self.dtype)
-        entry.rows(self.cage, self.geometry, x, rows)
+        with _KERNEL_LOCK:
+            entry.rows(self.cage, self.geometry, x, rows)
         exact = rows @ probes
         scale = float(np.abs(rows).max(initial=0.0)) or 1.0
         truncation = TRUNCATION
