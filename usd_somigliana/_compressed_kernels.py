@@ -1,8 +1,9 @@
 """The compiled product of compressed bindings (:mod:`usd_somigliana.compression`).
 
-One call multiplies every leaf: no Python loop over leaves or blocks inside the frame loop.
-Each product inside is numpy's ``dot`` on contiguous arrays, which numba hands to BLAS. The
-leaves' arrays come as numba typed lists (references, not copies).
+One call multiplies a range of leaves (every leaf, or one thread's share): no Python loop
+over leaves or blocks inside the frame loop. Each product inside is numpy's ``dot`` on
+contiguous arrays, which numba hands to BLAS. The leaves' arrays come as numba typed lists
+(references, not copies).
 """
 
 from __future__ import annotations
@@ -23,21 +24,27 @@ def typed_arrays(arrays, dtype) -> List:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, group_starts,
-                  out):
-    """out[leaf rows] = U_leaf @ T_leaf for every leaf, where T_leaf stacks, per block of
-    the leaf, Vt @ C[group columns] (or C[group columns] for a dense block).
+                  row_order, out, first, stop):
+    """out[row_order[leaf rows]] = U_leaf @ T_leaf for the leaves first .. stop - 1, where
+    T_leaf stacks, per block of the leaf, Vt @ C[group columns] (or C[group columns] for a
+    dense block).
 
     ``C`` is (B, q) with the columns permuted so that every group is a contiguous range
-    ``group_starts[g]:group_starts[g + 1]``; ``out`` is (N, q) in the leaves' row order.
+    ``group_starts[g]:group_starts[g + 1]``; ``out`` is (N, q) in point order. Releases the
+    GIL: threads may fill disjoint leaf ranges at once.
     """
     q = C.shape[1]
-    for leaf in range(len(leaf_u)):
+    for leaf in range(first, stop):
         r0 = leaf_starts[leaf]
         r1 = leaf_starts[leaf + 1]
         U = leaf_u[leaf]
         width = U.shape[1]
+        if width == 0 or r1 == r0:
+            for r in range(r0, r1):
+                out[row_order[r]] = 0.0
+            continue
         T = np.empty((width, q), dtype=C.dtype)
         for b in range(block_starts[leaf], block_starts[leaf + 1]):
             g = block_table[b, 0]
@@ -52,7 +59,6 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
                 T[t_offset:t_offset + rank] = C[c0:c1]
             else:
                 np.dot(block_vt[vt_index], C[c0:c1], T[t_offset:t_offset + rank])
-        if width == 0 or r1 == r0:
-            out[r0:r1] = 0.0
-            continue
-        np.dot(U, T, out[r0:r1])
+        rows = np.dot(U, T)
+        for r in range(r0, r1):
+            out[row_order[r]] = rows[r - r0]

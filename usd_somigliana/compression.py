@@ -3,7 +3,7 @@
 A dense binding is N x B numbers (B = nv V + nf F). Its columns are smooth functions of
 the point away from the cage elements that shape them, so blocks that pair a cluster of
 points with a group of cage elements have low numerical rank, near ones included (measured:
-docs/theory.md section 12). This module stores the rows that way:
+docs/theory.md section 9). This module stores the rows that way:
 
 - the points (the ones the kernels evaluate: anchors for points bound outside) are split by
   a kd split into leaves of at most :data:`LEAF_POINTS`; the cage vertices and faces into
@@ -13,7 +13,11 @@ docs/theory.md section 12). This module stores the rows that way:
   singular values above ``TRUNCATION x tolerance x`` the leaf's largest entry are kept),
   or dense where that is not smaller;
 - the rows are computed by the dense kernels one leaf at a time, so the dense (N, B)
-  matrix never exists: memory is the compressed binding plus one leaf's rows.
+  matrix never exists: memory is the compressed binding plus one leaf's rows per thread;
+- the leaves are compressed in batches of :data:`LEAF_BATCH`, one thread per core here
+  or one task per batch on a cluster (:func:`compress_batch`), with the same result;
+- the blocks are held, and stored in files, as the flat arrays of :data:`LAYOUT_ARRAYS`
+  (:meth:`CompressedBinding.layout`, :meth:`CompressedBinding.from_layout`).
 
 What is bounded and how: see :func:`compress`. Every leaf is checked a posteriori, on every
 one of its points, against probe motions of the cage; a leaf that fails is compressed again
@@ -311,20 +315,40 @@ class CompressedBinding:
         """The rows times coefficients, (N, B) @ (B, k) -> (N, k), in the storage precision:
         per leaf, the groups' ``Vt @ C_g`` (``C_g`` for a dense block) stacked, then one
         product with the leaf's stored columns. One compiled pass over the stored numbers
-        (:func:`usd_somigliana._compressed_kernels.leaf_products`; BLAS for each product)."""
+        (:func:`usd_somigliana._compressed_kernels.leaf_products`), split between one
+        thread per core, with BLAS held to one thread meanwhile: the blocks' products are
+        small, and BLAS's own threads cost more than they give there (measured 1.4x on a
+        100,000-point binding)."""
         from ._compressed_kernels import leaf_products, typed_arrays
 
         dt = self._dtype
         if self._typed is None:   # numba's typed lists of the arrays, made once
             self._typed = typed_arrays(self.leaf_u, dt), typed_arrays(self.block_vt, dt)
         C = np.ascontiguousarray(np.asarray(coefficients)[self.column_order], dtype=dt)
-        permuted = np.empty((self.n_points, C.shape[1]), dtype=dt)
-        if self.n_points:
-            leaf_products(self._typed[0], self.leaf_starts, self.block_table,
-                          self.block_starts, self._typed[1], C, self.group_starts, permuted)
-        out = np.empty_like(permuted)
-        out[self.row_order] = permuted
+        out = np.empty((self.n_points, C.shape[1]), dtype=dt)
+        args = (self._typed[0], self.leaf_starts, self.block_table, self.block_starts,
+                self._typed[1], C, self.group_starts, self.row_order, out)
+        ranges = self._thread_ranges()
+        if len(ranges) == 1:
+            leaf_products(*args, *ranges[0])
+        else:
+            with _one_blas_thread():
+                futures = [_product_pool().submit(leaf_products, *args, a, b)
+                           for a, b in ranges]
+                for future in futures:
+                    future.result()
         return out if np.dtype(dtype) == dt else out.astype(dtype)
+
+    def _thread_ranges(self) -> list[tuple[int, int]]:
+        """Leaf ranges of about equal stored size, one per thread (one for small bindings)."""
+        leaves = len(self.leaf_u)
+        threads = min(_compress_threads(), leaves)
+        if threads <= 1 or self.nbytes < PARALLEL_PRODUCT_BYTES:
+            return [(0, leaves)]
+        sizes = np.cumsum([u.size for u in self.leaf_u], dtype=np.float64)
+        cuts = np.searchsorted(sizes, sizes[-1] * np.arange(1, threads) / threads)
+        edges = [0, *sorted({int(c) + 1 for c in cuts}), leaves]
+        return [(a, b) for a, b in itertools.pairwise(edges) if b > a]
 
     # --- the storage layout (LAYOUT_ARRAYS) ---------------------------------------------
 
@@ -705,13 +729,11 @@ def _local_batches(compressor, jobs):
         for indices, points in jobs:
             yield indices, compressor.leaves(points, indices)
         return
-    from threadpoolctl import threadpool_limits
-
     stop = threading.Event()
     pool = ThreadPoolExecutor(threads, thread_name_prefix="somigliana-compress")
     pending = {}
     try:
-        with threadpool_limits(limits=1, user_api="blas"):
+        with _one_blas_thread():
             for indices, points in jobs:
                 future = pool.submit(compressor.leaves, points, indices, stop)
                 pending[future] = indices
@@ -723,6 +745,34 @@ def _local_batches(compressor, jobs):
     finally:
         stop.set()                  # running batches stop at their next leaf
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+#: Compressed bindings at least this large multiply on one thread per core.
+PARALLEL_PRODUCT_BYTES = 8 << 20
+
+_POOL: list = []
+
+
+def _product_pool():
+    """The threads of compressed products (made once, as many as the cores numba uses)."""
+    if not _POOL:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL.append(ThreadPoolExecutor(_compress_threads(),
+                                        thread_name_prefix="somigliana-product"))
+    return _POOL[0]
+
+
+_BLAS: list = []
+
+
+def _one_blas_thread():
+    """A context holding BLAS to one thread (threadpoolctl; its controller made once)."""
+    if not _BLAS:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api="blas")
 
 
 def _compress_threads() -> int:

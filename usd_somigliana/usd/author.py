@@ -143,9 +143,9 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         exact, formatVersion 1.
     min_ratio : float >= 1 or None, default 2
         With ``tolerance``: a prim whose compressed coordinates would not be at least this
-        many times smaller than dense ones is stored dense (exact) instead, with a note
-        (judged on a few leaves first, so hopeless compressions stop early); None
-        compresses every prim.
+        many times smaller than dense ones is stored dense (exact) instead (judged on a
+        few leaves first, so hopeless compressions stop early; the result's ``storage``
+        says which); None compresses every prim.
     batches_map : callable(kind name, cage points, cage triangles, tolerance, dtype, jobs), optional
         With ``tolerance``: compresses every prim's leaves elsewhere (a cluster: see
         :func:`usd_somigliana.farm.bind_distributed`), given the rest cage's (V, 3) points
@@ -154,11 +154,12 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
 
     Returns
     -------
-    BindResult: dict of Sdf.Path to SomiglianaBinding, GreenBinding or MeanValueBinding
+    BindResult: dict of Sdf.Path to SomiglianaBinding, GreenBinding, MeanValueBinding or CompressedBinding
         The binding of every prim, in world space, in the order of ``mesh_paths``, with
-        float32 coordinate arrays: read-only views of the values written to the layer (the
-        rows are computed chunk by chunk into the layer's arrays, so the binding is held
-        once, not twice).
+        float32 coordinate arrays (or compressed factors): read-only views of the values
+        written to the layer (the rows are computed chunk by chunk into the layer's arrays,
+        and compressed leaves move into them one by one, so the binding is held once, not
+        twice).
 
     Raises
     ------
@@ -177,7 +178,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     still have their fallback, so that the file evaluates where the plugin is absent. The
     coordinates are stored as float32 in the layout of the numpy bindings: somigliana
     vertex (N, V, 10) and face (N, F, 7) fields, green (N, V, 1) phi and (N, F, 1) psi,
-    meanValue (N, V, 1) and (N, F, 0).
+    meanValue (N, V, 1) and (N, F, 0) (formatVersion 1); compressed ones as the blocks'
+    float32 factors and int32 tables of docs/schema.md (formatVersion 2).
 
     Examples
     --------
