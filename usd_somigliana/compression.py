@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import threading
 
 import numpy as np
@@ -754,13 +755,14 @@ _POOL: list = []
 
 
 def _product_pool():
-    """The threads of compressed products (made once, as many as the cores numba uses)."""
-    if not _POOL:
+    """The threads of compressed products (made once per process, as many as the cores
+    numba uses; a forked child makes its own, its parent's threads do not exist there)."""
+    if not _POOL or _POOL[0][0] != os.getpid():
         from concurrent.futures import ThreadPoolExecutor
 
-        _POOL.append(ThreadPoolExecutor(_compress_threads(),
-                                        thread_name_prefix="somigliana-product"))
-    return _POOL[0]
+        _POOL[:] = [(os.getpid(), ThreadPoolExecutor(_compress_threads(),
+                                                     thread_name_prefix="somigliana-product"))]
+    return _POOL[0][1]
 
 
 _BLAS: list = []
