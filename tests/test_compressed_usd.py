@@ -224,3 +224,35 @@ def test_a_damaged_compressed_binding_is_reported_by_check_and_refused_by_deform
     else:
         _one_error_line(result, re.escape(LIMB), pattern)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usdc"]
+
+
+def test_points_bound_outside_the_cage_keep_their_anchors_in_a_compressed_binding(scene):
+    """Points outside the cage are anchored (somigliana:extended*) as in dense bindings, and
+    the compressed binding read back deforms them within the tolerance of the dense one."""
+    stage = Usd.Stage.Open(str(scene))
+    cage = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath(CAGE)).GetPointsAttr().Get(), float)
+    rng = np.random.default_rng(5)
+    lo, hi = cage.min(axis=0), cage.max(axis=0)
+    points = lo + (hi - lo) * rng.uniform(-0.1, 1.1, size=(1500, 3))   # some outside
+    UsdGeom.Points.Define(stage, "/World/Dust").CreatePointsAttr(
+        Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    dense_layer, packed_layer = Sdf.Layer.CreateAnonymous(), Sdf.Layer.CreateAnonymous()
+    su.bind(stage, CAGE, "/World/Dust", layer=dense_layer)
+    result = su.bind(stage, CAGE, "/World/Dust", layer=packed_layer, tolerance=TOLERANCE,
+                     min_ratio=None)
+    assert any("not strictly inside" in note for note in result.notes)
+    bindings = []
+    for layer in (dense_layer, packed_layer):
+        view = Usd.Stage.Open(layer)
+        view.GetRootLayer().subLayerPaths.append(str(scene))
+        binding, _ = su.read_binding(view.GetPrimAtPath("/World/Dust"))
+        bindings.append(binding)
+    dense, packed = bindings
+    assert isinstance(packed, us.CompressedBinding)
+    assert packed.extension is not None
+    assert np.array_equal(packed.extension.index, dense.extension.index)
+    moved = cage * [1.0, 1.4, 1.0] + [0.0, 0.0, 0.2]
+    extent = float(np.ptp(cage, axis=0).max())
+    want = us.deform(dense, moved)
+    assert np.abs(us.deform(packed, moved) - want).max() <= \
+        TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(want).max()
