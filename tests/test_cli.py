@@ -536,10 +536,15 @@ def test_info_into_a_closed_pipe_is_quiet(tmp_path):
     assert "Broken pipe" not in result.stderr and "Traceback" not in result.stderr
 
 
-def test_cli_bakes_the_real_garment_asset_like_the_numpy_deformer(tmp_path):
+@pytest.mark.parametrize("storage, tolerance", [(["--tolerance", "0"], 0.0),
+                                                (["--tolerance", "1e-5", "--min-ratio", "1"],
+                                                 1e-5)], ids=["dense", "compressed"])
+def test_cli_bakes_the_real_garment_asset_like_the_numpy_deformer(tmp_path, storage,
+                                                                   tolerance):
     """End to end on the shared garment (5,021 points, 32-triangle cage posed by up to 39% of
     its size, points down to 0.4% of the size from it): the USD file built from the OBJ
-    files, bound and baked by the CLI, gives the numpy deformation of the same inputs."""
+    files, bound and baked by the CLI, gives the numpy deformation of the same inputs;
+    bound compressed, within the tolerance of it."""
     from cages import clothing_asset
     from pxr import Vt
 
@@ -559,8 +564,9 @@ def test_cli_bakes_the_real_garment_asset_like_the_numpy_deformer(tmp_path):
 
     bind = tmp_path / "bind.usdc"
     result = run("bind", tmp_path / "garment.usda", "--cage", "/Garment/Cage", "--meshes",
-                 "/Garment/Dress", "--time", "1", "-o", bind)
+                 "/Garment/Dress", "--time", "1", *storage, "-o", bind)
     assert result.returncode == 0, result.stderr
+    assert ("formatVersion 2" in result.stderr) == (tolerance > 0)
     out = tmp_path / "deformed.usdc"
     result = run("deform", bind, "--frames", "1:2", "--bulge", "0.5", "-o", out)
     assert result.returncode == 0, result.stderr
@@ -573,6 +579,8 @@ def test_cli_bakes_the_real_garment_asset_like_the_numpy_deformer(tmp_path):
     for t, pose in ((1.0, cv), (2.0, dv)):
         expect = usd_somigliana.deform(b, pose.astype(np.float32), bulge=0.5)
         got = np.asarray(baked.GetPointsAttr().Get(t), dtype=np.float64)
-        assert_allclose(got, expect, rtol=0, atol=tol.FLOAT32_EVAL * size)
+        extent = float(np.ptp(cv, axis=0).max())       # the rest cage: what it bounds
+        assert_allclose(got, expect, rtol=0,
+                        atol=tol.FLOAT32_EVAL * size + tolerance * extent)
     moved = np.abs(np.asarray(baked.GetPointsAttr().Get(2.0)) - mv).max()
     assert moved > 0.05 * size                      # the pose really moved the garment
