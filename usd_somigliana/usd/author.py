@@ -479,7 +479,7 @@ class _CoordinateArrays:
                     f"exact (formatVersion {DENSE_FORMAT})")
         b = self.compressed
         return (f"{path}: coordinates compressed within {tolerance:g} of the cage's extent: "
-                f"{b.nbytes / 2**20:,.1f} MiB instead of {b.dense_nbytes / 2**20:,.1f} MiB "
+                f"{b.nbytes / 1e6:,.1f} MB instead of {b.dense_nbytes / 1e6:,.1f} MB "
                 f"dense ({b.ratio:.1f}x smaller; formatVersion {COMPRESSED_FORMAT})")
 
     def binding(self):
