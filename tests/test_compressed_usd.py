@@ -256,3 +256,27 @@ def test_points_bound_outside_the_cage_keep_their_anchors_in_a_compressed_bindin
     want = us.deform(dense, moved)
     assert np.abs(us.deform(packed, moved) - want).max() <= \
         TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(want).max()
+
+
+@pytest.mark.parametrize("coordinates", ["green", "meanValue"])
+def test_green_and_mean_value_bindings_compress_in_usd_too(scene, coordinates):
+    stage = Usd.Stage.Open(str(scene))
+    dense_layer, packed_layer = Sdf.Layer.CreateAnonymous(), Sdf.Layer.CreateAnonymous()
+    su.bind(stage, CAGE, LIMB, layer=dense_layer, coordinates=coordinates)
+    su.bind(stage, CAGE, LIMB, layer=packed_layer, coordinates=coordinates,
+            tolerance=TOLERANCE, min_ratio=None)
+    bindings = []
+    for layer in (dense_layer, packed_layer):
+        view = Usd.Stage.Open(layer)
+        view.GetRootLayer().subLayerPaths.append(str(scene))
+        prim = view.GetPrimAtPath(LIMB)
+        assert su.binding_status(prim) == []
+        bindings.append(su.read_binding(prim)[0])
+    dense, packed = bindings
+    assert isinstance(packed, us.CompressedBinding) and packed.kind == coordinates
+    cage = dense.cage.points
+    moved = cage * [1.0, 1.5, 1.0]
+    extent = float(np.ptp(cage, axis=0).max())
+    want = us.deform(dense, moved)
+    assert np.abs(us.deform(packed, moved) - want).max() <= \
+        TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(want).max()

@@ -293,6 +293,26 @@ def test_distributed_compressed_bind_has_the_local_blocks_within_the_tolerance(
         assert np.abs(us.deform(x, moved) - us.deform(y, moved)).max() <= 1e-5 * extent
 
 
+@needs_dask
+def test_a_chunked_bake_of_compressed_bindings_equals_their_single_bake(tmp_path, scheduler):
+    """Compressed bindings (formatVersion 2) deform on workers as on the client: the chunks
+    stitched equal one bake of the same binding file."""
+    from usd_somigliana.farm import deform_chunked
+
+    _scene(tmp_path, n_dots=3000)               # writes shot.usda (and a dense binding)
+    bind_path = tmp_path / "compressed.usdc"
+    su.bind_file(tmp_path / "shot.usda", bind_path, CAGE, [BODY, DOTS], time=1,
+                 tolerance=1e-5, min_ratio=None)
+    stage = Usd.Stage.Open(str(bind_path))
+    assert su.read_binding_info(stage.GetPrimAtPath(DOTS)).compressed
+    whole = tmp_path / "whole.usdc"
+    su.deform_file(bind_path, whole, FRAMES)
+    out = tmp_path / "farm.usda"
+    report = deform_chunked(bind_path, out, FRAMES, 6, scheduler=scheduler)
+    assert [c.status for c in report.chunks] == ["baked"] * 3
+    _assert_same(_values(out), _values(whole), atol=tol.CHUNK_ROUNDING)
+
+
 # --- command line -----------------------------------------------------------------------
 
 def _env() -> dict:
