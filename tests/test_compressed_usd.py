@@ -280,3 +280,16 @@ def test_green_and_mean_value_bindings_compress_in_usd_too(scene, coordinates):
     want = us.deform(dense, moved)
     assert np.abs(us.deform(packed, moved) - want).max() <= \
         TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(want).max()
+
+
+def test_a_compressed_binding_missing_an_array_is_reported_by_name(binds, tmp_path):
+    name = schema.COMPRESSED_ARRAYS["rightFactors"]
+    broken = _override(binds[1], tmp_path / "broken.usdc",
+                       lambda stage: stage.GetPrimAtPath(LIMB).GetAttribute(name).Block())
+    result = run("check", broken)
+    assert result.returncode == 1
+    assert f"BindingValidator.BindDataMissing) {LIMB}.{name} is not authored" in result.stdout
+    result = run("deform", broken, "--frames", "1:3", "-o", tmp_path / "out.usdc")
+    assert result.returncode == 1
+    _one_error_line(result, re.escape(f"{LIMB}.{name} is not authored"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usdc"]
