@@ -325,7 +325,10 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         within ``tolerance`` x the largest extent of the cage's bounding box of the dense
         result; bounded on every point for probe motions of the cage and every variant (see
         :func:`usd_somigliana.compression.compress` for exactly what is checked and how).
-        Computed one leaf of points at a time: the dense rows never exist.
+        Computed one leaf of points at a time: the dense rows never exist. It saves
+        memory from tens of thousands of points on (``.ratio``); a few thousand points can
+        take more room compressed than dense (``usd_somigliana.usd.bind``'s ``min_ratio``
+        stores those dense).
 
     Returns
     -------
