@@ -656,8 +656,9 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
         :func:`usd_somigliana.farm.bind_distributed`). ``jobs`` is a list of (leaf indices,
         list of their (m, 3) points the kernels evaluate); it yields (leaf indices, packed
         leaves of :func:`compress_batch` for them and ``seeds=`` the indices) in any
-        order until every batch is given. Default: here, batch after batch; either way the
-        batches (:data:`LEAF_BATCH` leaves) and seeds are the same, so is the result.
+        order until every batch is given. Default: here, the batches side by side on one
+        thread per core; either way the batches (:data:`LEAF_BATCH` leaves) and seeds are
+        the same, and so are the blocks.
 
     Returns
     -------
@@ -672,7 +673,8 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     leaf_starts = np.cumsum([0] + [len(leaf) for leaf in leaves]).astype(np.int64)
     sample = sorted(set(np.linspace(0, len(leaves) - 1, min(len(leaves), SAMPLE_LEAVES))
                         .round().astype(int).tolist())) if leaves else []
-    rest = [i for i in range(len(leaves)) if i not in set(sample)]
+    sampled = set(sample)
+    rest = [i for i in range(len(leaves)) if i not in sampled]
     phases = [[[i] for i in sample],
               [rest[a:a + LEAF_BATCH] for a in range(0, len(rest), LEAF_BATCH)]]
     if map_batches is None:
