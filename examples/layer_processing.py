@@ -12,7 +12,10 @@ The shot is never edited. Three layers are written next to each other in OUTDIR:
     python examples/layer_processing.py                          # the built-in demo scene
     python examples/layer_processing.py --data ../shared/data/clothing
     python examples/layer_processing.py shot.usda --cage /World/Cage --meshes /World/Body \\
-        --frames 1001:1100 --out OUTDIR
+        --frames 1001:1100 --out OUTDIR [--tolerance 1e-5]
+
+``--tolerance`` stores the coordinates compressed (formatVersion 2) where that saves 2x,
+as ``usdsomigliana bind`` does by default; without it the binding is dense and exact.
 
 The same work in two commands: ``usdsomigliana bind`` then ``usdsomigliana deform``.
 """
@@ -34,11 +37,12 @@ from _scenes import write_garment_shot
 
 
 def process_shot(shot: Path, outdir: Path, cage: str, meshes: list[str], frames=None,
-                 **parameters) -> dict:
+                 tolerance: float | None = None, **parameters) -> dict:
     """Bind ``meshes`` to ``cage`` in ``shot`` and bake ``frames``; return the paths written.
 
     ``frames`` is a frame spec ("1:48", "1001:1100x2") or None for the shot's time range;
-    ``parameters`` are poisson_ratio, bulge, blend for the binding.
+    ``tolerance`` compresses the binding (None: dense); ``parameters`` are poisson_ratio,
+    bulge, blend for the binding.
     """
     outdir.mkdir(parents=True, exist_ok=True)
     shot_layer = Sdf.Layer.FindOrOpen(str(shot))
@@ -49,8 +53,11 @@ def process_shot(shot: Path, outdir: Path, cage: str, meshes: list[str], frames=
     # 1. Bind into a layer of its own; the shot's stage does not see it yet.
     start = time.perf_counter()
     bind_layer = Sdf.Layer.CreateAnonymous("bind.usdc")
-    bound = su.bind(stage, cage, meshes, layer=bind_layer, progress=True, **parameters)
+    bound = su.bind(stage, cage, meshes, layer=bind_layer, progress=True,
+                    tolerance=tolerance, **parameters)
     print(f"bound {len(bound)} prim(s) to {cage} in {time.perf_counter() - start:.2f} s")
+    for line in bound.storage.values():     # with a tolerance: how each prim is stored
+        print(line)
 
     # 2. Compose binding over shot in memory and bake the frames into a third layer.
     assembly = Sdf.Layer.CreateAnonymous("shot_deformed.usda")
@@ -97,6 +104,9 @@ def main(argv=None) -> int:
                         help="build the shot from the garment asset in FOLDER")
     parser.add_argument("--out", type=Path, default=Path("layer_processing_out"),
                         help="folder to write (default: ./layer_processing_out)")
+    parser.add_argument("--tolerance", type=float, default=None,
+                        help="compress the binding within this fraction of the cage's "
+                             "extent (default: dense, exact)")
     args = parser.parse_args(argv)
     if args.shot is not None and not (args.cage and args.meshes):
         parser.error("a shot needs --cage and --meshes")
@@ -112,7 +122,8 @@ def main(argv=None) -> int:
         shot = demo.write_demo_scene(args.out / "scene.usda")
         cage, meshes = demo.CAGE_PATH, [demo.LIMB_PATH]
     try:
-        paths = process_shot(shot, args.out, cage, meshes, args.frames)
+        paths = process_shot(shot, args.out, cage, meshes, args.frames,
+                             tolerance=args.tolerance)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
