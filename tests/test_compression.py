@@ -9,6 +9,8 @@ the cage's bounding box, the quantity the tolerance bounds.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import tolerances as tol
@@ -208,3 +210,66 @@ def test_a_compressed_binding_pickles_and_deforms_the_same(scene, compressed):
     before = us.deform(compressed, frames)            # builds the compiled product's lists
     again = pickle.loads(pickle.dumps(compressed))
     assert np.array_equal(us.deform(again, frames), before)
+
+
+# --- the storage layout ---------------------------------------------------------------------
+
+def test_the_layout_round_trips_exactly_and_factors_can_be_adopted(scene, compressed):
+    layout = compressed.layout()
+    assert set(layout) == set(compression.LAYOUT_ARRAYS)
+    again = compression.CompressedBinding.from_layout(
+        compressed.kind, compressed.cage, compressed.points, compressed.tolerance, layout)
+    assert np.array_equal(again.dense_rows(), compressed.dense_rows())
+    assert again.nbytes == compressed.nbytes
+    left, right = layout["leftFactors"].copy(), layout["rightFactors"].copy()
+    again.leaf_u[:] = [None] * len(again.leaf_u)         # released, as a writer does
+    again.adopt_factors(left, right)
+    assert np.shares_memory(again.leaf_u[0], left)
+    assert np.array_equal(again.dense_rows(), compressed.dense_rows())
+    with pytest.raises(ValueError, match="adopt_factors needs"):
+        again.adopt_factors(left[:-1], right)
+
+
+def _broken(layout, name, change):
+    out = {k: v.copy() for k, v in layout.items()}
+    out[name] = change(out[name])
+    return out
+
+
+@pytest.mark.parametrize("name, change, message", [
+    ("rowOrder", lambda v: v.astype(np.float64), "must be a 1D integer array"),
+    ("leftFactors", lambda v: v.astype(np.int64), "must be a 1D float array"),
+    ("rowOrder", lambda v: v[:-1], "has .* entries; expected"),
+    ("leafStarts", lambda v: v[::-1], "must rise from 0 to"),
+    ("groupStarts", lambda v: np.append(v[:-1], v[-1] + 1), "must rise from 0 to"),
+    ("columnOrder", lambda v: np.where(v == 0, -1, v), "indexes -1, outside"),
+    ("blockGroups", lambda v: v[:-1], "entries; expected"),
+    ("blockGroups", lambda v: np.where(np.arange(len(v)) == 1, v[0], v),
+     "of leaf 0 do not list every group once"),
+    ("blockRanks", lambda v: np.where(np.arange(len(v)) == 2, -2, v), "entry 2 is -2"),
+    ("rightFactors", lambda v: np.append(v, 0.0), "values; the blocks need"),
+])
+def test_layout_problems_name_the_array_and_what_is_wrong(scene, compressed, name, change,
+                                                          message):
+    layout = compressed.layout()
+    assert compression.layout_problems(layout, compressed.n_points,
+                                       compressed.n_columns) == []
+    problems = compression.layout_problems(_broken(layout, name, change),
+                                           compressed.n_points, compressed.n_columns)
+    assert problems and problems[0][0] == name, problems
+    assert re.search(message, problems[0][1]), problems
+    with pytest.raises(ValueError, match=f"compressed binding: {name}"):
+        compression.CompressedBinding.from_layout(
+            compressed.kind, compressed.cage, compressed.points, compressed.tolerance,
+            _broken(layout, name, change))
+
+
+def test_a_missing_layout_array_and_non_finite_factors_are_named(compressed):
+    layout = compressed.layout()
+    del layout["blockRanks"]
+    assert compression.layout_problems(layout, compressed.n_points, compressed.n_columns) \
+        == [("blockRanks", "is missing")]
+    layout = compressed.layout()
+    layout["leftFactors"][[3, 7]] = [np.nan, np.inf]
+    assert compression.factor_problems(layout) == [
+        ("leftFactors", "holds 2 non-finite values (first: value 3)")]
