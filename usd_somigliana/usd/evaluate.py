@@ -467,26 +467,27 @@ def _frame_groups(keys: list) -> list:
     return list(groups.items())
 
 
+def _non_finite_data(binding, lo: int, hi: int) -> list:
+    """The stored arrays (names after ``somigliana:``) that hold non-finite numbers for the
+    rows lo..hi of a unit's binding (a compressed binding is alone in its unit: all of it)."""
+    if isinstance(binding, CompressedBinding):
+        pieces = {"compressed:leftFactors": binding.leaf_u,
+                  "compressed:rightFactors": binding.block_vt}
+        return [name for name, arrays in pieces.items()
+                if not all(np.isfinite(a).all() for a in arrays)]
+    vertex, face = binding.fields()
+    return [name for name, array in (("vertexCoordinates", vertex), ("faceCoordinates", face))
+            if not np.isfinite(array[lo:hi]).all()]
+
+
 def _raise_not_finite(unit: list, binding, offsets, cage: _Cage, t: float) -> None:
     """Say why a deformation is not finite: a binding holding non-finite numbers (named), or
     else the cage at that frame."""
-    if isinstance(binding, CompressedBinding):     # alone in its unit
-        for name, pieces in (("leftFactors", binding.leaf_u), ("rightFactors",
-                                                              binding.block_vt)):
-            if not all(np.isfinite(piece).all() for piece in pieces):
-                raise ValueError(f"the binding of {unit[0].path} holds non-finite numbers in "
-                                 f"somigliana:compressed:{name}, so its deformed points are "
-                                 f"not finite; rebind it ('usdsomigliana check' reports the "
-                                 f"binding)")
-        unit = []
-    else:
-        vertex, face = binding.fields()
     for plan, lo, hi in zip(unit, offsets[:-1], offsets[1:]):
-        for what, array in (("vertexCoordinates", vertex), ("faceCoordinates", face)):
-            if not np.isfinite(array[lo:hi]).all():
-                raise ValueError(f"the binding of {plan.path} holds non-finite numbers in "
-                                 f"somigliana:{what}, so its deformed points are not finite; "
-                                 f"rebind it ('usdsomigliana check' reports the binding)")
+        for name in _non_finite_data(binding, lo, hi):
+            raise ValueError(f"the binding of {plan.path} holds non-finite numbers in "
+                             f"somigliana:{name}, so its deformed points are not finite; "
+                             f"rebind it ('usdsomigliana check' reports the binding)")
     raise ValueError(f"the deformation of {', '.join(str(p.path) for p in unit)} by cage "
                      f"{cage.prim.GetPath()} is not finite at {describe_time(t)} (is the cage "
                      f"degenerate there?)")
