@@ -33,7 +33,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -506,6 +506,27 @@ def _bind_rows(kind_name: str, cage_points: np.ndarray, cage_faces: np.ndarray,
     return block_rows(kind_name, cage_points, cage_faces, points)
 
 
+def _scattered_cage(client, cache: dict, cage_points: np.ndarray, cage_faces: np.ndarray):
+    """The rest cage's points and triangles sent once to every worker (cached by value)."""
+    key = (cage_points.tobytes(), cage_faces.tobytes())
+    if key not in cache:
+        cache[key] = (client.scatter(cage_points, broadcast=True),
+                      client.scatter(cage_faces, broadcast=True))
+    return cache[key]
+
+
+def _results(distributed, futures: dict):
+    """Yield (futures[future], its result) as the tasks finish, releasing each; what is left
+    is cancelled when the caller stops early (after an error or a signal)."""
+    finishing = _as_done(distributed, futures)
+    try:
+        for future in finishing:
+            yield futures.pop(future), future.result()
+            future.release()
+    finally:
+        finishing.close()
+
+
 def _own_leaf(leaf):
     """A packed leaf received from a worker, in arrays of its own (the received ones view
     the message's buffers, in a buffer format USD's arrays cannot read)."""
@@ -549,51 +570,34 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
     distributed = _distributed()
     log = log or (lambda line: None)
     with cluster(workers, scheduler) as client:
+        cages: dict = {}
+
         def rows_map(jobs, width):
             """Yield (job, start, stop, rows) of every block of every job, as they come."""
-            cages: dict = {}
             futures = {}
             for j, (kind_name, cage_points, cage_faces, points) in enumerate(jobs):
-                key = (kind_name, cage_points.tobytes(), cage_faces.tobytes())
-                if key not in cages:
-                    cages[key] = (client.scatter(cage_points, broadcast=True),
-                                  client.scatter(cage_faces, broadcast=True))
-                remote_points, remote_faces = cages[key]
+                remote_points, remote_faces = _scattered_cage(client, cages, cage_points,
+                                                              cage_faces)
                 step = max(1, BIND_BLOCK_BYTES // (4 * max(1, width[j])))
                 for a in range(0, len(points), step):
                     b = min(len(points), a + step)
                     future = client.submit(_bind_rows, kind_name, remote_points, remote_faces,
                                            points[a:b], pure=False)
                     futures[future] = (j, a, b)
-            finishing = _as_done(distributed, futures)
-            try:
-                for future in finishing:
-                    j, a, b = futures.pop(future)
-                    yield j, a, b, future.result()
-                    future.release()
-            finally:
-                finishing.close()   # cancels what is left after an error or a signal
-
-        scattered: dict = {}
+            with closing(_results(distributed, futures)) as results:
+                for (j, a, b), rows in results:
+                    yield j, a, b, rows
 
         def batches_map(kind_name, cage_points, cage_faces, tolerance, dtype, jobs):
             """Yield (leaf indices, packed leaves) of every batch, as they come."""
-            key = (cage_points.tobytes(), cage_faces.tobytes())
-            if key not in scattered:
-                scattered.clear()
-                scattered[key] = (client.scatter(cage_points, broadcast=True),
-                                  client.scatter(cage_faces, broadcast=True))
-            remote_points, remote_faces = scattered[key]
+            remote_points, remote_faces = _scattered_cage(client, cages, cage_points,
+                                                          cage_faces)
             futures = {client.submit(compress_batch, kind_name, remote_points, remote_faces,
                                      tolerance, dtype, points, indices, pure=False): indices
                        for indices, points in jobs}
-            finishing = _as_done(distributed, futures)
-            try:
-                for future in finishing:
-                    yield futures.pop(future), [_own_leaf(leaf) for leaf in future.result()]
-                    future.release()
-            finally:
-                finishing.close()
+            with closing(_results(distributed, futures)) as results:
+                for indices, packed in results:
+                    yield indices, [_own_leaf(leaf) for leaf in packed]
 
         start = time.perf_counter()
         bound = bind_file(input_path, output_path, cage, meshes, rows_map=rows_map,
