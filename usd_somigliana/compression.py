@@ -402,13 +402,8 @@ class CompressedBinding:
                              f"{self.factor_sizes()}; got {left.dtype} {left.size} and "
                              f"{right.dtype} {right.size}")
         left_shapes, right_shapes = self._factor_shapes()
-        for flat, shapes, out in ((left, left_shapes, self.leaf_u),
-                                  (right, right_shapes, self.block_vt)):
-            pos = 0
-            for i, shape in enumerate(shapes):
-                size = shape[0] * shape[1]
-                out[i] = flat[pos:pos + size].reshape(shape)
-                pos += size
+        self.leaf_u[:] = _split(left, left_shapes)
+        self.block_vt[:] = _split(right, right_shapes)
         self._typed = None
 
     @classmethod
@@ -444,23 +439,16 @@ class CompressedBinding:
         G = len(column_groups)
         leaf_starts = ints["leafStarts"]
         groups, ranks = ints["blockGroups"], ints["blockRanks"]
-        leaves, lpos, rpos = [], 0, 0
-        for leaf in range(len(leaf_starts) - 1):
-            m = int(leaf_starts[leaf + 1] - leaf_starts[leaf])
-            blocks, offset = [], 0
-            for b in range(leaf * G, (leaf + 1) * G):
-                g, r = int(groups[b]), int(ranks[b])
-                if r < 0:
-                    blocks.append((g, None, offset))
-                    offset += int(widths[g])
-                else:
-                    size = r * int(widths[g])
-                    blocks.append((g, right[rpos:rpos + size].reshape(r, int(widths[g])),
-                                   offset))
-                    rpos += size
-                    offset += r
-            leaves.append((left[lpos:lpos + m * offset].reshape(m, offset), blocks))
-            lpos += m * offset
+        stored = np.where(ranks < 0, widths[groups], ranks).reshape(-1, G)   # U columns
+        low = ranks >= 0
+        vts = iter(_split(right, list(zip(ranks[low].tolist(), widths[groups[low]].tolist()))))
+        us = _split(left, list(zip(np.diff(leaf_starts).tolist(), stored.sum(axis=1).tolist())))
+        leaves = []
+        for leaf, U in enumerate(us):
+            b = slice(leaf * G, (leaf + 1) * G)
+            offsets = np.cumsum(stored[leaf]) - stored[leaf]
+            leaves.append((U, [(int(g), next(vts) if r >= 0 else None, int(o))
+                               for g, r, o in zip(groups[b], ranks[b], offsets)]))
         return cls(kind, cage, np.asarray(points, dtype=np.float64), float(tolerance), dtype,
                    ints["rowOrder"], leaf_starts, column_groups, leaves, extension)
 
@@ -583,6 +571,15 @@ def factor_problems(arrays: dict, slice_size: int = 1 << 24) -> list[tuple[str, 
         if count:
             problems.append((name, f"holds {count} non-finite values (first: value {first})"))
     return problems
+
+
+def _split(flat: np.ndarray, shapes: list) -> list:
+    """Views of consecutive row-major pieces of ``flat`` with the given (rows, cols) shapes."""
+    out, pos = [], 0
+    for rows, cols in shapes:
+        out.append(flat[pos:pos + rows * cols].reshape(rows, cols))
+        pos += rows * cols
+    return out
 
 
 def _pack(stored: list, dtype) -> tuple:
