@@ -343,7 +343,7 @@ class CompressedBinding:
     def _thread_ranges(self) -> list[tuple[int, int]]:
         """Leaf ranges of about equal stored size, one per thread (one for small bindings)."""
         leaves = len(self.leaf_u)
-        threads = min(_compress_threads(), leaves)
+        threads = min(_threads(), leaves)
         if threads <= 1 or self.nbytes < PARALLEL_PRODUCT_BYTES:
             return [(0, leaves)]
         sizes = np.cumsum([u.size for u in self.leaf_u], dtype=np.float64)
@@ -724,7 +724,7 @@ def _local_batches(compressor, jobs):
     on the threads: each batch is computed as it would be alone."""
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
-    threads = min(len(jobs), _compress_threads())
+    threads = min(len(jobs), _threads())
     if threads <= 1:
         for indices, points in jobs:
             yield indices, compressor.leaves(points, indices)
@@ -759,7 +759,7 @@ def _product_pool():
     if not _POOL or _POOL[0][0] != os.getpid():
         from concurrent.futures import ThreadPoolExecutor
 
-        _POOL[:] = [(os.getpid(), ThreadPoolExecutor(_compress_threads(),
+        _POOL[:] = [(os.getpid(), ThreadPoolExecutor(_threads(),
                                                      thread_name_prefix="somigliana-product"))]
     return _POOL[0][1]
 
@@ -776,8 +776,8 @@ def _one_blas_thread():
     return _BLAS[0].limit(limits=1, user_api="blas")
 
 
-def _compress_threads() -> int:
-    """Threads a local compression uses: the cores numba uses."""
+def _threads() -> int:
+    """Threads a local compression and the compressed product use: the cores numba uses."""
     import numba
 
     return max(1, int(numba.config.NUMBA_NUM_THREADS))
