@@ -444,12 +444,12 @@ def _units(plans: list) -> list:
     open_units: dict = {}
     for plan in plans:
         info = plan.info
-        key = (info.coordinates, info.cage_rest_points.tobytes(), info.cage_faces.tobytes(),
-               tuple(plan.keys))
-        unit = open_units.get(key)
         if info.compressed:     # compressed bindings are not stacked: each is a unit
             units.append([plan])
             continue
+        key = (info.coordinates, info.cage_rest_points.tobytes(), info.cage_faces.tobytes(),
+               tuple(plan.keys))
+        unit = open_units.get(key)
         if unit is None or unit[0] + plan.nbytes > UNIT_BYTES:
             unit = [0, []]
             open_units[key] = unit
