@@ -371,11 +371,10 @@ def _cmd_bind(args) -> int:
                f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
     for line in bound.notes:
         print(f"note: {line}", file=sys.stderr)
-    if args.tolerance is not None:      # asked for: say how each prim was stored
-        for line in getattr(bound, "storage", {}).values():
+    for line in bound.storage.values():   # a note when --tolerance was given, else with -v
+        if args.tolerance is not None:
             print(f"note: {line}", file=sys.stderr)
-    else:
-        for line in getattr(bound, "storage", {}).values():
+        else:
             _say(args, line)
     return 0
 
