@@ -285,3 +285,44 @@ def test_float32_storage_is_the_rounded_float64_binding():
     assert np.array_equal(m32.vertex_weights, m64.vertex_weights.astype(np.float32))
     with pytest.raises(ValueError, match="dtype must be numpy.float32 or numpy.float64"):
         somigliana_coordinates(v, f, x, dtype=np.int32)
+
+
+@pytest.mark.parametrize("name", ["somigliana", "green"])
+def test_face_terms_sum_to_the_rows_and_subsets_are_exact(name):
+    """Each face's own kernel terms (per corner, then per face) summed into the corners'
+    vertices are the full rows, and a subset of the faces gives the same numbers bit for bit
+    (what a compressed bind computes for only the faces it needs)."""
+    from usd_somigliana import _kernels3d as k3
+    from usd_somigliana.kinds import kind
+
+    v, f = cages.icosphere(1)
+    cage = validate_cage(v, f)
+    geo = k3.face_geometry(cage)
+    x = cages.inside_points_3d(v, f, 40, np.random.default_rng(3))
+    V, F = cage.n_vertices, cage.n_faces
+    nv, nf = kind(name).field_counts(3)
+    rows = np.empty((len(x), nv * V + nf * F))
+    kind(name).rows(cage, geo, x, rows)
+
+    def terms(faces):
+        if name == "somigliana":
+            out = np.empty((len(x), 37 * len(faces)))
+            k3.somigliana_face_terms(cage, geo, x, faces, out)
+            return out
+        phi, psi = np.empty((len(x), 3 * len(faces))), np.empty((len(x), len(faces)))
+        k3.green_face_terms(cage, geo, x, faces, phi, psi)
+        return np.hstack([phi, psi])
+
+    every = terms(np.arange(F))
+    summed = np.zeros_like(rows)
+    for j in range(3):
+        for c in range(nv):
+            np.add.at(summed.T, nv * cage.faces[:, j] + c,
+                      every[:, nv * (3 * np.arange(F) + j) + c].T)
+    summed[:, nv * V:] = every[:, 3 * nv * F:]
+    assert np.abs(summed - rows).max() <= tol.IDENTITY_RTOL * np.abs(rows).max()
+    some = np.array([1, 4, 6])
+    part = terms(some)
+    corner = (nv * (3 * some[:, None] + np.arange(3)))[..., None] + np.arange(nv)
+    face = 3 * nv * F + nf * some[:, None] + np.arange(nf)
+    assert np.array_equal(part, every[:, np.concatenate([corner.ravel(), face.ravel()])])

@@ -216,12 +216,12 @@ def _edge_integrals(d, R, edges, edge_dir, edge_len, full, eq):
 
 
 @njit(cache=True, parallel=True, fastmath=FM)
-def _somigliana_kernel(pts, x_all, faces, edges, face_edges, face_sign, frame, loc, grad, etau,
-                       em, edge_dir, edge_len, out):
+def _somigliana_kernel(pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc, grad,
+                       etau, em, edge_dir, edge_len, out):
     V = pts.shape[0]
     F = faces.shape[0]
     E = edges.shape[0]
-    off = 10 * V
+    off = out.shape[1] - 7 * F           # 10 numbers per vertex slot, then 7 per face
     for q in prange(x_all.shape[0]):
         x = x_all[q]
         d = np.empty((V, 3))
@@ -374,11 +374,10 @@ def _somigliana_kernel(pts, x_all, faces, edges, face_edges, face_sign, frame, l
 
             # ---- vertex terms ----
             for k in range(3):
-                vi = faces[f, k]
                 gx = grad[f, k, 0]
                 gy = grad[f, k, 1]
                 alpha = (1.0 if k == 0 else 0.0) + gx * px + gy * py
-                vb = 10 * vi
+                vb = 10 * slots[f, k]
                 row[vb] += (alpha * omega - (gx * hI1x + gy * hI1y)) * INV_4PI
                 # a (in-plane) = alpha I1 + I2 g ;  w = a x n / 4pi = (a_y u1 - a_x u2) / 4pi
                 ax = alpha * I1x + I2xx * gx + I2s * gy
@@ -423,7 +422,7 @@ def _rotate_sym(u, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn):
 
 
 @njit(cache=True, parallel=True)
-def _green_kernel(pts, x_all, faces, edges, face_edges, frame, loc, grad, em, edge_dir,
+def _green_kernel(pts, x_all, faces, slots, edges, face_edges, frame, loc, grad, em, edge_dir,
                   edge_len, phi, psi):
     V = pts.shape[0]
     F = faces.shape[0]
@@ -435,7 +434,7 @@ def _green_kernel(pts, x_all, faces, edges, face_edges, frame, loc, grad, em, ed
         eq = np.empty((E, 12))
         _point_distances(x, pts, d, R)
         _edge_integrals(d, R, edges, edge_dir, edge_len, False, eq)
-        for v in range(V):
+        for v in range(phi.shape[1]):
             phi[q, v] = 0.0
         for f in range(F):
             i0 = faces[f, 0]
@@ -458,7 +457,7 @@ def _green_kernel(pts, x_all, faces, edges, face_edges, frame, loc, grad, em, ed
                 gx = grad[f, k, 0]
                 gy = grad[f, k, 1]
                 alpha = (1.0 if k == 0 else 0.0) + gx * px + gy * py
-                phi[q, faces[f, k]] += (alpha * omega - h * (gx * I1x + gy * I1y)) * INV_4PI
+                phi[q, slots[f, k]] += (alpha * omega - h * (gx * I1x + gy * I1y)) * INV_4PI
 
 
 @njit(cache=True, parallel=True)
@@ -528,7 +527,7 @@ def somigliana_chunk(cage: Cage, geo: FaceGeometry, points: np.ndarray, out: np.
     """Fill ``out`` (n, 10 V + 7 F) with the stored Somigliana integrals of ``points``."""
     if points.shape[0] == 0:
         return
-    _somigliana_kernel(cage.points, points, cage.faces, cage.edges, cage.face_edges,
+    _somigliana_kernel(cage.points, points, cage.faces, cage.faces, cage.edges, cage.face_edges,
                        cage.face_edge_sign, geo.frame, geo.loc, geo.grad, geo.etau, geo.em,
                        geo.edge_dir, geo.edge_len, out)
 
@@ -538,5 +537,42 @@ def green_chunk(cage: Cage, geo: FaceGeometry, points: np.ndarray, phi: np.ndarr
     """Fill ``phi`` (n, V) and ``psi`` (n, F) with the Green coordinates of ``points``."""
     if points.shape[0] == 0:
         return
-    _green_kernel(cage.points, points, cage.faces, cage.edges, cage.face_edges, geo.frame,
-                  geo.loc, geo.grad, geo.em, geo.edge_dir, geo.edge_len, phi, psi)
+    _green_kernel(cage.points, points, cage.faces, cage.faces, cage.edges, cage.face_edges,
+                  geo.frame, geo.loc, geo.grad, geo.em, geo.edge_dir, geo.edge_len, phi, psi)
+
+
+def _sub_mesh(cage: Cage, faces: np.ndarray):
+    """The kernels' mesh arguments for a subset of the faces (sorted indices), the faces keeping
+    their vertices, edges and geometry: (points, faces, corner slots, edges, face edges)."""
+    verts, local_faces = np.unique(cage.faces[faces], return_inverse=True)
+    edges, local_edges = np.unique(cage.face_edges[faces], return_inverse=True)
+    slots = np.arange(3 * len(faces), dtype=np.int64).reshape(-1, 3)
+    return (np.ascontiguousarray(cage.points[verts]), local_faces.reshape(-1, 3).astype(np.int64),
+            slots, np.searchsorted(verts, cage.edges[edges]).astype(np.int64),
+            local_edges.reshape(-1, 3).astype(np.int64)), edges
+
+
+def somigliana_face_terms(cage: Cage, geo: FaceGeometry, points: np.ndarray,
+                          faces: np.ndarray, out: np.ndarray) -> None:
+    """Fill ``out`` (n, 37 len(faces)) with each listed face's own terms of the Somigliana
+    integrals of ``points``: first 10 numbers per face corner (face i, corner j at
+    ``10 (3 i + j)``), which the full rows sum into the corner's vertex, then the 7 face
+    numbers per face. ``faces`` is sorted; the numbers are the full kernel's."""
+    if points.shape[0] == 0:
+        return
+    mesh, edges = _sub_mesh(cage, faces)
+    _somigliana_kernel(mesh[0], points, *mesh[1:], cage.face_edge_sign[faces], geo.frame[faces],
+                       geo.loc[faces], geo.grad[faces], geo.etau[faces], geo.em[faces],
+                       geo.edge_dir[edges], geo.edge_len[edges], out)
+
+
+def green_face_terms(cage: Cage, geo: FaceGeometry, points: np.ndarray, faces: np.ndarray,
+                     phi: np.ndarray, psi: np.ndarray) -> None:
+    """Fill ``phi`` (n, 3 len(faces)) with each listed face's corner terms of the Green
+    vertex coordinates (face i, corner j at 3 i + j) and ``psi`` (n, len(faces)) with its
+    face coordinate; ``faces`` is sorted."""
+    if points.shape[0] == 0:
+        return
+    mesh, edges = _sub_mesh(cage, faces)
+    _green_kernel(mesh[0], points, *mesh[1:], geo.frame[faces], geo.loc[faces], geo.grad[faces],
+                  geo.em[faces], geo.edge_dir[edges], geo.edge_len[edges], phi, psi)
