@@ -273,3 +273,60 @@ def test_a_missing_layout_array_and_non_finite_factors_are_named(compressed):
     layout["leftFactors"][[3, 7]] = [np.nan, np.inf]
     assert compression.factor_problems(layout) == [
         ("leftFactors", "holds 2 non-finite values (first: value 3)")]
+
+
+def _clusters(v: np.ndarray, n: int, rng) -> np.ndarray:
+    """Two dense blobs of n points each, small against the cage: one at its centre and one a
+    tenth of its extent inside its wall (near faces and far faces in the same leaves)."""
+    extent = np.ptp(v, axis=0).max()
+    wall = v[np.argmax(v[:, 0])]
+    centres = [v.mean(axis=0), wall - [0.1 * extent + 0.04 * extent, 0.0, 0.0]]
+    return np.vstack([c + 0.04 * extent * rng.standard_normal((n, 3)).clip(-2, 2)
+                      for c in centres])
+
+
+@pytest.fixture(scope="module")
+def sampled_scene():
+    """Leaves small against a 1280-face cage, so the compressor builds them from samples;
+    how many leaves took that path is recorded (and checked: the scene must exercise it)."""
+    from usd_somigliana import _sampled
+
+    v, f = _ellipsoid(3)
+    x = _clusters(v, 3000, np.random.default_rng(4))
+    built = []
+    original = _sampled.SampledLeaves.leaf
+
+    def spy(self, *args, **kwargs):
+        out = original(self, *args, **kwargs)
+        built.append(out is not None)
+        return out
+
+    _sampled.SampledLeaves.leaf = spy
+    try:
+        small = {name: function(v, f, x, tolerance=TOLERANCE) for name, function in
+                 (("somigliana", us.somigliana_coordinates), ("green", us.green_coordinates))}
+    finally:
+        _sampled.SampledLeaves.leaf = original
+    return v, f, x, small, built
+
+
+def test_leaves_built_from_samples_are_within_the_tolerance(sampled_scene):
+    """The sampled path (only the faces the skeletons need computed for every point) keeps
+    the bound for every variant and motion, against the dense binding's deformation."""
+    v, f, x, small, built = sampled_scene
+    assert sum(built) >= 6                  # both kinds took the path (measured: 12 of 12)
+    dense = us.somigliana_coordinates(v, f, x)
+    frames = np.concatenate([_unprobed_motions(v), [v]])
+    worst = max(_error(dense, small["somigliana"], frames, **o) for o in SOMIGLIANA_VARIANTS)
+    assert worst <= TOLERANCE
+    assert small["somigliana"].ratio > 2.0
+    assert _error(us.green_coordinates(v, f, x), small["green"], frames) <= TOLERANCE
+
+
+def test_sampled_and_whole_leaves_store_about_the_same(sampled_scene, monkeypatch):
+    """Building leaves from samples changes how the blocks are found, not what is kept:
+    the stored size is within a fifth of the one from every entry."""
+    v, f, x, small, _ = sampled_scene
+    monkeypatch.setattr(compression, "SAMPLED", False)
+    whole = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
+    assert abs(small["somigliana"].nbytes / whole.nbytes - 1.0) <= 0.2

@@ -33,6 +33,7 @@ import threading
 
 import numpy as np
 
+from . import _sampled
 from .checks import ParameterError
 from .signals import check_terminated
 
@@ -85,6 +86,10 @@ MIN_RATIO = 2.0
 #: Leaves one batch compresses (one task of a cluster; the ranks of a leaf's blocks are
 #: the first guesses of the next leaf's in the batch).
 LEAF_BATCH = 8
+
+#: Leaves of the Somigliana and Green kinds are built from sampled entries (module
+#: ``_sampled``), computing only the faces they need; False computes every entry.
+SAMPLED = True
 
 #: Leaves compressed first, spread over the points, to estimate the saving before the rest
 #: (a ``min_ratio`` compression gives up early when the estimate falls short of it).
@@ -807,13 +812,17 @@ class _Compressor:
         self.probes = _probe_coefficients(entry.name, cage)
         extent = float(np.ptp(cage.points, axis=0).max())
         self.allowed = CHECK_SHARE * tolerance * extent
+        self.sampled = None
+        if entry.name in _sampled.KINDS and SAMPLED:
+            self.sampled = _sampled.SampledLeaves(entry, cage, self.geometry, self.groups,
+                                                  nv, nf, _KERNEL_LOCK)
 
     def leaves(self, points: list, seeds: list, stop=None) -> list:
         """The packed leaves (see :func:`_pack`) of point sets of at most LEAF_POINTS each,
         one batch: each leaf's range finder is seeded by its seed (its leaf index), and
         each block's first rank guess is the group's rank in the batch's previous leaf.
         ``stop`` (a threading.Event) ends the batch before its next leaf when set."""
-        ranks = [48] * len(self.groups)
+        ranks, guesses = [48] * len(self.groups), {}
         buffer = np.empty((max([len(x) for x in points] + [1]), self.width))
         out = []
         for x, seed in zip(points, seeds, strict=True):
@@ -822,10 +831,16 @@ class _Compressor:
             if threading.current_thread() is threading.main_thread():
                 check_terminated()
             out.append(self._leaf(x, np.random.default_rng([0, int(seed)]), ranks,
-                                  buffer[: len(x)]))
+                                  buffer[: len(x)], guesses))
         return out
 
-    def _leaf(self, x, rng, ranks, rows) -> tuple:
+    def _leaf(self, x, rng, ranks, rows, guesses) -> tuple:
+        if self.sampled is not None:
+            stored = self.sampled.leaf(x, rng, TRUNCATION * self.tolerance, self.probes,
+                                       self.allowed, self.dtype, _low_rank, guesses,
+                                       REFINEMENTS)
+            if stored is not None:
+                return _pack(stored, self.dtype)
         entry, groups, probes, tolerance, dtype = (self.entry, self.groups, self.probes,
                                                    self.tolerance, self.dtype)
         with _KERNEL_LOCK:
