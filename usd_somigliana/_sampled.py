@@ -47,6 +47,10 @@ SKELETON_FACES = 64
 #: the SVD's ranks from a stratified sample of 64 rows, and errors within the threshold).
 SKELETON_SHARE = 0.001
 
+#: Rows of the Gaussian sketches beyond the rank expected (the last leaf's); a sketch whose
+#: rank comes within half of this of its size is redone larger.
+SKETCH_EXTRA = 10
+
 #: A group whose sampled rank reaches the sample's size less this is computed whole.
 SAMPLE_MARGIN = 8
 
@@ -56,6 +60,11 @@ NEAR_SHARE = 0.5
 
 #: Leaves with fewer points are computed whole (the samples would be most of them).
 MIN_POINTS = 256
+
+
+#: 13 directions (axes, face and body diagonals): a leaf's points furthest along each, both
+#: ways, join the sample (the interpolation is worst at the leaf's rim).
+_DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d > (1, 1, 1)], dtype=float) - 1.0
 
 
 class SampledLeaves:
@@ -120,7 +129,10 @@ class SampledLeaves:
             first.append(pick[0])
             if c % 2 == 0 and len(pick) > 1:
                 second.append(pick[1])
-        return np.sort(first), np.sort(second)
+        reach = (x - x.mean(axis=0)) @ _DIRECTIONS.T          # the leaf's outermost points
+        outer = np.unique(np.concatenate([reach.argmax(axis=0), reach.argmin(axis=0)]))
+        first = np.union1d(first, outer)
+        return first, np.setdiff1d(second, first)
 
     def leaf(self, x, rng, threshold_scale: float, probes, allowed: float, dtype, low_rank,
              guesses: dict, refinements: int):
@@ -180,7 +192,7 @@ class SampledLeaves:
         del values
         parts = _group_parts(pieces, groups, self.width)
         del pieces
-        target = exact @ probes
+        target = sum(exact[:, cols] @ p for cols, p in zip(groups, probes, strict=True))
         cache: dict = {}
         for _ in range(refinements + 1):
             stored, approx = [], np.zeros_like(target)
@@ -191,13 +203,13 @@ class SampledLeaves:
                 if block[1] is None:
                     guesses[-1 - g] = min(block[0].shape)
                     stored.append((g, block[0].astype(dtype), None))
-                    approx += block[0][sampled] @ probes[cols]
+                    approx += block[0][sampled] @ probes[g]
                 else:
                     guesses[-1 - g] = block[0].shape[1]
                     U, Vt = (y.astype(dtype) for y in block)
                     stored.append((g, U, Vt))
                     approx += U[sampled].astype(np.float64) @ (Vt.astype(np.float64)
-                                                               @ probes[cols])
+                                                               @ probes[g])
             if np.abs(approx - target).max(initial=0.0) <= allowed:
                 return stored
             threshold /= 10.0
@@ -239,11 +251,11 @@ def _group_parts(pieces: list, groups: list, width: int) -> list:
 
 def _skeleton(sample: np.ndarray, threshold: float, rng, guess: int):
     """(columns J, P (k, n)) with sample ~ sample[:, J] @ P, keeping pivots above
-    ``threshold``: a column-pivoted QR of a Gaussian sketch of the sample's rows (guess + 16
-    of them, all where that does not reveal the rank), or (None, None) when even the whole
+    ``threshold``: a column-pivoted QR of a Gaussian sketch of the sample's rows (guess +
+    SKETCH_EXTRA of them, all where that does not reveal the rank), or (None, None) when even the whole
     sample's rank comes within SAMPLE_MARGIN of its size."""
     s, n = sample.shape
-    rows = min(s, guess + 16)
+    rows = min(s, guess + SKETCH_EXTRA)
     while True:
         if rows < s:
             sketch = (rng.standard_normal((rows, s)) / np.sqrt(rows)) @ sample
@@ -251,10 +263,12 @@ def _skeleton(sample: np.ndarray, threshold: float, rng, guess: int):
             sketch = sample
         R, piv = sl.qr(sketch, mode="r", pivoting=True, check_finite=False)
         k = int(np.sum(np.abs(np.diag(R)) > threshold))
-        if k <= rows - SAMPLE_MARGIN:
-            break
         if rows == s:
-            return None, None
+            if k > s - SAMPLE_MARGIN:
+                return None, None
+            break
+        if k <= rows - SKETCH_EXTRA // 2:
+            break
         rows = s
     P = np.zeros((k, n))
     P[:, piv[:k]] = np.eye(k)
@@ -266,7 +280,7 @@ def _skeleton(sample: np.ndarray, threshold: float, rng, guess: int):
 def _recompress(us: list, ws: list, m: int, width: int, threshold: float, rng, low_rank,
                 guess: int, cache: dict, key) -> tuple:
     """(U, Vt) of the truncated SVD of sum U_i W_i, or (dense block, None) where that is not
-    smaller. Wide sums go through a randomized range finder of guess + 16 samples (doubled
+    smaller. Wide sums go through a randomized range finder of guess + SKETCH_EXTRA samples (doubled
     until the singular values fall below the threshold), on the factors. ``cache[key]``
     keeps the decomposition for a later call with a smaller threshold."""
     if not us:
@@ -289,7 +303,7 @@ def _recompress(us: list, ws: list, m: int, width: int, threshold: float, rng, l
             cache[key] = (None, dense, None, None, True)
             return dense, None
         return low
-    sample = min(K, max(16, guess + 16))
+    sample = min(K, max(16, guess + SKETCH_EXTRA))
     while True:
         if sample >= K:
             Q, R = np.linalg.qr(U)

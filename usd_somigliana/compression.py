@@ -130,7 +130,9 @@ def check_tolerance(tolerance, name: str = "tolerance") -> float | None:
 # --- clusters ----------------------------------------------------------------------------
 
 def _kd_leaves(positions: np.ndarray, size: int) -> list[np.ndarray]:
-    """Index sets of at most ``size`` positions, by halving the longest box side."""
+    """Index sets of at most ``size`` positions, by cutting the longest box side. Each cut
+    leaves a whole number of full sets on one side (the nearest to halving), so all sets
+    but one are full: ceil(n / size) of them."""
     out, todo = [], [np.arange(len(positions))]
     while todo:
         idx = todo.pop()
@@ -140,8 +142,8 @@ def _kd_leaves(positions: np.ndarray, size: int) -> list[np.ndarray]:
         p = positions[idx]
         axis = int(np.argmax(np.ptp(p, axis=0)))
         order = np.argsort(p[:, axis], kind="stable")
-        half = len(idx) // 2
-        todo += [idx[order[half:]], idx[order[:half]]]
+        cut = size * (-(-len(idx) // size) // 2)
+        todo += [idx[order[cut:]], idx[order[:cut]]]
     return out
 
 
@@ -810,6 +812,7 @@ class _Compressor:
         self.groups = _column_groups(cage, nv, nf)
         self.width = nv * cage.n_vertices + nf * cage.n_faces
         self.probes = _probe_coefficients(entry.name, cage)
+        self.group_probes = [np.ascontiguousarray(self.probes[cols]) for cols in self.groups]
         extent = float(np.ptp(cage.points, axis=0).max())
         self.allowed = CHECK_SHARE * tolerance * extent
         self.sampled = None
@@ -836,7 +839,7 @@ class _Compressor:
 
     def _leaf(self, x, rng, ranks, rows, guesses) -> tuple:
         if self.sampled is not None:
-            stored = self.sampled.leaf(x, rng, TRUNCATION * self.tolerance, self.probes,
+            stored = self.sampled.leaf(x, rng, TRUNCATION * self.tolerance, self.group_probes,
                                        self.allowed, self.dtype, _low_rank, guesses,
                                        REFINEMENTS)
             if stored is not None:
@@ -856,12 +859,13 @@ class _Compressor:
                 if low is None:
                     ranks[g] = min(block.shape)
                     stored.append((g, block.astype(dtype), None))
-                    approx += block @ probes[cols]
+                    approx += block @ self.group_probes[g]
                 else:
                     U, Vt = (y.astype(dtype) for y in low)
                     ranks[g] = U.shape[1]
                     stored.append((g, U, Vt))
-                    approx += U.astype(np.float64) @ (Vt.astype(np.float64) @ probes[cols])
+                    approx += U.astype(np.float64) @ (Vt.astype(np.float64)
+                                                      @ self.group_probes[g])
             if np.abs(approx - exact).max(initial=0.0) <= self.allowed:
                 return _pack(stored, dtype)
             truncation /= 10.0
