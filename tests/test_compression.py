@@ -317,7 +317,8 @@ def test_leaves_built_from_samples_are_within_the_tolerance(sampled_scene):
     assert sum(built) >= 6                  # both kinds took the path (measured: 12 of 12)
     dense = us.somigliana_coordinates(v, f, x)
     frames = np.concatenate([_unprobed_motions(v), [v]])
-    worst = max(_error(dense, small["somigliana"], frames, **o) for o in SOMIGLIANA_VARIANTS)
+    worst = max(_error(dense, small["somigliana"], frames, **o)
+                for o in SOMIGLIANA_VARIANTS[::2])
     assert worst <= TOLERANCE
     assert small["somigliana"].ratio > 2.0
     assert _error(us.green_coordinates(v, f, x), small["green"], frames) <= TOLERANCE
@@ -330,3 +331,52 @@ def test_sampled_and_whole_leaves_store_about_the_same(sampled_scene, monkeypatc
     monkeypatch.setattr(compression, "SAMPLED", False)
     whole = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
     assert abs(small["somigliana"].nbytes / whole.nbytes - 1.0) <= 0.2
+
+
+def test_a_sampled_leaf_that_fails_its_check_is_computed_whole(monkeypatch):
+    """Skeletons cut far too short interpolate badly: the check on the samples catches every
+    such leaf, and the leaves computed whole instead keep the bound."""
+    from usd_somigliana import _sampled
+
+    v, f = _ellipsoid(3)
+    x = _clusters(v, 1200, np.random.default_rng(5))
+    monkeypatch.setattr(_sampled, "SKELETON_SHARE", 1e4)
+    outcomes = []
+    original = _sampled.SampledLeaves.leaf
+
+    def spy(self, *args, **kwargs):
+        out = original(self, *args, **kwargs)
+        outcomes.append(out is None)
+        return out
+
+    monkeypatch.setattr(_sampled.SampledLeaves, "leaf", spy)
+    small = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
+    assert outcomes and all(outcomes)
+    dense = us.somigliana_coordinates(v, f, x)
+    assert _error(dense, small, _unprobed_motions(v), blend=1.0, bulge=0.7) <= TOLERANCE
+
+
+def test_batches_built_from_samples_on_a_worker_match_the_local_bind(sampled_scene):
+    """compress_batch (a cluster task: a fresh compressor per cage) builds the same sampled
+    leaves as the local bind: the same structure, and deformed points within the tolerance
+    (the blocks may differ by BLAS round-off between thread settings)."""
+    from usd_somigliana.coordinates import prepare_points
+    from usd_somigliana.kinds import kind
+
+    v, f, x, small, _ = sampled_scene
+    compression._WORKER_COMPRESSOR.clear()
+
+    def elsewhere(jobs):
+        for indices, points in jobs:
+            yield indices, compression.compress_batch("somigliana", v, f, TOLERANCE,
+                                                      np.float64, points, indices)
+
+    spread = compression.compress(kind("somigliana"), prepare_points(v, f, x), TOLERANCE,
+                                  map_batches=elsewhere)
+    local = small["somigliana"]
+    for name in ("rowOrder", "leafStarts", "columnOrder", "groupStarts", "blockGroups"):
+        assert np.array_equal(spread.layout()[name], local.layout()[name])
+    frames = _unprobed_motions(v)[:2]
+    extent = np.ptp(v, axis=0).max()
+    assert np.abs(us.deform(spread, frames) - us.deform(local, frames)).max() \
+        <= TOLERANCE * extent

@@ -12,16 +12,19 @@ docs/theory.md section 9). This module stores the rows that way:
 - every (leaf, group) block is stored as ``U @ Vt`` (a truncated randomized SVD whose
   singular values above ``TRUNCATION x tolerance x`` the leaf's largest entry are kept),
   or dense where that is not smaller;
-- the rows are computed by the dense kernels one leaf at a time, so the dense (N, B)
-  matrix never exists: memory is the compressed binding plus one leaf's rows per thread;
+- a leaf small against the cage is built from samples of its entries (``_sampled``: the
+  kernels compute each face's own terms for only the faces it needs); other leaves' rows
+  are computed by the dense kernels one leaf at a time. Either way the dense (N, B) matrix
+  never exists: memory is the compressed binding plus one leaf's rows per thread;
 - the leaves are compressed in batches of :data:`LEAF_BATCH`, one thread per core here
   or one task per batch on a cluster (:func:`compress_batch`), with the same result;
 - the blocks are held, and stored in files, as the flat arrays of :data:`LAYOUT_ARRAYS`
   (:meth:`CompressedBinding.layout`, :meth:`CompressedBinding.from_layout`).
 
-What is bounded and how: see :func:`compress`. Every leaf is checked a posteriori, on every
-one of its points, against probe motions of the cage; a leaf that fails is compressed again
-with a ten times smaller truncation, and stored dense after :data:`REFINEMENTS` tries.
+What is bounded and how: see :func:`compress`. Every leaf is checked a posteriori against
+probe motions of the cage, on its samples (a leaf built from samples) or on every one of its
+points; a leaf that fails is compressed again with a ten times smaller truncation, and
+stored dense after :data:`REFINEMENTS` tries.
 """
 
 from __future__ import annotations
@@ -628,18 +631,27 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
              map_batches=None) -> CompressedBinding | None:
     """Compute and compress the rows of prepared points, one leaf at a time.
 
-    What is bounded: for every bound point and every probe motion of the cage (a
+    What is bounded: for every checked point and every probe motion of the cage (a
     90-degree bend, a 90-degree twist, a 2x stretch along the cage's longest axis, all three
     at once, and a similarity), with every variant the kind has (Somigliana: nu 0 and 0.45,
     global and local, bulge 0 and 2), the displacement the stored numbers' errors make,
     bounded from the product's error (the local variant's 3x3 system error times the
     extent, times 2 for ||M^-1||), is at most ``CHECK_SHARE x tolerance x`` the largest
-    extent of the cage's bounding box. How: after a leaf is compressed, its exact rows
-    (computed for it anyway) and the compressed ones are multiplied by the probe
-    coefficients; a leaf over the share is compressed again with a ten times smaller
-    truncation, and stored dense after :data:`REFINEMENTS` tries. Motions between the
-    probes (other bends, blends and bulges) are not checked; the tests measure them within
-    the tolerance.
+    extent of the cage's bounding box. How: after a leaf is compressed, the exact rows of
+    its checked points and the compressed ones are multiplied by the probe coefficients; a
+    leaf over the share is compressed again with a ten times smaller truncation.
+
+    The checked points: a leaf of the Somigliana or Green kind that is small against the
+    cage (at most half of the faces near it) is built from samples (``_sampled``: only the
+    near faces and the faces holding skeleton columns are computed for all its points) and
+    is checked on its samples: one point of every 16-point kd cell, its outermost points
+    along 13 directions, and one point of every other cell (about one point in nine).
+    Measured on 40 such leaves, the largest error over all their points was within 1.16x of
+    the samples' (docs/theory.md section 9), inside the factor 2 that ``CHECK_SHARE``
+    leaves. A sampled leaf that still fails after :data:`REFINEMENTS` tries, and every
+    other leaf, is computed whole and checked on every point, and stored dense after
+    :data:`REFINEMENTS` tries. Motions between the probes (other bends, blends and bulges)
+    are not checked; the tests measure them within the tolerance.
 
     Parameters
     ----------

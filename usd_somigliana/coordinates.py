@@ -323,9 +323,12 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         None (or 0): the dense binding, exact to float64 round-off. A number: a
         :class:`usd_somigliana.compression.CompressedBinding`, whose deformed points stay
         within ``tolerance`` x the largest extent of the cage's bounding box of the dense
-        result; bounded on every point for probe motions of the cage and every variant (see
+        result; checked a posteriori for probe motions of the cage and every variant, on
+        every point of a leaf, or on about one point in nine (a stratified sample and the
+        leaf's rim) of a leaf built from samples (see
         :func:`usd_somigliana.compression.compress` for exactly what is checked and how).
-        Computed one leaf of points at a time: the dense rows never exist. It saves
+        Computed one leaf of points at a time: the dense rows never exist, and leaves small
+        against the cage compute only the cage faces they need. It saves
         memory from tens of thousands of points on (``.ratio``); a few thousand points can
         take more room compressed than dense (``usd_somigliana.usd.bind``'s ``min_ratio``
         stores those dense).
