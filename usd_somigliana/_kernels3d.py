@@ -215,7 +215,7 @@ def _edge_integrals(d, R, edges, edge_dir, edge_len, full, eq):
         eq[e, 5] = dR
 
 
-@njit(cache=True, parallel=True, fastmath=FM)
+@njit(cache=True, parallel=True, nogil=True, fastmath=FM)
 def _somigliana_kernel(pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc, grad,
                        etau, em, edge_dir, edge_len, out):
     V = pts.shape[0]
@@ -421,7 +421,7 @@ def _rotate_sym(u, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn):
     return gxx, gyy, gzz, gxy, gxz, gyz
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def _green_kernel(pts, x_all, faces, slots, edges, face_edges, frame, loc, grad, em, edge_dir,
                   edge_len, phi, psi):
     V = pts.shape[0]
