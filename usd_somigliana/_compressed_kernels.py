@@ -62,3 +62,14 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
         rows = np.dot(U, T)
         for r in range(r0, r1):
             out[row_order[r]] = rows[r - r0]
+
+
+@njit(cache=True, nogil=True)
+def sum_terms(terms, assemble, out):
+    """out[q, assemble[t]] = the sum of terms[q, t] over the terms t of each column: per-face
+    terms of a compressed bind's sample added into its rows (out is overwritten)."""
+    out[:] = 0.0
+    for q in range(terms.shape[0]):
+        row = out[q]
+        for t in range(terms.shape[1]):
+            row[assemble[t]] += terms[q, t]

@@ -30,6 +30,8 @@ import numpy as np
 import scipy.linalg as sl
 import scipy.sparse as sp
 
+from ._compressed_kernels import sum_terms
+
 #: Kinds whose rows are sums of per-face terms the kernels give for any subset of the faces.
 KINDS = ("somigliana", "green")
 
@@ -153,8 +155,9 @@ class SampledLeaves:
         sampled = np.concatenate([first, second])
         terms = self.compute_terms(x[first], np.arange(self.cage.n_faces))
         exact = np.empty((len(sampled), self.width))         # the sampled points' rows
+        sum_terms(terms, self.assemble, exact[:len(first)])
         with self.lock:
-            self.entry.rows(self.cage, self.geometry, x[sampled], exact)
+            self.entry.rows(self.cage, self.geometry, x[second], exact[len(first):])
         threshold = threshold_scale * (float(np.abs(exact).max(initial=0.0)) or 1.0)
         skeletons = []                                       # (terms J, terms idx, P)
         for g, faces in self.face_groups:
