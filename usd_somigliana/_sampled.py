@@ -8,10 +8,11 @@ skeleton) give the others. This module builds a leaf so (docs/theory.md section 
 
 1. faces nearer the leaf's box than :data:`NEAR` leaf radii are *near*: their terms are
    computed for every point;
-2. the terms of all faces are computed for a stratified sample of the leaf's points (one per
-   :data:`STRATUM` points); per face group, a column-pivoted QR of the sampled far terms
-   gives the skeleton columns and the interpolation of the others from them, down to
-   :data:`SKELETON_SHARE` x the block threshold; a group whose sampled rank comes within
+2. the terms of all faces are computed for a sample of the leaf's points (one per
+   :data:`STRATUM`-point kd cell, and the leaf's outermost points along 13 directions); per
+   kd cell of :data:`SKELETON_FACES` faces, a column-pivoted QR of a sketch of the sampled
+   far terms gives the skeleton columns and the interpolation of the others from them, down
+   to :data:`SKELETON_SHARE` x the block threshold; a cell whose sampled rank comes within
    :data:`SAMPLE_MARGIN` of the sample's size is made near;
 3. the faces that hold a skeleton column (few: a column is one face's) are computed for
    every point, with the near ones, in one kernel call on that sub-mesh;
@@ -19,7 +20,8 @@ skeleton) give the others. This module builds a leaf so (docs/theory.md section 
    part and the interpolated far parts; that sum, held as factors, is recompressed to its
    truncated SVD (or stored dense, as a full leaf would);
 5. the result is checked like a full leaf, against the probe motions, on the sampled points
-   and a second, disjoint stratified sample, whose exact rows the sampled terms give.
+   (their exact rows summed from their terms) and a second, disjoint sample of one point of
+   every other cell (its rows computed by the kernel).
 
 A leaf that fails the check (or is too small to gain) is computed whole instead.
 """
@@ -45,8 +47,9 @@ STRATUM = 16
 #: Faces whose far terms share one skeleton at most (a kd cell of the face centroids).
 SKELETON_FACES = 64
 
-#: Skeleton columns are kept down to this share of the block threshold (measured: 0.1 gives
-#: the SVD's ranks from a stratified sample of 64 rows, and errors within the threshold).
+#: Skeleton columns are kept down to this share of the block threshold (measured: at 0.1 the
+#: points outside the sample had errors 4-5 times the threshold; at 0.001 the errors are
+#: the truncation's).
 SKELETON_SHARE = 0.001
 
 #: Rows of the Gaussian sketches beyond the rank expected (the last leaf's); a sketch whose
@@ -101,6 +104,7 @@ class SampledLeaves:
         return np.concatenate([corner.reshape(-1), face.reshape(-1)])
 
     def face_of(self, terms: np.ndarray) -> np.ndarray:
+        """The face each global term index belongs to."""
         corner_end = 3 * self.nv * self.cage.n_faces
         return np.where(terms < corner_end, terms // (3 * self.nv),
                         (terms - corner_end) // max(self.nf, 1))
@@ -121,8 +125,9 @@ class SampledLeaves:
         return np.hstack([phi, psi])
 
     def samples(self, x: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
-        """Two disjoint stratified samples of the leaf's points (indices): one point of every
-        kd cell of at most STRATUM points, and a second one of every other cell."""
+        """Two disjoint samples of the leaf's points (sorted indices): one point of every kd
+        cell of at most STRATUM points with the leaf's outermost points along
+        ``_DIRECTIONS``, and a second point of every other cell."""
         from .compression import _kd_leaves
 
         first, second = [], []
@@ -140,8 +145,10 @@ class SampledLeaves:
              guesses: dict, refinements: int):
         """The blocks ``[(group, U or dense block, Vt or None)]`` of the leaf at ``x``, or
         None when they fail the check even at the last of ``refinements`` ten times smaller
-        truncations (the caller then computes the leaf whole). ``guesses`` carries ranks
-        from leaf to leaf of a batch."""
+        truncations (the caller then computes the leaf whole). ``probes[g]`` are the probe
+        coefficients of group g's columns and ``allowed`` the check's bound on their
+        product errors; the block threshold is ``threshold_scale`` x the samples' largest
+        entry. ``guesses`` carries ranks from leaf to leaf of a batch."""
         m, groups = len(x), self.groups
         if m < MIN_POINTS:
             return None
