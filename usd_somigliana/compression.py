@@ -194,7 +194,9 @@ def _probe_motions(cage) -> np.ndarray:
 def _probe_coefficients(kind: str, cage) -> np.ndarray:
     """(B, Q) coefficients of the probe motions, each column scaled to the displacement a
     unit error in it makes (points-space columns x 1; for the local Somigliana variant the
-    3x3 system's columns x the cage's extent, and all x 2, a bound of ||M^-1||)."""
+    3x3 system's columns x the cage's extent, and all x 2, a bound of ||M^-1||). Columns
+    that repeat (variants that share them: 102 of 300 for Somigliana) are kept once: the
+    check takes the largest error over them."""
     from .cage_motion import frame_quantities, green_face_terms
     from .evaluation import coefficient_matrix
 
@@ -214,7 +216,7 @@ def _probe_coefficients(kind: str, cage) -> np.ndarray:
                         w[:9] = extent
                         w *= 2.0
                     columns.append(C * np.tile(w, len(frames)))
-        return np.hstack(columns)
+        return np.ascontiguousarray(np.unique(np.hstack(columns), axis=1))
     center = frames.mean(axis=1)
     vertex = frames - center[:, None, :]                              # (f, V, 3)
     parts = [vertex]
@@ -222,7 +224,8 @@ def _probe_coefficients(kind: str, cage) -> np.ndarray:
         normals, stretch = green_face_terms(cage, frames)
         parts.append(stretch[..., None] * normals)                    # (f, F, 3)
     stacked = np.concatenate(parts, axis=1)                           # (f, V [+ F], 3)
-    return stacked.transpose(1, 0, 2).reshape(stacked.shape[1], -1)
+    return np.ascontiguousarray(np.unique(stacked.transpose(1, 0, 2).reshape(
+        stacked.shape[1], -1), axis=1))
 
 
 # --- the compressed binding --------------------------------------------------------------
