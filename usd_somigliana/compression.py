@@ -606,13 +606,26 @@ def _pack(stored: list, dtype) -> tuple:
     return U_all, groups
 
 
-def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48) -> tuple | None:
+def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48, cache=None,
+              key=None) -> tuple | None:
     """(U, Vt) with block ~ U @ Vt keeping singular values above ``threshold`` (a randomized
     range finder that starts from ``guess`` + 16 samples, the rank of a similar block, and
     doubles its sample until it sees values below), or None when storing it so is not
-    smaller than dense."""
+    smaller than dense. ``cache[key]`` (optional) keeps the decomposition, so that a later
+    call for the same block with a smaller threshold reuses it where its sample suffices."""
     m, n = block.shape
     limit = (m * n) // (m + n)          # ranks at or above this save nothing
+    if cache is not None and key in cache:
+        held = cache[key]
+        if held is None:                # not smaller than dense: no smaller threshold is
+            return None
+        Q, Ub, s, Vt = held
+        k = int(np.sum(s > threshold))
+        if k < len(s) - 4 or len(s) >= n:
+            if k >= limit:
+                cache[key] = None
+                return None
+            return (Q @ Ub[:, :k]) * s[:k], Vt[:k]
     sample = min(limit, max(16, guess + 16))
     while sample > 0:
         omega = rng.standard_normal((n, min(n, sample + 8)))
@@ -621,11 +634,15 @@ def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48) -> tupl
         k = int(np.sum(s > threshold))
         if k < len(s) - 4 or len(s) >= n:
             if k >= limit:
-                return None
+                break
+            if cache is not None:
+                cache[key] = (Q, Ub, s, Vt)
             return (Q @ Ub[:, :k]) * s[:k], Vt[:k]
         if sample >= limit:
-            return None
+            break
         sample = min(limit, 2 * sample)
+    if cache is not None:
+        cache[key] = None
     return None
 
 
@@ -865,12 +882,13 @@ class _Compressor:
             entry.rows(self.cage, self.geometry, x, rows)
         exact = rows @ probes
         scale = float(np.abs(rows).max(initial=0.0)) or 1.0
-        truncation = TRUNCATION
+        truncation, cache = TRUNCATION, {}
         for _ in range(REFINEMENTS + 1):
             stored, approx = [], np.zeros_like(exact)
             for g, cols in enumerate(groups):
                 block = rows[:, cols]
-                low = _low_rank(block, truncation * tolerance * scale, rng, ranks[g])
+                low = _low_rank(block, truncation * tolerance * scale, rng, ranks[g], cache,
+                                g)
                 if low is None:
                     ranks[g] = min(block.shape)
                     stored.append((g, block.astype(dtype), None))
