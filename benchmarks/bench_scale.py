@@ -6,6 +6,7 @@ the paper-size 184-face cage). For the chosen scene it prints:
 
 - the compressed bind's time and peak memory (the process's peak RSS right after it);
 - the dense bind's time, estimated from a subset and scaled by the point count;
+- how many leaves were built from samples (only the cage faces they need computed);
 - the compressed size against the dense size (computed, not allocated) and the ratio;
 - the largest deformed-point error against dense coordinates on --sample points (dense
   rows for those only), relative to the cage's largest extent, for the global variant and
@@ -37,6 +38,28 @@ def _peak_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+class _count_sampled_leaves:
+    """Counts the leaves the compressor builds from samples (a spy on the private
+    ``_sampled.SampledLeaves.leaf``, which returns None for a leaf it leaves whole)."""
+
+    def __init__(self):
+        from usd_somigliana import _sampled
+
+        self.count, self._cls, self._original = 0, _sampled.SampledLeaves, \
+            _sampled.SampledLeaves.leaf
+        original, counter = self._original, self
+
+        def leaf(self_, *args, **kwargs):
+            out = original(self_, *args, **kwargs)
+            counter.count += out is not None
+            return out
+
+        self._cls.leaf = leaf
+
+    def stop(self) -> None:
+        self._cls.leaf = self._original
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", choices=("big", "paper"), default="big")
@@ -60,10 +83,12 @@ def main() -> int:
     us.somigliana_coordinates(v, f, x[:500], tolerance=args.tolerance)   # compile, warm
     base = _peak_mib()
 
+    built = _count_sampled_leaves()
     t = time.perf_counter()
     compressed = us.somigliana_coordinates(v, f, x, tolerance=args.tolerance,
                                            dtype=np.float32)
     t_bind = time.perf_counter() - t
+    built.stop()
     peak_bind = _peak_mib()
 
     sub = min(n, 10_000)
@@ -99,6 +124,8 @@ def main() -> int:
     print(f"compressed bind {t_bind:8.1f} s, peak RSS {peak_bind:6.0f} MiB "
           f"({peak_bind - base:+.0f} over the warm process); dense bind (estimated from "
           f"{sub} points) {t_dense:6.1f} s: x{t_bind / t_dense:.2f}")
+    leaves = len(compressed.leaf_starts) - 1
+    print(f"leaves built from samples: {built.count} of {leaves} (the rest computed whole)")
     print(f"size: compressed {compressed.nbytes / 2**20:8.0f} MiB, dense "
           f"{compressed.dense_nbytes / 2**20:8.0f} MiB (float32): {compressed.ratio:.2f}x smaller")
     for name, err in errors.items():

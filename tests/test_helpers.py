@@ -121,3 +121,24 @@ def test_plural_and_join_words():
     assert plural(2, "somigliana:* property") == "2 somigliana:* properties"
     assert plural(3, "key") == "3 keys" and plural(2, "time sample") == "2 time samples"
     assert join_words(["a"]) == "a" and join_words(["a", "b", "c"]) == "a, b and c"
+
+
+def test_the_stale_sweep_removes_usd_save_temporaries_of_a_killed_writer(tmp_path):
+    """A writer killed while USD saved its temporary leaves ours and USD's own (ours with
+    6 random characters in place of the extension); the next writer removes both, and
+    nothing of another output's."""
+    from usd_somigliana.atomic import remove_stale
+
+    target = tmp_path / "farm.25-48.usdc"
+    left = [tmp_path / ".farm.25-48.tmp-40a04639.usdc",
+            tmp_path / ".farm.25-48.tmp-40a04639.UXzFDh"]
+    other = [tmp_path / ".farm.1-24.tmp-0badf00d.Ab12Cd", tmp_path / "farm.25-48.usda",
+             tmp_path / ".farm.25-48.tmp-notours.UXzFDh"]
+    for p in left + other:
+        p.write_text("x")
+    assert remove_stale(target)
+    assert not any(p.exists() for p in left)
+    assert all(p.exists() for p in other)
+    with atomic_output(target) as temp:
+        Path(temp).write_text("done")
+    assert target.read_text() == "done"

@@ -91,12 +91,17 @@ def output_lock(path) -> Iterator[None]:
 
 
 def _remove_stale_temporaries(target: Path) -> None:
-    """Remove temporary files of ``target`` left by killed runs (call holding its lock)."""
-    for stale in target.parent.glob(f".{target.stem}.tmp-*{target.suffix}"):
-        try:
-            stale.unlink()
-        except FileNotFoundError:
-            pass
+    """Remove temporary files of ``target`` left by killed runs (call holding its lock):
+    ours (``.NAME.tmp-1a2b3c4d.EXT``) and the ones USD's layer save makes of them while it
+    writes (``.NAME.tmp-1a2b3c4d.`` and 6 random characters, in place of the extension)."""
+    token = "[0-9a-f]" * 8
+    for pattern in (f".{target.stem}.tmp-*{target.suffix}",
+                    f".{target.stem}.tmp-{token}.??????"):
+        for stale in target.parent.glob(pattern):
+            try:
+                stale.unlink()
+            except FileNotFoundError:
+                pass
 
 
 def remove_stale(path) -> bool:
