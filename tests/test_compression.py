@@ -276,12 +276,12 @@ def test_a_missing_layout_array_and_non_finite_factors_are_named(compressed):
 
 
 def _clusters(v: np.ndarray, n: int, rng) -> np.ndarray:
-    """Two dense blobs of n points each, small against the cage: one at its centre and one a
-    tenth of its extent inside its wall (near faces and far faces in the same leaves)."""
+    """Two dense blobs of n points each, small against the cage: one at its centre and one
+    0.14 of its extent inside its wall (near faces and far faces in the same leaves)."""
     extent = np.ptp(v, axis=0).max()
     wall = v[np.argmax(v[:, 0])]
-    centres = [v.mean(axis=0), wall - [0.1 * extent + 0.04 * extent, 0.0, 0.0]]
-    return np.vstack([c + 0.04 * extent * rng.standard_normal((n, 3)).clip(-2, 2)
+    centres = [v.mean(axis=0), wall - [0.14 * extent, 0.0, 0.0]]
+    return np.vstack([c + 0.015 * extent * rng.standard_normal((n, 3)).clip(-2, 2)
                       for c in centres])
 
 
@@ -314,7 +314,7 @@ def test_leaves_built_from_samples_are_within_the_tolerance(sampled_scene):
     """The sampled path (only the faces the skeletons need computed for every point) keeps
     the bound for every variant and motion, against the dense binding's deformation."""
     v, f, x, small, built = sampled_scene
-    assert sum(built) >= 6                  # both kinds took the path (measured: 12 of 12)
+    assert sum(built) >= 6                  # both kinds took the path (measured: 10 of 12)
     dense = us.somigliana_coordinates(v, f, x)
     frames = np.concatenate([_unprobed_motions(v), [v]])
     worst = max(_error(dense, small["somigliana"], frames, **o)

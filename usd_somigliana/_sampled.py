@@ -59,9 +59,10 @@ SKETCH_EXTRA = 10
 #: A group whose sampled rank reaches the sample's size less this is computed whole.
 SAMPLE_MARGIN = 8
 
-#: Leaves with more than this share of the faces near are computed whole (the sampling
-#: would cost more than it saves).
-NEAR_SHARE = 0.5
+#: Leaves with more than this share of the faces near are computed whole (measured per
+#: leaf of 1,024 points in a 1,000-face cage: near shares of 0.06-0.09 built 1.1-1.8x faster
+#: from samples, 0.12-0.18 about as fast, 0.36-0.66 1.0-3x slower).
+NEAR_SHARE = 0.15
 
 #: Leaves with fewer points are computed whole (the samples would be most of them).
 MIN_POINTS = 256

@@ -662,7 +662,7 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     leaf over the share is compressed again with a ten times smaller truncation.
 
     The checked points: a leaf of the Somigliana or Green kind that is small against the
-    cage (at most half of the faces near it) is built from samples (``_sampled``: only the
+    cage (at most 15% of the faces near it) is built from samples (``_sampled``: only the
     near faces and the faces holding skeleton columns are computed for all its points) and
     is checked on its samples: one point of every 16-point kd cell, its outermost points
     along 13 directions, and one point of every other cell (about one point in nine).
