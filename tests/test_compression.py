@@ -9,6 +9,7 @@ the cage's bounding box, the quantity the tolerance bounds.
 
 from __future__ import annotations
 
+import contextlib
 import re
 
 import numpy as np
@@ -285,16 +286,13 @@ def _clusters(v: np.ndarray, n: int, rng) -> np.ndarray:
                       for c in centres])
 
 
-@pytest.fixture(scope="module")
-def sampled_scene():
-    """Leaves small against a 1280-face cage, so the compressor builds them from samples;
-    how many leaves took that path is recorded (and checked: the scene must exercise it)."""
+@contextlib.contextmanager
+def _sampled_outcomes():
+    """Yield a list that records, for every leaf the compressor tried to build from samples,
+    whether it did (True) or left it to be computed whole (False)."""
     from usd_somigliana import _sampled
 
-    v, f = _ellipsoid(3)
-    x = _clusters(v, 3000, np.random.default_rng(4))
-    built = []
-    original = _sampled.SampledLeaves.leaf
+    built, original = [], _sampled.SampledLeaves.leaf
 
     def spy(self, *args, **kwargs):
         out = original(self, *args, **kwargs)
@@ -303,10 +301,20 @@ def sampled_scene():
 
     _sampled.SampledLeaves.leaf = spy
     try:
-        small = {name: function(v, f, x, tolerance=TOLERANCE) for name, function in
-                 (("somigliana", us.somigliana_coordinates), ("green", us.green_coordinates))}
+        yield built
     finally:
         _sampled.SampledLeaves.leaf = original
+
+
+@pytest.fixture(scope="module")
+def sampled_scene():
+    """Leaves small against a 1280-face cage, so the compressor builds them from samples;
+    how many leaves took that path is recorded (and checked: the scene must exercise it)."""
+    v, f = _ellipsoid(3)
+    x = _clusters(v, 3000, np.random.default_rng(4))
+    with _sampled_outcomes() as built:
+        small = {name: function(v, f, x, tolerance=TOLERANCE) for name, function in
+                 (("somigliana", us.somigliana_coordinates), ("green", us.green_coordinates))}
     return v, f, x, small, built
 
 
@@ -341,17 +349,9 @@ def test_a_sampled_leaf_that_fails_its_check_is_computed_whole(monkeypatch):
     v, f = _ellipsoid(3)
     x = _clusters(v, 1200, np.random.default_rng(5))
     monkeypatch.setattr(_sampled, "SKELETON_SHARE", 1e4)
-    outcomes = []
-    original = _sampled.SampledLeaves.leaf
-
-    def spy(self, *args, **kwargs):
-        out = original(self, *args, **kwargs)
-        outcomes.append(out is None)
-        return out
-
-    monkeypatch.setattr(_sampled.SampledLeaves, "leaf", spy)
-    small = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
-    assert outcomes and all(outcomes)
+    with _sampled_outcomes() as built:
+        small = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
+    assert built and not any(built)
     dense = us.somigliana_coordinates(v, f, x)
     assert _error(dense, small, _unprobed_motions(v), blend=1.0, bulge=0.7) <= TOLERANCE
 

@@ -263,8 +263,8 @@ def _group_parts(pieces: list, groups: list, width: int) -> list:
 def _skeleton(sample: np.ndarray, threshold: float, rng, guess: int):
     """(columns J, P (k, n)) with sample ~ sample[:, J] @ P, keeping pivots above
     ``threshold``: a column-pivoted QR of a Gaussian sketch of the sample's rows (guess +
-    SKETCH_EXTRA of them, all where that does not reveal the rank), or (None, None) when even the whole
-    sample's rank comes within SAMPLE_MARGIN of its size."""
+    SKETCH_EXTRA of them, all where that does not reveal the rank), or (None, None) when
+    even the whole sample's rank comes within SAMPLE_MARGIN of its size."""
     s, n = sample.shape
     rows = min(s, guess + SKETCH_EXTRA)
     while True:
@@ -291,20 +291,21 @@ def _skeleton(sample: np.ndarray, threshold: float, rng, guess: int):
 def _recompress(us: list, ws: list, m: int, width: int, threshold: float, rng, low_rank,
                 guess: int, cache: dict, key) -> tuple:
     """(U, Vt) of the truncated SVD of sum U_i W_i, or (dense block, None) where that is not
-    smaller. Wide sums go through a randomized range finder of guess + SKETCH_EXTRA samples (doubled
-    until the singular values fall below the threshold), on the factors. ``cache[key]``
-    keeps the decomposition for a later call with a smaller threshold."""
+    smaller. Wide sums go through a randomized range finder of guess + SKETCH_EXTRA samples
+    (doubled until the singular values fall below the threshold), on the factors.
+    ``cache[key]`` keeps the decomposition for a later call with a smaller threshold."""
+    from .compression import _truncation
+
     if not us:
         return np.zeros((m, 0)), np.zeros((0, width))
     limit = (m * width) // (m + width)
     held = cache.get(key)
     if held is not None:
-        Q, Ub, s, Vt, whole = held
-        if Q is None:                                # a dense block stays dense
-            return Ub, None
-        k = int(np.sum(s > threshold))
-        if whole or k < len(s) - 4:
-            return _truncated(Q, Ub, s, Vt, k, limit, us, ws, cache, key)
+        if held[0] is None:                          # a dense block stays dense
+            return held[1], None
+        out = _truncation(held, threshold, limit)
+        if out is not None:
+            return _dense_where(out, us, ws, cache, key)
     U, W = np.hstack(us), np.vstack(ws)
     K = U.shape[1]
     if K >= width:                                   # as wide as the block: build it
@@ -322,17 +323,21 @@ def _recompress(us: list, ws: list, m: int, width: int, threshold: float, rng, l
         else:
             Q, _ = np.linalg.qr(U @ (W @ rng.standard_normal((width, sample))))
             Ub, s, Vt = np.linalg.svd((Q.T @ U) @ W, full_matrices=False)
-        k = int(np.sum(s > threshold))
-        if k < len(s) - 4 or sample >= K:
+        svd = (Q, Ub, s, Vt, sample >= K)
+        out = _truncation(svd, threshold, limit)
+        if out is not None:
             break
         sample = min(K, 2 * sample)
-    cache[key] = (Q, Ub, s, Vt, sample >= K)
-    return _truncated(Q, Ub, s, Vt, k, limit, us, ws, cache, key)
+    cache[key] = svd
+    return _dense_where(out, us, ws, cache, key)
 
 
-def _truncated(Q, Ub, s, Vt, k, limit, us, ws, cache, key) -> tuple:
-    if k >= limit:
-        dense = np.hstack(us) @ np.vstack(ws)
-        cache[key] = (None, dense, None, None, True)
-        return dense, None
-    return (Q @ Ub[:, :k]) * s[:k], Vt[:k]
+def _dense_where(out, us: list, ws: list, cache: dict, key) -> tuple:
+    """The truncation ``out``, or the dense block (kept in the cache) where it is _DENSE."""
+    from .compression import _DENSE
+
+    if out is not _DENSE:
+        return out
+    dense = np.hstack(us) @ np.vstack(ws)
+    cache[key] = (None, dense, None, None, True)
+    return dense, None

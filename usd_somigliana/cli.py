@@ -68,11 +68,16 @@ def _parameter_type(entry):
     return parse
 
 
-def _time_code(text: str) -> float:
+def _number(text: str) -> float:
+    """The float ``text`` spells, or nan when it spells none."""
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
-        value = math.nan
+        return math.nan
+
+
+def _time_code(text: str) -> float:
+    value = _number(text)
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"--time must be a finite number; got {text!r}")
     return value
@@ -107,10 +112,7 @@ def _tolerance(text: str) -> float:
 
 
 def _ratio(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
+    value = _number(text)
     if not (value >= 1.0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"must be a number >= 1; got {text!r}")
     return value

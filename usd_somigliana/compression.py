@@ -606,6 +606,24 @@ def _pack(stored: list, dtype) -> tuple:
     return U_all, groups
 
 
+#: What :func:`_truncation` returns for a block whose rank saves nothing over dense.
+_DENSE = "dense"
+
+
+def _truncation(svd: tuple, threshold: float, limit: int):
+    """From a range finder's ``(Q, Ub, s, Vt, whole)`` (``whole``: its sample spans the
+    block): the factors ``(U, Vt)`` keeping the singular values above ``threshold``;
+    :data:`_DENSE` where that rank reaches ``limit``; or None when the sample does not show
+    values below the threshold (a larger sample is needed)."""
+    Q, Ub, s, Vt, whole = svd
+    k = int(np.sum(s > threshold))
+    if not (whole or k < len(s) - 4):
+        return None
+    if k >= limit:
+        return _DENSE
+    return (Q @ Ub[:, :k]) * s[:k], Vt[:k]
+
+
 def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48, cache=None,
               key=None) -> tuple | None:
     """(U, Vt) with block ~ U @ Vt keeping singular values above ``threshold`` (a randomized
@@ -619,25 +637,25 @@ def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48, cache=N
         held = cache[key]
         if held is None:                # not smaller than dense: no smaller threshold is
             return None
-        Q, Ub, s, Vt = held
-        k = int(np.sum(s > threshold))
-        if k < len(s) - 4 or len(s) >= n:
-            if k >= limit:
-                cache[key] = None
-                return None
-            return (Q @ Ub[:, :k]) * s[:k], Vt[:k]
+        out = _truncation(held, threshold, limit)
+        if out is _DENSE:
+            cache[key] = None
+            return None
+        if out is not None:
+            return out
     sample = min(limit, max(16, guess + 16))
     while sample > 0:
         omega = rng.standard_normal((n, min(n, sample + 8)))
         Q, _ = np.linalg.qr(block @ omega)
         Ub, s, Vt = np.linalg.svd(Q.T @ block, full_matrices=False)
-        k = int(np.sum(s > threshold))
-        if k < len(s) - 4 or len(s) >= n:
-            if k >= limit:
-                break
+        svd = (Q, Ub, s, Vt, len(s) >= n)
+        out = _truncation(svd, threshold, limit)
+        if out is _DENSE:
+            break
+        if out is not None:
             if cache is not None:
-                cache[key] = (Q, Ub, s, Vt)
-            return (Q @ Ub[:, :k]) * s[:k], Vt[:k]
+                cache[key] = svd
+            return out
         if sample >= limit:
             break
         sample = min(limit, 2 * sample)
