@@ -348,7 +348,7 @@ def test_a_sampled_leaf_that_fails_its_check_is_computed_whole(monkeypatch):
 
     v, f = _ellipsoid(3)
     x = _clusters(v, 1200, np.random.default_rng(5))
-    monkeypatch.setattr(_sampled, "SKELETON_SHARE", 1e4)
+    monkeypatch.setattr(_sampled, "BASIS_SHARE", 1e4)
     with _sampled_outcomes() as built:
         small = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
     assert built and not any(built)

@@ -65,11 +65,12 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
 
 
 @njit(cache=True, nogil=True)
-def sum_terms(terms, assemble, out):
-    """out[q, assemble[t]] = the sum of terms[q, t] over the terms t of each column: per-face
-    terms of a compressed bind's sample added into its rows (out is overwritten)."""
+def add_columns(values, select, target, out):
+    """out[q, target[i]] = the sum of values[q, select[i]] over the i of each target column:
+    per-face terms of a compressed bind added into binding columns (out is overwritten)."""
     out[:] = 0.0
-    for q in range(terms.shape[0]):
+    for q in range(values.shape[0]):
         row = out[q]
-        for t in range(terms.shape[1]):
-            row[assemble[t]] += terms[q, t]
+        source = values[q]
+        for i in range(select.shape[0]):
+            row[target[i]] += source[select[i]]

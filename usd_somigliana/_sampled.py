@@ -1,27 +1,29 @@
 """Compressed leaves computed from a sample of their entries (Somigliana and Green kinds).
 
 A leaf's rows are sums of each cage face's own terms (its three corners' vertex terms and
-its face terms; :func:`usd_somigliana._kernels3d.somigliana_face_terms`). The terms of a face
-far from the leaf, compared with the leaf's size, are smooth over the leaf, so the terms of
-the far faces of one column group have low numerical rank, and a few of their columns (a
-skeleton) give the others. This module builds a leaf so (docs/theory.md section 9):
+its face terms; :func:`usd_somigliana._kernels3d.somigliana_face_terms`). The terms of a
+face far from the leaf, compared with the leaf's size, are smooth over the leaf, and the
+far terms of all faces span nearly the same few functions of the point there: a few far
+faces' terms span them all, and their values at a few well-chosen points determine them
+everywhere. This module builds a leaf so (docs/theory.md section 9):
 
 1. faces nearer the leaf's box than :data:`NEAR` leaf radii are *near*: their terms are
-   computed for every point;
-2. the terms of all faces are computed for a sample of the leaf's points (one per
-   :data:`STRATUM`-point kd cell, and the leaf's outermost points along 13 directions); per
-   kd cell of :data:`SKELETON_FACES` faces, a column-pivoted QR of a sketch of the sampled
-   far terms gives the skeleton columns and the interpolation of the others from them, down
-   to :data:`SKELETON_SHARE` x the block threshold; a cell whose sampled rank comes within
-   :data:`SAMPLE_MARGIN` of the sample's size is made near;
-3. the faces that hold a skeleton column (few: a column is one face's) are computed for
-   every point, with the near ones, in one kernel call on that sub-mesh;
-4. each block of the layout (a vertex group or a face group) is the sum of its exact near
-   part and the interpolated far parts; that sum, held as factors, is recompressed to its
+   computed for every point and added into their binding columns, exact;
+2. per kd cell of :data:`PROXY_CELL_FACES` face centroids, the :data:`PROXIES` far faces
+   nearest the leaf are *proxies*: their terms are computed for every point too (in the
+   same kernel call), and their truncated SVD, down to :data:`BASIS_SHARE` x the block
+   threshold, is the leaf's far basis Q (m, r);
+3. the points where Q is best determined (a row-pivoted QR of Q, r of them) and
+   :data:`FIT_EXTRA` x r more at random are the *fit points*: their exact rows are
+   computed, and the far part of every binding column is the least-squares fit of Q to
+   its values there (exact rows less the near part): far ~ Q C;
+4. each block of the layout (a vertex group or a face group) is the sum of its near part
+   and Q C restricted to its columns; that sum, held as factors, is recompressed to its
    truncated SVD (or stored dense, as a full leaf would);
-5. the result is checked like a full leaf, against the probe motions, on the sampled points
-   (their exact rows summed from their terms) and a second, disjoint sample of one point of
-   every other cell (its rows computed by the kernel).
+5. the result is checked like a full leaf, against the probe motions, on the fit points
+   and on a second, disjoint sample (one point of every other :data:`STRATUM`-point kd
+   cell and the leaf's outermost points along 13 directions), whose exact rows are
+   computed first (they also set the threshold's scale).
 
 A leaf that fails the check (or is too small to gain) is computed whole instead.
 """
@@ -30,9 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sl
-import scipy.sparse as sp
 
-from ._compressed_kernels import sum_terms
+from ._compressed_kernels import add_columns
 
 #: Kinds whose rows are sums of per-face terms the kernels give for any subset of the faces.
 KINDS = ("somigliana", "green")
@@ -41,35 +42,41 @@ KINDS = ("somigliana", "green")
 #: the leaf's box centre.
 NEAR = 3.0
 
-#: Points per stratum: the sample takes one point of every kd cell of at most this many.
+#: Points per stratum of the check sample: one point of every other kd cell of at most
+#: this many.
 STRATUM = 16
 
-#: Faces whose far terms share one skeleton at most (a kd cell of the face centroids).
-SKELETON_FACES = 64
+#: Faces per kd cell of the face centroids, each of which gives the leaf PROXIES far faces.
+PROXY_CELL_FACES = 64
 
-#: Skeleton columns are kept down to this share of the block threshold (measured: at 0.1 the
-#: points outside the sample had errors 4-5 times the threshold; at 0.001 the errors are
-#: the truncation's).
-SKELETON_SHARE = 0.001
+#: Far faces per cell whose terms span the leaf's far basis (the nearest to the leaf).
+#: Measured on 5 leaves of 1,024 points in a 1,000-face cage, at the BASIS_SHARE below:
+#: the basis of 1 per cell held every far term within 0.002 x the block threshold, and the
+#: fit from it within 0.0042 x; 2 per cell within 0.0035 x, at a fifth more time per leaf.
+PROXIES = 1
 
-#: Rows of the Gaussian sketches beyond the rank expected (the last leaf's); a sketch whose
-#: rank comes within half of this of its size is redone larger.
+#: The far basis keeps singular values down to this share of the block threshold.
+BASIS_SHARE = 1e-4
+
+#: Fit points beyond the basis' rank, as a share of it (picked at random).
+FIT_EXTRA = 0.5
+
+#: Rows of the Gaussian samples of the range finders beyond the rank expected (the last
+#: leaf's).
 SKETCH_EXTRA = 10
 
-#: A group whose sampled rank reaches the sample's size less this is computed whole.
-SAMPLE_MARGIN = 8
-
 #: Leaves with more than this share of the faces near are computed whole (measured per
-#: leaf of 1,024 points in a 1,000-face cage: near shares of 0.06-0.09 built 1.1-1.8x faster
-#: from samples, 0.12-0.18 about as fast, 0.36-0.66 1.0-3x slower).
-NEAR_SHARE = 0.15
+#: leaf of 1,024 points in a 1,000-face cage, one core: near shares of 0.12-0.29 built
+#: 1.5-1.9x faster from samples than whole, 0.36-0.44 from 1.2x faster to 1.2x slower,
+#: 0.48-0.55 1.6-1.7x slower).
+NEAR_SHARE = 0.3
 
 #: Leaves with fewer points are computed whole (the samples would be most of them).
 MIN_POINTS = 256
 
 
 #: 13 directions (axes, face and body diagonals): a leaf's points furthest along each, both
-#: ways, join the sample (the interpolation is worst at the leaf's rim).
+#: ways, join the check sample (a fit is worst at the leaf's rim).
 _DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d > (1, 1, 1)], dtype=float) - 1.0
 
 
@@ -89,11 +96,10 @@ class SampledLeaves:
         corner_cols = (nv * cage.faces[..., None] + np.arange(nv)).reshape(-1)
         face_cols = (nv * V + nf * np.arange(F)[:, None] + np.arange(nf)).reshape(-1)
         self.assemble = np.concatenate([corner_cols, face_cols]).astype(np.int64)
-        # the faces whose far terms share one skeleton: kd cells of the face centroids
+        # the cells that each give the leaf its proxies: kd cells of the face centroids
         from .compression import _kd_leaves
 
-        self.face_groups = list(enumerate(np.sort(c) for c in
-                                          _kd_leaves(self.centroids, SKELETON_FACES)))
+        self.face_cells = [np.sort(c) for c in _kd_leaves(self.centroids, PROXY_CELL_FACES)]
         self.n_terms = self.per_face * F
         self.width = nv * V + nf * F
 
@@ -103,12 +109,6 @@ class SampledLeaves:
         corner = (nv * (3 * faces[:, None] + np.arange(3)))[..., None] + np.arange(nv)
         face = 3 * nv * F + nf * faces[:, None] + np.arange(nf)
         return np.concatenate([corner.reshape(-1), face.reshape(-1)])
-
-    def face_of(self, terms: np.ndarray) -> np.ndarray:
-        """The face each global term index belongs to."""
-        corner_end = 3 * self.nv * self.cage.n_faces
-        return np.where(terms < corner_end, terms // (3 * self.nv),
-                        (terms - corner_end) // max(self.nf, 1))
 
     def compute_terms(self, x: np.ndarray, faces: np.ndarray) -> np.ndarray:
         """(m, per_face len(faces)) terms of sorted ``faces`` at ``x`` (terms_of order)."""
@@ -125,22 +125,23 @@ class SampledLeaves:
             k3.green_face_terms(self.cage, self.geometry, x, faces, phi, psi)
         return np.hstack([phi, psi])
 
-    def samples(self, x: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
-        """Two disjoint samples of the leaf's points (sorted indices): one point of every kd
-        cell of at most STRATUM points with the leaf's outermost points along
-        ``_DIRECTIONS``, and a second point of every other cell."""
+    def check_sample(self, x: np.ndarray, rng) -> np.ndarray:
+        """Sorted indices of the check sample: one point of every other kd cell of at most
+        STRATUM points, and the leaf's outermost points along ``_DIRECTIONS``."""
         from .compression import _kd_leaves
 
-        first, second = [], []
-        for c, cell in enumerate(_kd_leaves(x, STRATUM)):
-            pick = rng.permutation(cell)
-            first.append(pick[0])
-            if c % 2 == 0 and len(pick) > 1:
-                second.append(pick[1])
-        reach = (x - x.mean(axis=0)) @ _DIRECTIONS.T          # the leaf's outermost points
-        outer = np.unique(np.concatenate([reach.argmax(axis=0), reach.argmin(axis=0)]))
-        first = np.union1d(first, outer)
-        return first, np.setdiff1d(second, first)
+        picks = [rng.choice(cell) for c, cell in enumerate(_kd_leaves(x, STRATUM))
+                 if c % 2 == 0]
+        reach = (x - x.mean(axis=0)) @ _DIRECTIONS.T
+        outer = np.concatenate([reach.argmax(axis=0), reach.argmin(axis=0)])
+        return np.union1d(np.asarray(picks, dtype=np.int64), outer)
+
+    def rows(self, x: np.ndarray) -> np.ndarray:
+        """(len(x), B) exact binding rows at ``x``."""
+        out = np.empty((len(x), self.width))
+        with self.lock:
+            self.entry.rows(self.cage, self.geometry, x, out)
+        return out
 
     def leaf(self, x, rng, threshold_scale: float, probes, allowed: float, dtype, low_rank,
              guesses: dict, refinements: int):
@@ -148,69 +149,82 @@ class SampledLeaves:
         None when they fail the check even at the last of ``refinements`` ten times smaller
         truncations (the caller then computes the leaf whole). ``probes[g]`` are the probe
         coefficients of group g's columns and ``allowed`` the check's bound on their
-        product errors; the block threshold is ``threshold_scale`` x the samples' largest
-        entry. ``guesses`` carries ranks from leaf to leaf of a batch."""
+        product errors; the block threshold is ``threshold_scale`` x the largest entry seen
+        (the check sample's rows and the near part). ``guesses`` carries ranks from leaf to
+        leaf of a batch."""
         m, groups = len(x), self.groups
         if m < MIN_POINTS:
             return None
         lo, hi = x.min(axis=0), x.max(axis=0)
         centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
-        near = (np.linalg.norm(self.centroids - centre, axis=1) - self.radii
-                < NEAR * radius)
-        if near.mean() > NEAR_SHARE:
+        gap = np.linalg.norm(self.centroids - centre, axis=1) - self.radii
+        near = gap < NEAR * radius
+        if near.mean() > NEAR_SHARE or near.all():
             return None
-        first, second = self.samples(x, rng)
-        sampled = np.concatenate([first, second])
-        terms = self.compute_terms(x[first], np.arange(self.cage.n_faces))
-        exact = np.empty((len(sampled), self.width))         # the sampled points' rows
-        sum_terms(terms, self.assemble, exact[:len(first)])
-        with self.lock:
-            self.entry.rows(self.cage, self.geometry, x[second], exact[len(first):])
-        threshold = threshold_scale * (float(np.abs(exact).max(initial=0.0)) or 1.0)
-        skeletons = []                                       # (terms J, terms idx, P)
-        for g, faces in self.face_groups:
-            far = faces[~near[faces]]
-            if len(far) == 0:
-                continue
-            idx = self.terms_of(far)
-            J, P = _skeleton(terms[:, idx], SKELETON_SHARE * threshold, rng,
-                             guesses.get(g, 16))
-            if J is None:
-                near[far] = True
-                continue
-            guesses[g] = len(J)
-            skeletons.append((idx[J], idx, P))
-        del terms
+        check = self.check_sample(x, rng)
+        exact_check = self.rows(x[check])
         near_faces = np.flatnonzero(near)
-        needed = np.unique(np.concatenate([near_faces] + [self.face_of(J)
-                                                           for J, _, _ in skeletons]))
+        proxies = np.unique(np.concatenate(
+            [cell[~near[cell]][np.argsort(gap[cell][~near[cell]], kind="stable")[:PROXIES]]
+             for cell in self.face_cells]))
+        needed = np.union1d(near_faces, proxies)
         values = self.compute_terms(x, needed)
         column = np.full(self.n_terms, -1, dtype=np.int64)
-        held = self.terms_of(needed)
-        column[held] = np.arange(len(held))
-        # pieces of the rows, (U (m, k), binding columns (w,), W (k, w) or None for the
-        # identity): the rows are about the sum of U W
-        pieces = []
+        column[self.terms_of(needed)] = np.arange(values.shape[1])
+        # the near faces' terms added into their binding columns: exact
         near_terms = self.terms_of(near_faces)
-        if len(near_terms):
-            uniq, inverse = np.unique(self.assemble[near_terms], return_inverse=True)
-            pieces.append((np.asarray(values[:, column[near_terms]]
-                                      @ _summing(inverse, len(uniq))), uniq, None))
-        for J, idx, P in skeletons:
-            uniq, inverse = np.unique(self.assemble[idx], return_inverse=True)
-            pieces.append((values[:, column[J]], uniq,
-                           np.asarray(P @ _summing(inverse, len(uniq)))))
+        near_cols, inverse = np.unique(self.assemble[near_terms], return_inverse=True)
+        near_sum = np.empty((m, len(near_cols)))
+        add_columns(values, column[near_terms], inverse.astype(np.int64), near_sum)
+        scale = max(float(np.abs(exact_check).max(initial=0.0)),
+                    float(np.abs(near_sum).max(initial=0.0))) or 1.0
+        threshold = threshold_scale * scale
+        # the far basis: the proxies' terms, truncated
+        Q = _basis(values[:, column[self.terms_of(proxies)]], BASIS_SHARE * threshold, rng,
+                   guesses)
         del values
-        parts = _group_parts(pieces, groups, self.width)
-        del pieces
+        # the fit points: where Q is best determined, and more at random; a check point
+        # among them joins the fit (its row is computed already), the rest stay apart
+        r = Q.shape[1]
+        pivots = sl.qr(Q.T, mode="r", pivoting=True, check_finite=False)[1][:r]
+        chosen = np.zeros(m, dtype=bool)
+        chosen[pivots] = True
+        chosen[check] = True
+        rest = np.flatnonzero(~chosen)
+        extra = rng.choice(rest, size=min(len(rest), int(np.ceil(FIT_EXTRA * r))),
+                           replace=False)
+        fit = np.union1d(pivots, extra)
+        known = np.isin(check, fit)
+        new = fit[~np.isin(fit, check)]
+        exact = np.vstack([self.rows(x[new]), exact_check[known], exact_check[~known]])
+        fit = np.concatenate([new, check[known]])
+        sampled = np.concatenate([fit, check[~known]])
+        del exact_check
+        if r:
+            far_fit = exact[:len(fit)].copy()
+            far_fit[:, near_cols] -= near_sum[fit]
+            Qf, Rf = np.linalg.qr(Q[fit])               # least squares (well posed: pivots)
+            C = sl.solve_triangular(Rf, Qf.T @ far_fit, check_finite=False)
+            del far_fit
+        else:
+            C = None
         target = sum(exact[:, cols] @ p for cols, p in zip(groups, probes, strict=True))
+        where = np.full(self.width, -1, dtype=np.int64)
+        parts = []
+        for cols in groups:
+            where[cols] = np.arange(len(cols))
+            pos = where[near_cols]
+            inside = pos >= 0
+            where[cols] = -1
+            near_g = (near_sum[:, inside], pos[inside]) if inside.any() else None
+            parts.append((near_g, None if C is None else (Q, C[:, cols])))
+        del near_sum
         cache: dict = {}
         for _ in range(refinements + 1):
             stored, approx = [], np.zeros_like(target)
-            for g, (us, ws) in enumerate(parts):
-                cols = groups[g]
-                block = _recompress(us, ws, m, len(cols), threshold, rng, low_rank,
-                                    guesses.get(-1 - g, 16), cache, g)
+            for g, (near_g, far_g) in enumerate(parts):
+                block = _recompress(near_g, far_g, m, len(groups[g]), threshold, rng,
+                                    low_rank, guesses.get(-1 - g, 16), cache, g)
                 if block[1] is None:
                     guesses[-1 - g] = min(block[0].shape)
                     stored.append((g, block[0].astype(dtype), None))
@@ -227,117 +241,113 @@ class SampledLeaves:
         return None
 
 
-def _summing(inverse: np.ndarray, n: int):
-    """The (len(inverse), n) 0/1 matrix that adds column i into column inverse[i]."""
-    return sp.csr_matrix((np.ones(len(inverse)), (np.arange(len(inverse)), inverse)),
-                         shape=(len(inverse), n))
-
-
-def _group_parts(pieces: list, groups: list, width: int) -> list:
-    """Per column group, the factors (lists of U (m, k) and W (k, group width)) whose
-    products sum to the group's block."""
-    where = np.full(width, -1, dtype=np.int64)
-    parts = []
-    for cols in groups:
-        where[cols] = np.arange(len(cols))
-        us, ws = [], []
-        for U, pcols, W in pieces:
-            pos = where[pcols]
-            inside = pos >= 0
-            if not inside.any():
-                continue
-            if W is None:
-                Wg = np.zeros((int(inside.sum()), len(cols)))
-                Wg[np.arange(len(Wg)), pos[inside]] = 1.0
-                us.append(U[:, inside])
-            else:
-                Wg = np.zeros((W.shape[0], len(cols)))
-                Wg[:, pos[inside]] = W[:, inside]
-                us.append(U)
-            ws.append(Wg)
-        where[cols] = -1
-        parts.append((us, ws))
-    return parts
-
-
-def _skeleton(sample: np.ndarray, threshold: float, rng, guess: int):
-    """(columns J, P (k, n)) with sample ~ sample[:, J] @ P, keeping pivots above
-    ``threshold``: a column-pivoted QR of a Gaussian sketch of the sample's rows (guess +
-    SKETCH_EXTRA of them, all where that does not reveal the rank), or (None, None) when
-    even the whole sample's rank comes within SAMPLE_MARGIN of its size."""
-    s, n = sample.shape
-    rows = min(s, guess + SKETCH_EXTRA)
+def _basis(P: np.ndarray, threshold: float, rng, guesses: dict) -> np.ndarray:
+    """(m, r) orthonormal: the left singular vectors of P (m, n) above ``threshold``, by a
+    randomized range finder of the last leaf's rank + SKETCH_EXTRA samples (doubled until
+    the values fall below it; the whole P where that is as wide)."""
+    n = P.shape[1]
+    sample = min(n, max(16, guesses.get("far", 64) + SKETCH_EXTRA))
     while True:
-        if rows < s:
-            sketch = (rng.standard_normal((rows, s)) / np.sqrt(rows)) @ sample
+        if sample >= n:
+            Q, R = np.linalg.qr(P)
+            Ub, s, _ = np.linalg.svd(R, full_matrices=False)
         else:
-            sketch = sample
-        R, piv = sl.qr(sketch, mode="r", pivoting=True, check_finite=False)
-        k = int(np.sum(np.abs(np.diag(R)) > threshold))
-        if rows == s:
-            if k > s - SAMPLE_MARGIN:
-                return None, None
+            Q, _ = np.linalg.qr(P @ rng.standard_normal((n, sample)))
+            Ub, s, _ = np.linalg.svd(Q.T @ P, full_matrices=False)
+        k = int(np.sum(s > threshold))
+        if sample >= n or k < len(s) - 4:
             break
-        if k <= rows - SKETCH_EXTRA // 2:
-            break
-        rows = s
-    P = np.zeros((k, n))
-    P[:, piv[:k]] = np.eye(k)
-    if 0 < k < n:
-        P[:, piv[k:]] = sl.solve_triangular(R[:k, :k], R[:k, k:n], check_finite=False)
-    return piv[:k], P
+        sample = min(n, 2 * sample)
+    guesses["far"] = k
+    return Q @ Ub[:, :k]
 
 
-def _recompress(us: list, ws: list, m: int, width: int, threshold: float, rng, low_rank,
-                guess: int, cache: dict, key) -> tuple:
-    """(U, Vt) of the truncated SVD of sum U_i W_i, or (dense block, None) where that is not
-    smaller. Wide sums go through a randomized range finder of guess + SKETCH_EXTRA samples
-    (doubled until the singular values fall below the threshold), on the factors.
-    ``cache[key]`` keeps the decomposition for a later call with a smaller threshold."""
-    from .compression import _truncation
+def _recompress(near, far, m: int, width: int, threshold: float, rng, low_rank, guess: int,
+                cache: dict, key) -> tuple:
+    """(U, Vt) of the truncated SVD of a block, or (dense block, None) where that is not
+    smaller. The block is the sum of ``near`` = (N (m, a), positions (a,)), N's columns at
+    those positions of the block's, and ``far`` = (Q (m, r) orthonormal, C (r, width)),
+    either None. Both go through a randomized range finder of guess + SKETCH_EXTRA
+    samples (doubled until the singular values fall below the threshold): on C for a far
+    part alone, on the factors for a sum, or on the block built dense where the factors
+    are as wide as it. ``cache[key]`` keeps the decomposition for a later call with a smaller
+    threshold."""
+    from .compression import _DENSE, _truncation
 
-    if not us:
-        return np.zeros((m, 0)), np.zeros((0, width))
     limit = (m * width) // (m + width)
+
+    def build():
+        dense = np.zeros((m, width)) if far is None else far[0] @ far[1]
+        if near is not None:
+            dense[:, near[1]] += near[0]
+        return dense
+
+    def finish(out, svd):
+        cache[key] = svd
+        if out is not _DENSE:
+            return out
+        dense = build()
+        cache[key] = (None, dense, None, None, True)
+        return dense, None
+
     held = cache.get(key)
     if held is not None:
         if held[0] is None:                          # a dense block stays dense
             return held[1], None
         out = _truncation(held, threshold, limit)
         if out is not None:
-            return _dense_where(out, us, ws, cache, key)
-    U, W = np.hstack(us), np.vstack(ws)
-    K = U.shape[1]
-    if K >= width:                                   # as wide as the block: build it
-        dense = U @ W
+            return finish(out, held)
+    if near is None and far is None:
+        return np.zeros((m, 0)), np.zeros((0, width))
+    if near is None:                                 # Q C: the range of C on Q
+        Q, C = far
+        r = C.shape[0]
+        sample = min(r, max(16, guess + SKETCH_EXTRA))
+        while True:
+            if sample >= r:
+                Ub, s, Vt = np.linalg.svd(C, full_matrices=False)
+            else:
+                Qc, _ = np.linalg.qr(C @ rng.standard_normal((width, sample)))
+                Ub, s, Vt = np.linalg.svd(Qc.T @ C, full_matrices=False)
+                Ub = Qc @ Ub
+            svd = (Q, Ub, s, Vt, sample >= r)
+            out = _truncation(svd, threshold, limit)
+            if out is not None:
+                return finish(out, svd)
+            sample = min(r, 2 * sample)
+    N, pos = near
+    a = N.shape[1]
+    r = 0 if far is None else far[0].shape[1]
+    if a + r >= width:                               # as wide as the block: build it
+        dense = build()
         low = low_rank(dense, threshold, rng, min(limit, guess))
         if low is None:
             cache[key] = (None, dense, None, None, True)
             return dense, None
         return low
-    sample = min(K, max(16, guess + SKETCH_EXTRA))
+    U = N if far is None else np.hstack([N, far[0]])
+
+    def times_w(M):                                  # M (p, a + r) @ the block's W
+        out = np.zeros((M.shape[0], width))
+        out[:, pos] = M[:, :a]
+        if r:
+            out += M[:, a:] @ far[1]
+        return out
+
+    sample = min(a + r, max(16, guess + SKETCH_EXTRA))
     while True:
-        if sample >= K:
+        if sample >= a + r:
             Q, R = np.linalg.qr(U)
-            Ub, s, Vt = np.linalg.svd(R @ W, full_matrices=False)
+            Ub, s, Vt = np.linalg.svd(times_w(R), full_matrices=False)
         else:
-            Q, _ = np.linalg.qr(U @ (W @ rng.standard_normal((width, sample))))
-            Ub, s, Vt = np.linalg.svd((Q.T @ U) @ W, full_matrices=False)
-        svd = (Q, Ub, s, Vt, sample >= K)
+            omega = rng.standard_normal((width, sample))
+            Y = N @ omega[pos]
+            if r:
+                Y += far[0] @ (far[1] @ omega)
+            Q, _ = np.linalg.qr(Y)
+            Ub, s, Vt = np.linalg.svd(times_w(Q.T @ U), full_matrices=False)
+        svd = (Q, Ub, s, Vt, sample >= a + r)
         out = _truncation(svd, threshold, limit)
         if out is not None:
-            break
-        sample = min(K, 2 * sample)
-    cache[key] = svd
-    return _dense_where(out, us, ws, cache, key)
-
-
-def _dense_where(out, us: list, ws: list, cache: dict, key) -> tuple:
-    """The truncation ``out``, or the dense block (kept in the cache) where it is _DENSE."""
-    from .compression import _DENSE
-
-    if out is not _DENSE:
-        return out
-    dense = np.hstack(us) @ np.vstack(ws)
-    cache[key] = (None, dense, None, None, True)
-    return dense, None
+            return finish(out, svd)
+        sample = min(a + r, 2 * sample)

@@ -13,7 +13,8 @@ docs/theory.md section 9). This module stores the rows that way:
   singular values above ``TRUNCATION x tolerance x`` the leaf's largest entry are kept),
   or dense where that is not smaller;
 - a leaf small against the cage is built from samples of its entries (``_sampled``: the
-  kernels compute each face's own terms for only the faces it needs); other leaves' rows
+  kernels compute each face's own terms for only the faces it needs, and whole rows for a
+  few points); other leaves' rows
   are computed by the dense kernels one leaf at a time. Either way the dense (N, B) matrix
   never exists: memory is the compressed binding plus one leaf's rows per thread;
 - the leaves are compressed in batches of :data:`LEAF_BATCH`, one thread per core here
@@ -680,16 +681,18 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     leaf over the share is compressed again with a ten times smaller truncation.
 
     The checked points: a leaf of the Somigliana or Green kind that is small against the
-    cage (at most 15% of the faces near it) is built from samples (``_sampled``: only the
-    near faces and the faces holding skeleton columns are computed for all its points) and
-    is checked on its samples: one point of every 16-point kd cell, its outermost points
-    along 13 directions, and one point of every other cell (about one point in nine).
-    Measured on 40 such leaves, the largest error over all their points was within 1.16x of
-    the samples' (docs/theory.md section 9), inside the factor 2 that ``CHECK_SHARE``
-    leaves. A sampled leaf that still fails after :data:`REFINEMENTS` tries, and every
-    other leaf, is computed whole and checked on every point, and stored dense after
-    :data:`REFINEMENTS` tries. Motions between the probes (other bends, blends and bulges)
-    are not checked; the tests measure them within the tolerance.
+    cage (at most 30% of the faces near it) is built from samples (``_sampled``: only the
+    near faces and one far face per cell of 64 are computed for all its points, and every
+    face for its fit points) and is checked on its fit points (where its far basis is best
+    determined, and half as many more at random) and on a disjoint sample (one point of
+    every other 16-point kd cell and its outermost points along 13 directions): about one
+    point in seven. Measured on 20 such leaves, the largest error over all their points
+    was the samples' (at a fit point; docs/theory.md section 9), and within 1.18x of it for
+    Green, inside the factor 2 that ``CHECK_SHARE`` leaves. A sampled leaf that still fails
+    after :data:`REFINEMENTS` tries, and every other leaf, is computed whole and checked on
+    every point, and stored dense after :data:`REFINEMENTS` tries. Motions between the
+    probes (other bends, blends and bulges) are not checked; the tests measure them within
+    the tolerance.
 
     Parameters
     ----------

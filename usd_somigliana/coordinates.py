@@ -324,8 +324,8 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         :class:`usd_somigliana.compression.CompressedBinding`, whose deformed points stay
         within ``tolerance`` x the largest extent of the cage's bounding box of the dense
         result; checked a posteriori for probe motions of the cage and every variant, on
-        every point of a leaf, or on about one point in nine (a stratified sample and the
-        leaf's rim) of a leaf built from samples (see
+        every point of a leaf, or on about one point in seven (its fit points, a stratified
+        sample and the leaf's rim) of a leaf built from samples (see
         :func:`usd_somigliana.compression.compress` for exactly what is checked and how).
         Computed one leaf of points at a time: the dense rows never exist, and leaves small
         against the cage compute only the cage faces they need. It saves
