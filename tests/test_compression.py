@@ -319,7 +319,8 @@ def sampled_scene():
 
 
 def test_leaves_built_from_samples_are_within_the_tolerance(sampled_scene):
-    """The sampled path (only the faces the skeletons need computed for every point) keeps
+    """The sampled path (only the near faces and the far basis' proxies computed for every
+    point, and whole rows at its fit points) keeps
     the bound for every variant and motion, against the dense binding's deformation."""
     v, f, x, small, built = sampled_scene
     assert sum(built) >= 6                  # both kinds took the path (measured: 10 of 12)
