@@ -55,6 +55,11 @@ PROXY_CELL_FACES = 64
 #: fit from it within 0.0042 x; 2 per cell within 0.0035 x, at a fifth more time per leaf.
 PROXIES = 1
 
+#: Proxies at least, in all: cages of fewer than MIN_PROXIES x PROXY_CELL_FACES faces take
+#: more than PROXIES per cell (measured in a 252-face cage: 4 proxies and 16 gave the same
+#: errors).
+MIN_PROXIES = 8
+
 #: The far basis keeps singular values down to this share of the block threshold.
 BASIS_SHARE = 1e-4
 
@@ -164,8 +169,9 @@ class SampledLeaves:
         check = self.check_sample(x, rng)
         exact_check = self.rows(x[check])
         near_faces = np.flatnonzero(near)
+        per_cell = max(PROXIES, -(-MIN_PROXIES // len(self.face_cells)))
         proxies = np.unique(np.concatenate(
-            [cell[~near[cell]][np.argsort(gap[cell][~near[cell]], kind="stable")[:PROXIES]]
+            [cell[~near[cell]][np.argsort(gap[cell][~near[cell]], kind="stable")[:per_cell]]
              for cell in self.face_cells]))
         needed = np.union1d(near_faces, proxies)
         values = self.compute_terms(x, needed)
