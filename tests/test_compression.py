@@ -22,6 +22,12 @@ from usd_somigliana import compression
 
 TOLERANCE = 1e-5
 
+#: How closely the far basis of a sampled leaf spans and fits the far part of the binding
+#: columns, as a share of the block threshold (each block's truncation alone errs up to 1).
+#: Measured: 0.001-0.002 spanned and 0.0008-0.0042 fitted on a surface's leaves in a
+#: 1,000-face cage; up to 0.06 and 0.10 on the volume clusters of the test scene below.
+FAR_FIT_SHARE = 0.25
+
 
 def _ellipsoid(subdivisions: int = 2):
     v, f = icosphere(subdivisions)
@@ -331,6 +337,51 @@ def test_leaves_built_from_samples_are_within_the_tolerance(sampled_scene):
     assert worst <= TOLERANCE
     assert small["somigliana"].ratio > 2.0
     assert _error(us.green_coordinates(v, f, x), small["green"], frames) <= TOLERANCE
+
+
+def test_a_few_far_faces_span_the_far_field_and_a_few_points_fit_it(sampled_scene):
+    """What the sampled path rests on (docs/theory.md section 9), against every far face's
+    terms at every point: over a leaf small against the cage, the terms of one far face per
+    cell span the far part of every binding column, and the basis fitted at its pivot rows
+    (and a few random points) reproduces that far part at every point."""
+    from usd_somigliana import _sampled
+    from usd_somigliana._compressed_kernels import add_columns
+    from usd_somigliana.coordinates import prepare_points
+    from usd_somigliana.kinds import kind
+
+    v, f, x, _, _ = sampled_scene
+    prepared = prepare_points(v, f, x)
+    compressor = compression._Compressor(kind("somigliana"), prepared.cage, TOLERANCE,
+                                         np.float64, prepared.geometry)
+    S = compressor.sampled
+    tried = 0
+    for leaf in compression._kd_leaves(prepared.evaluated, compression.LEAF_POINTS):
+        pts = prepared.evaluated[leaf]
+        near, gap = S.near(pts)
+        if near.mean() > _sampled.NEAR_SHARE or len(pts) < _sampled.MIN_POINTS:
+            continue
+        rows = S.rows(pts)
+        far = np.zeros_like(rows)                   # every far face's terms, 128 at a time
+        part = np.empty_like(rows)
+        far_faces = np.flatnonzero(~near)
+        for a in range(0, len(far_faces), 128):
+            faces = far_faces[a:a + 128]
+            terms = S.compute_terms(pts, faces)
+            add_columns(terms, np.arange(terms.shape[1]), S.assemble[S.terms_of(faces)], part)
+            far += part
+        threshold = compression.TRUNCATION * TOLERANCE * np.abs(rows).max()
+        rng = np.random.default_rng(0)
+        proxies = S.proxies(near, gap)
+        assert len(proxies) < 0.05 * len(far_faces)
+        Q = _sampled._basis(S.compute_terms(pts, proxies), _sampled.BASIS_SHARE * threshold,
+                            rng, {})
+        assert np.abs(Q @ (Q.T @ far) - far).max() <= FAR_FIT_SHARE * threshold
+        fit = S.fit_points(Q, S.check_sample(pts, rng), rng)
+        assert len(fit) < 0.5 * len(pts)
+        C = _sampled._fit(Q[fit], far[fit])
+        assert np.abs(Q @ C - far).max() <= FAR_FIT_SHARE * threshold
+        tried += 1
+    assert tried >= 3
 
 
 def test_sampled_and_whole_leaves_store_about_the_same(sampled_scene, monkeypatch):

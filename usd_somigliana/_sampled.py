@@ -148,6 +148,38 @@ class SampledLeaves:
             self.entry.rows(self.cage, self.geometry, x, out)
         return out
 
+    def near(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(F,) bool: the faces near the leaf at ``x`` (centroid within its radius + NEAR
+        leaf radii of the leaf's box centre), and (F,) the faces' gaps (centroid distance
+        less radius) to that centre."""
+        lo, hi = x.min(axis=0), x.max(axis=0)
+        centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+        gap = np.linalg.norm(self.centroids - centre, axis=1) - self.radii
+        return gap < NEAR * radius, gap
+
+    def proxies(self, near: np.ndarray, gap: np.ndarray) -> np.ndarray:
+        """Sorted proxy faces: per face cell, its PROXIES far faces of smallest gap (more
+        per cell where the cells are fewer than MIN_PROXIES)."""
+        per_cell = max(PROXIES, -(-MIN_PROXIES // len(self.face_cells)))
+        return np.unique(np.concatenate(
+            [cell[~near[cell]][np.argsort(gap[cell][~near[cell]], kind="stable")[:per_cell]]
+             for cell in self.face_cells]))
+
+    @staticmethod
+    def fit_points(Q: np.ndarray, check: np.ndarray, rng) -> np.ndarray:
+        """Sorted fit points of the far basis Q (m, r): the r rows a row-pivoted QR of Q
+        picks (where Q is best determined) and FIT_EXTRA x r more at random, not from
+        ``check`` (a pivot may be a check point)."""
+        m, r = Q.shape
+        pivots = sl.qr(Q.T, mode="r", pivoting=True, check_finite=False)[1][:r]
+        chosen = np.zeros(m, dtype=bool)
+        chosen[pivots] = True
+        chosen[check] = True
+        rest = np.flatnonzero(~chosen)
+        extra = rng.choice(rest, size=min(len(rest), int(np.ceil(FIT_EXTRA * r))),
+                           replace=False)
+        return np.union1d(pivots, extra)
+
     def leaf(self, x, rng, threshold_scale: float, probes, allowed: float, dtype, low_rank,
              guesses: dict, refinements: int):
         """The blocks ``[(group, U or dense block, Vt or None)]`` of the leaf at ``x``, or
@@ -160,19 +192,13 @@ class SampledLeaves:
         m, groups = len(x), self.groups
         if m < MIN_POINTS:
             return None
-        lo, hi = x.min(axis=0), x.max(axis=0)
-        centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
-        gap = np.linalg.norm(self.centroids - centre, axis=1) - self.radii
-        near = gap < NEAR * radius
+        near, gap = self.near(x)
         if near.mean() > NEAR_SHARE or near.all():
             return None
         check = self.check_sample(x, rng)
         exact_check = self.rows(x[check])
         near_faces = np.flatnonzero(near)
-        per_cell = max(PROXIES, -(-MIN_PROXIES // len(self.face_cells)))
-        proxies = np.unique(np.concatenate(
-            [cell[~near[cell]][np.argsort(gap[cell][~near[cell]], kind="stable")[:per_cell]]
-             for cell in self.face_cells]))
+        proxies = self.proxies(near, gap)
         needed = np.union1d(near_faces, proxies)
         values = self.compute_terms(x, needed)
         column = np.full(self.n_terms, -1, dtype=np.int64)
@@ -191,29 +217,19 @@ class SampledLeaves:
         del values
         # the fit points: where Q is best determined, and more at random; a check point
         # among them joins the fit (its row is computed already), the rest stay apart
-        r = Q.shape[1]
-        pivots = sl.qr(Q.T, mode="r", pivoting=True, check_finite=False)[1][:r]
-        chosen = np.zeros(m, dtype=bool)
-        chosen[pivots] = True
-        chosen[check] = True
-        rest = np.flatnonzero(~chosen)
-        extra = rng.choice(rest, size=min(len(rest), int(np.ceil(FIT_EXTRA * r))),
-                           replace=False)
-        fit = np.union1d(pivots, extra)
+        fit = self.fit_points(Q, check, rng)
         known = np.isin(check, fit)
         new = fit[~np.isin(fit, check)]
         exact = np.vstack([self.rows(x[new]), exact_check[known], exact_check[~known]])
         fit = np.concatenate([new, check[known]])
         sampled = np.concatenate([fit, check[~known]])
         del exact_check
-        if r:
+        C = None
+        if Q.shape[1]:
             far_fit = exact[:len(fit)].copy()
             far_fit[:, near_cols] -= near_sum[fit]
-            Qf, Rf = np.linalg.qr(Q[fit])               # least squares (well posed: pivots)
-            C = sl.solve_triangular(Rf, Qf.T @ far_fit, check_finite=False)
+            C = _fit(Q[fit], far_fit)
             del far_fit
-        else:
-            C = None
         target = sum(exact[:, cols] @ p for cols, p in zip(groups, probes, strict=True))
         where = np.full(self.width, -1, dtype=np.int64)
         parts = []
@@ -245,6 +261,13 @@ class SampledLeaves:
                 return stored
             threshold /= 10.0
         return None
+
+
+def _fit(Q_fit: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """C (r, n): the least-squares fit Q_fit @ C ~ values of the far basis' rows at the fit
+    points (a QR: the pivoted rows make it well posed)."""
+    Qf, Rf = np.linalg.qr(Q_fit)
+    return sl.solve_triangular(Rf, Qf.T @ values, check_finite=False)
 
 
 def _basis(P: np.ndarray, threshold: float, rng, guesses: dict) -> np.ndarray:

@@ -331,7 +331,10 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         against the cage compute only the cage faces they need. It saves
         memory from tens of thousands of points on (``.ratio``); a few thousand points can
         take more room compressed than dense (``usd_somigliana.usd.bind``'s ``min_ratio``
-        stores those dense).
+        stores those dense). The bound is against the dense float64 result: with
+        ``dtype=numpy.float32`` the deformation also carries float32's own rounding, which
+        a dense float32 binding has too (measured up to 1.7e-6 of the extent with nu 0.45
+        and half-blended rotations), so tolerances below 1e-5 hold in float64 only.
 
     Returns
     -------
