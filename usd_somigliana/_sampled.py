@@ -349,7 +349,7 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, low_rank, 
     r = 0 if far is None else far[0].shape[1]
     if a + r >= width:                               # as wide as the block: build it
         dense = build()
-        low = low_rank(dense, threshold, rng, min(limit, guess))
+        low = low_rank(dense, threshold, rng, min(limit, guess), cache, key)
         if low is None:
             cache[key] = (None, dense, None, None, True)
             return dense, None
