@@ -14,9 +14,9 @@ docs/theory.md section 9). This module stores the rows that way:
   or dense where that is not smaller;
 - a leaf small against the cage is built from samples of its entries (``_sampled``: the
   kernels compute each face's own terms for only the faces it needs, and whole rows for a
-  few points); other leaves' rows
-  are computed by the dense kernels one leaf at a time. Either way the dense (N, B) matrix
-  never exists: memory is the compressed binding plus one leaf's rows per thread;
+  few points); other leaves' rows are computed by the dense kernels one leaf at a time.
+  Either way the dense (N, B) matrix never exists: memory is the compressed binding plus
+  one leaf's rows per thread;
 - the leaves are compressed in batches of :data:`LEAF_BATCH`, one thread per core here
   or one task per batch on a cluster (:func:`compress_batch`), with the same result;
 - the blocks are held, and stored in files, as the flat arrays of :data:`LAYOUT_ARRAYS`
