@@ -180,7 +180,7 @@ class SampledLeaves:
                            replace=False)
         return np.union1d(pivots, extra)
 
-    def leaf(self, x, rng, threshold_scale: float, probes, allowed: float, dtype, low_rank,
+    def leaf(self, x, rng, threshold_scale: float, probes, allowed: float, dtype,
              guesses: dict, refinements: int):
         """The blocks ``[(group, U or dense block, Vt or None)]`` of the leaf at ``x``, or
         None when they fail the check even at the last of ``refinements`` ten times smaller
@@ -189,6 +189,8 @@ class SampledLeaves:
         product errors; the block threshold is ``threshold_scale`` x the largest entry seen
         (the check sample's rows and the near part). ``guesses`` carries ranks from leaf to
         leaf of a batch."""
+        from .compression import _checked_blocks
+
         m, groups = len(x), self.groups
         if m < MIN_POINTS:
             return None
@@ -242,25 +244,13 @@ class SampledLeaves:
             parts.append((near_g, None if C is None else (Q, C[:, cols])))
         del near_sum
         cache: dict = {}
-        for _ in range(refinements + 1):
-            stored, approx = [], np.zeros_like(target)
-            for g, (near_g, far_g) in enumerate(parts):
-                block = _recompress(near_g, far_g, m, len(groups[g]), threshold, rng,
-                                    low_rank, guesses.get(-1 - g, 16), cache, g)
-                if block[1] is None:
-                    guesses[-1 - g] = min(block[0].shape)
-                    stored.append((g, block[0].astype(dtype), None))
-                    approx += block[0][sampled] @ probes[g]
-                else:
-                    guesses[-1 - g] = block[0].shape[1]
-                    U, Vt = (y.astype(dtype) for y in block)
-                    stored.append((g, U, Vt))
-                    approx += U[sampled].astype(np.float64) @ (Vt.astype(np.float64)
-                                                               @ probes[g])
-            if np.abs(approx - target).max(initial=0.0) <= allowed:
-                return stored
-            threshold /= 10.0
-        return None
+        ranks = guesses.setdefault("groups", [16] * len(groups))
+
+        def block(g, threshold):
+            return _recompress(*parts[g], m, len(groups[g]), threshold, rng, ranks[g], cache, g)
+
+        return _checked_blocks(block, len(groups), threshold, probes, sampled, target,
+                               allowed, dtype, ranks, refinements)
 
 
 def _fit(Q_fit: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -291,7 +281,7 @@ def _basis(P: np.ndarray, threshold: float, rng, guesses: dict) -> np.ndarray:
     return Q @ Ub[:, :k]
 
 
-def _recompress(near, far, m: int, width: int, threshold: float, rng, low_rank, guess: int,
+def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int,
                 cache: dict, key) -> tuple:
     """(U, Vt) of the truncated SVD of a block, or (dense block, None) where that is not
     smaller. The block is the sum of ``near`` = (N (m, a), positions (a,)), N's columns at
@@ -300,8 +290,8 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, low_rank, 
     samples (doubled until the singular values fall below the threshold): on C for a far
     part alone, on the factors for a sum, or on the block built dense where the factors
     are as wide as it. ``cache[key]`` keeps the decomposition for a later call with a smaller
-    threshold."""
-    from .compression import _DENSE, _truncation
+    threshold (None for a block stored dense, as :func:`compression._low_rank` keeps it)."""
+    from .compression import _DENSE, _low_rank, _truncation
 
     limit = (m * width) // (m + width)
 
@@ -312,17 +302,13 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, low_rank, 
         return dense
 
     def finish(out, svd):
-        cache[key] = svd
-        if out is not _DENSE:
-            return out
-        dense = build()
-        cache[key] = (None, dense, None, None, True)
-        return dense, None
+        cache[key] = None if out is _DENSE else svd  # None: dense (as _low_rank keeps it)
+        return (build(), None) if out is _DENSE else out
 
-    held = cache.get(key)
-    if held is not None:
-        if held[0] is None:                          # a dense block stays dense
-            return held[1], None
+    if key in cache:
+        held = cache[key]
+        if held is None:                             # a dense block stays dense
+            return build(), None
         out = _truncation(held, threshold, limit)
         if out is not None:
             return finish(out, held)
@@ -349,11 +335,8 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, low_rank, 
     r = 0 if far is None else far[0].shape[1]
     if a + r >= width:                               # as wide as the block: build it
         dense = build()
-        low = low_rank(dense, threshold, rng, min(limit, guess), cache, key)
-        if low is None:
-            cache[key] = (None, dense, None, None, True)
-            return dense, None
-        return low
+        low = _low_rank(dense, threshold, rng, min(limit, guess), cache, key)
+        return (dense, None) if low is None else low
     U = N if far is None else np.hstack([N, far[0]])
 
     def times_w(M):                                  # M (p, a + r) @ the block's W

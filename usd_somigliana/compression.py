@@ -665,6 +665,35 @@ def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48, cache=N
     return None
 
 
+def _checked_blocks(block, n_groups: int, threshold: float, probes: list, rows,
+                    target: np.ndarray, allowed: float, dtype, ranks: list,
+                    refinements: int = REFINEMENTS) -> list | None:
+    """A leaf's stored blocks ``[(group, U or dense block, Vt or None)]`` that pass the
+    a-posteriori check, or None when even the last of ``refinements`` ten times smaller
+    thresholds fails it. ``block(g, threshold)`` gives group g's ``(U, Vt)`` or ``(dense
+    block, None)`` in float64; the check multiplies the stored numbers (in ``dtype``) at the
+    checked ``rows`` (indices or a slice) by each group's ``probes[g]`` and takes the
+    largest difference from ``target`` (the exact rows' product). ``ranks[g]`` is set to
+    each block's rank: the next leaf's first guess."""
+    for _ in range(refinements + 1):
+        stored, approx = [], np.zeros_like(target)
+        for g in range(n_groups):
+            U, Vt = block(g, threshold)
+            if Vt is None:
+                ranks[g] = min(U.shape)
+                stored.append((g, U.astype(dtype), None))
+                approx += U[rows] @ probes[g]
+            else:
+                U, Vt = U.astype(dtype), Vt.astype(dtype)
+                ranks[g] = U.shape[1]
+                stored.append((g, U, Vt))
+                approx += U[rows].astype(np.float64) @ (Vt.astype(np.float64) @ probes[g])
+        if np.abs(approx - target).max(initial=0.0) <= allowed:
+            return stored
+        threshold /= 10.0
+    return None
+
+
 def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=None,
              label: str = "compressed bind", min_ratio: float | None = None,
              map_batches=None) -> CompressedBinding | None:
@@ -893,38 +922,27 @@ class _Compressor:
     def _leaf(self, x, rng, ranks, rows, guesses) -> tuple:
         if self.sampled is not None:
             stored = self.sampled.leaf(x, rng, TRUNCATION * self.tolerance, self.group_probes,
-                                       self.allowed, self.dtype, _low_rank, guesses,
-                                       REFINEMENTS)
+                                       self.allowed, self.dtype, guesses, REFINEMENTS)
             if stored is not None:
                 return _pack(stored, self.dtype)
-        entry, groups, probes, tolerance, dtype = (self.entry, self.groups, self.probes,
-                                                   self.tolerance, self.dtype)
+        groups = self.groups
         with _KERNEL_LOCK:
-            entry.rows(self.cage, self.geometry, x, rows)
-        exact = rows @ probes
+            self.entry.rows(self.cage, self.geometry, x, rows)
         scale = float(np.abs(rows).max(initial=0.0)) or 1.0
-        truncation, cache = TRUNCATION, {}
-        for _ in range(REFINEMENTS + 1):
-            stored, approx = [], np.zeros_like(exact)
-            for g, cols in enumerate(groups):
-                block = rows[:, cols]
-                low = _low_rank(block, truncation * tolerance * scale, rng, ranks[g], cache,
-                                g)
-                if low is None:
-                    ranks[g] = min(block.shape)
-                    stored.append((g, block.astype(dtype), None))
-                    approx += block @ self.group_probes[g]
-                else:
-                    U, Vt = (y.astype(dtype) for y in low)
-                    ranks[g] = U.shape[1]
-                    stored.append((g, U, Vt))
-                    approx += U.astype(np.float64) @ (Vt.astype(np.float64)
-                                                      @ self.group_probes[g])
-            if np.abs(approx - exact).max(initial=0.0) <= self.allowed:
-                return _pack(stored, dtype)
-            truncation /= 10.0
-        return _pack([(g, rows[:, cols].astype(dtype), None) for g, cols in enumerate(groups)],
-                     dtype)
+        cache: dict = {}
+
+        def block(g, threshold):
+            dense = rows[:, groups[g]]
+            low = _low_rank(dense, threshold, rng, ranks[g], cache, g)
+            return (dense, None) if low is None else low
+
+        stored = _checked_blocks(block, len(groups), TRUNCATION * self.tolerance * scale,
+                                 self.group_probes, slice(None), rows @ self.probes,
+                                 self.allowed, self.dtype, ranks)
+        if stored is None:
+            stored = [(g, rows[:, cols].astype(self.dtype), None)
+                      for g, cols in enumerate(groups)]
+        return _pack(stored, self.dtype)
 
 
 _WORKER_COMPRESSOR: list = []      # the last cage's compressor, kept by a worker process
