@@ -17,7 +17,7 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "_ext"))
 
-import usd_somigliana  # noqa: E402  (the installed package: pip install ".[docs]")
+import usd_somigliana
 
 project = "usd_somigliana"
 author = "the usd_somigliana authors"
