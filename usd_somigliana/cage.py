@@ -2,8 +2,11 @@
 
 This module owns what the coordinates need to know about a cage before any integral is
 computed: that it is well formed (shapes, index range, no degenerate faces), that it is a
-closed, consistently oriented 2-manifold whose orientation is outward, and the derived
-topology (unique edges, the edges of every face, normals, areas, volume, size).
+closed, consistently oriented 2-manifold (at every edge and at every vertex) whose
+orientation is outward, and the derived topology (unique edges, the edges of every face,
+normals, areas, volume, size). :class:`CageSurvey` computes each of these once and names
+every problem it finds; :func:`validate_cage` refuses the first, and
+:mod:`usd_somigliana.cage_checks` reports them all.
 """
 
 from __future__ import annotations
@@ -15,8 +18,10 @@ import numpy as np
 
 from . import mesh
 from . import tolerances as tol
+from .text import plural
 
-__all__ = ["Cage", "Polygon", "thin_faces", "validate_cage", "validate_polygon"]
+__all__ = ["NOT_A_SURFACE", "SURVEY_KINDS", "Cage", "CageSurvey", "Polygon", "thin_faces",
+           "validate_cage", "validate_polygon"]
 
 
 @dataclass(frozen=True, repr=False, eq=False)
@@ -154,7 +159,8 @@ class Polygon:
         return (f"Polygon(V={self.n_vertices}, area={self.area:.6g}, size={self.size:.6g})")
 
 
-def _as_points(points, dim: int, name: str) -> np.ndarray:
+def _point_array(points, dim: int, name: str) -> np.ndarray:
+    """``(N, dim)`` real numbers as contiguous float64 (the shape and dtype checks only)."""
     arr = np.asarray(points)
     if arr.ndim != 2 or arr.shape[1] != dim:
         raise ValueError(f"{name} must be ({'N' if name == 'points' else 'V'}, {dim}) floats; "
@@ -162,11 +168,22 @@ def _as_points(points, dim: int, name: str) -> np.ndarray:
     if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise ValueError(f"{name} must be ({'N' if name == 'points' else 'V'}, {dim}) floats; "
                          f"got dtype {arr.dtype}")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+def _non_finite(arr: np.ndarray, name: str) -> str | None:
+    """What is wrong with rows holding NaN or infinity, or None."""
     bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
-    if bad.size:
-        raise ValueError(f"{name} must be finite; {bad.size} rows are not (first: "
-                         f"{bad[:5].tolist()})")
+    if not bad.size:
+        return None
+    return f"{name} must be finite; {bad.size} rows are not (first: {bad[:5].tolist()})"
+
+
+def _as_points(points, dim: int, name: str) -> np.ndarray:
+    arr = _point_array(points, dim, name)
+    why = _non_finite(arr, name)
+    if why is not None:
+        raise ValueError(why)
     return arr
 
 
@@ -175,7 +192,8 @@ def as_query_points(points, dim: int) -> np.ndarray:
     return _as_points(points, dim, "points")
 
 
-def _as_faces(faces, n_vertices: int, width: int, name: str = "cage_faces") -> np.ndarray:
+def _face_array(faces, width: int, name: str) -> np.ndarray:
+    """``(F, width)`` integers, at least one row, as contiguous int64 (no range check)."""
     arr = np.asarray(faces)
     if arr.ndim != 2 or arr.shape[1] != width:
         raise ValueError(f"{name} must be (F, {width}) integers; got shape {arr.shape}")
@@ -183,13 +201,281 @@ def _as_faces(faces, n_vertices: int, width: int, name: str = "cage_faces") -> n
         raise ValueError(f"{name} is empty")
     if not np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"{name} must be (F, {width}) integers; got dtype {arr.dtype}")
-    arr = np.ascontiguousarray(arr, dtype=np.int64)
+    return np.ascontiguousarray(arr, dtype=np.int64)
+
+
+def _out_of_range(arr: np.ndarray, n_vertices: int, name: str) -> str | None:
+    """What is wrong with faces indexing outside ``[0, n_vertices)``, or None."""
     out = np.flatnonzero(((arr < 0) | (arr >= n_vertices)).any(axis=1))
-    if out.size:
-        f = int(out[0])
-        raise ValueError(f"{name} index out of range [0, {n_vertices}): face {f} is "
-                         f"{arr[f].tolist()} ({out.size} faces affected)")
-    return arr
+    if not out.size:
+        return None
+    f = int(out[0])
+    return (f"{name} index out of range [0, {n_vertices}): face {f} is {arr[f].tolist()} "
+            f"({out.size} faces affected)")
+
+
+def _vertices(n: int) -> str:
+    return "1 such vertex" if n == 1 else f"{n} such vertices"
+
+
+#: The kinds of problem :meth:`CageSurvey.findings` reports, in the order it reports them
+#: (the order in which :func:`validate_cage` refuses a cage).
+SURVEY_KINDS = ("nonFinitePoints", "indexOutOfRange", "repeatedVertex", "unusedVertex",
+                "degenerateFace", "notClosed", "nonManifoldEdge", "bowtieVertex",
+                "inconsistentOrientation", "inward")
+
+#: The kinds after which a cage is not a closed, consistently oriented surface (no volume,
+#: no inside).
+NOT_A_SURFACE = frozenset({"indexOutOfRange", "notClosed", "nonManifoldEdge",
+                           "inconsistentOrientation"})
+
+
+class CageSurvey:
+    """What :func:`validate_cage` computes of a triangle cage, each quantity once, and every
+    kind of problem it finds there.
+
+    :func:`validate_cage` refuses the first finding; the reporting checks
+    (:func:`usd_somigliana.cage_checks.cage_problems`) keep them all. Constructing a survey
+    checks only the shapes and dtypes; every other problem is a finding.
+
+    Parameters
+    ----------
+    cage_points : (V, 3) float array
+    cage_faces : (F, 3) int array
+
+    Raises
+    ------
+    ValueError
+        If ``cage_points`` is not (V, 3) real numbers, or ``cage_faces`` is empty or not
+        (F, 3) integers.
+    """
+
+    def __init__(self, cage_points, cage_faces):
+        self.points = _point_array(cage_points, 3, "cage_points")
+        self.faces = _face_array(cage_faces, 3, "cage_faces")
+        self.n_vertices = self.points.shape[0]
+
+    # --- quantities (meaningful once the indices are in range) ----------------------------
+
+    @cached_property
+    def size(self) -> float:
+        """Bounding-box diagonal."""
+        return float(np.linalg.norm(self.points.max(axis=0) - self.points.min(axis=0)))
+
+    @cached_property
+    def cross(self) -> np.ndarray:
+        """(F, 3) ``(p1 - p0) x (p2 - p0)`` of every face."""
+        p0, p1, p2 = (self.points[self.faces[:, j]] for j in range(3))
+        return np.cross(p1 - p0, p2 - p0)
+
+    @cached_property
+    def double_areas(self) -> np.ndarray:
+        """(F,) twice the face areas."""
+        return np.linalg.norm(self.cross, axis=1)
+
+    @cached_property
+    def repeated(self) -> np.ndarray:
+        """Faces that repeat a vertex, in index order."""
+        f = self.faces
+        return np.flatnonzero((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0]))
+
+    @cached_property
+    def degenerate(self) -> np.ndarray:
+        """Faces of zero area (below :data:`tolerances.ZERO_AREA` of the squared size) that do
+        not repeat a vertex, in index order."""
+        zero = self.double_areas <= 2.0 * tol.ZERO_AREA * self.size * self.size
+        zero[self.repeated] = False
+        return np.flatnonzero(zero)
+
+    @cached_property
+    def _edge_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(E,) unique undirected edge keys ``lo * V + hi``, (3F,) the edge of every face edge
+        (``3 f + j`` runs from ``faces[f, j]`` to ``faces[f, (j + 1) % 3]``), (E,) the number of
+        face edges on each."""
+        a, b = self._ends
+        key = np.minimum(a, b) * self.n_vertices + np.maximum(a, b)
+        return np.unique(key, return_inverse=True, return_counts=True)
+
+    @cached_property
+    def _ends(self) -> tuple[np.ndarray, np.ndarray]:
+        """(3F,) start and end vertex of every face edge."""
+        return self.faces.ravel(), np.roll(self.faces, -1, axis=1).ravel()
+
+    @property
+    def edges(self) -> np.ndarray:
+        """(E, 2) unique undirected edges, smaller index first."""
+        uniq = self._edge_table[0]
+        return np.stack([uniq // self.n_vertices, uniq % self.n_vertices], axis=1)
+
+    @property
+    def face_edges(self) -> np.ndarray:
+        """(F, 3) the edge index of every face edge."""
+        return self._edge_table[1].reshape(-1, 3)
+
+    @property
+    def edge_face_counts(self) -> np.ndarray:
+        """(E,) how many faces have each edge."""
+        return self._edge_table[2]
+
+    @cached_property
+    def forward(self) -> np.ndarray:
+        """(3F,) True where a face edge runs from the smaller vertex index to the larger."""
+        a, b = self._ends
+        return a < b
+
+    @cached_property
+    def volume(self) -> float:
+        """The signed enclosed volume (of a closed, consistently oriented cage)."""
+        p0, p1, p2 = (self.points[self.faces[:, j]] for j in range(3))
+        return float(np.einsum("ij,ij->", p0, np.cross(p1, p2)) / 6.0)
+
+    @cached_property
+    def fans(self) -> np.ndarray:
+        """(V,) the number of separate fans of faces around every vertex (0 for unused ones).
+
+        The faces around a vertex form one fan when they are connected through the edges
+        that contain it. Nodes are the face corners; the two corners of faces that share an
+        edge are joined at each of its end vertices (the faces of an edge with more than two
+        are joined in a chain); a vertex whose corners fall into more than one connected
+        component joins that many fans (a bowtie).
+        """
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        inverse = self._edge_table[1]
+        order = np.argsort(inverse, kind="stable")
+        same = inverse[order[1:]] == inverse[order[:-1]]
+        h1, h2 = order[:-1][same], order[1:][same]   # face edges on one edge, pairwise
+
+        def end(h):                                  # the corner where face edge h ends
+            return h - h % 3 + (h + 1) % 3
+
+        a = self.faces.ravel()
+        along = a[h1] == a[h2]                       # both run the same way along the edge
+        rows = np.concatenate([h1, end(h1)])
+        cols = np.concatenate([np.where(along, h2, end(h2)), np.where(along, end(h2), h2)])
+        n = a.size
+        graph = coo_matrix((np.ones(rows.size, np.int8), (rows, cols)), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        pairs = np.unique(a * n + label)
+        return np.bincount(pairs // n, minlength=self.n_vertices)
+
+    def thin(self, relative_height: float) -> tuple[np.ndarray, np.ndarray]:
+        """Faces of nonzero area whose height is below ``relative_height`` times the size,
+        thinnest first, and their heights (as :func:`thin_faces`)."""
+        faces, heights = _thin(self.points, self.faces, self.double_areas,
+                               relative_height * self.size)
+        keep = ~np.isin(faces, np.concatenate([self.repeated, self.degenerate]))
+        return faces[keep], heights[keep]
+
+    # --- findings --------------------------------------------------------------------------
+
+    def findings(self):
+        """Yield ``(kind, message)`` for every kind of problem found, in :data:`SURVEY_KINDS`
+        order, each message naming the first instance and the count.
+
+        Out-of-range indices end the survey (nothing else can be indexed); non-finite points
+        skip the geometric findings (zero area, inward); ``inward`` is only looked for on a
+        closed, consistently oriented cage (:data:`NOT_A_SURFACE`).
+        """
+        finite = _non_finite(self.points, "cage_points")
+        if finite is not None:
+            yield "nonFinitePoints", finite
+        out = _out_of_range(self.faces, self.n_vertices, "cage_faces")
+        if out is not None:
+            yield "indexOutOfRange", out
+            return
+        surface = True
+        for kind, check in (("repeatedVertex", self._repeated_vertex),
+                            ("unusedVertex", self._unused_vertex),
+                            ("degenerateFace", self._degenerate_face if finite is None else None),
+                            ("notClosed", self._open_edge),
+                            ("nonManifoldEdge", self._non_manifold_edge),
+                            ("bowtieVertex", self._bowtie_vertex),
+                            ("inconsistentOrientation", self._inconsistent_edge),
+                            ("inward", self._inward if finite is None else None)):
+            if check is None or (kind == "inward" and not surface):
+                continue
+            why = check()
+            if why is not None:
+                surface = surface and kind not in NOT_A_SURFACE
+                yield kind, why
+
+    def _repeated_vertex(self) -> str | None:
+        rep = self.repeated
+        if not rep.size:
+            return None
+        f = int(rep[0])
+        return (f"cage face {f} repeats a vertex: {self.faces[f].tolist()} "
+                f"({plural(rep.size, 'such face')})")
+
+    def _unused_vertex(self) -> str | None:
+        used = np.zeros(self.n_vertices, bool)
+        used[self.faces.ravel()] = True
+        unused = np.flatnonzero(~used)
+        if not unused.size:
+            return None
+        return (f"cage vertex {int(unused[0])} is not used by any face "
+                f"({unused.size} unused {'vertex' if unused.size == 1 else 'vertices'})")
+
+    def _degenerate_face(self) -> str | None:
+        zero = self.degenerate
+        if not zero.size:
+            return None
+        f = int(zero[0])
+        return (f"cage face {f} {self.faces[f].tolist()} has zero area "
+                f"({plural(zero.size, 'degenerate face')})")
+
+    def _edge(self, k: int) -> tuple[int, int]:
+        key = int(self._edge_table[0][k])
+        return key // self.n_vertices, key % self.n_vertices
+
+    def _faces_of(self, k: int) -> list:
+        return (np.flatnonzero(self._edge_table[1] == k) // 3).tolist()
+
+    def _open_edge(self) -> str | None:
+        # In a closed 2-manifold every edge has exactly two faces.
+        open_ = np.flatnonzero(self.edge_face_counts == 1)
+        if not open_.size:
+            return None
+        return (f"cage is not closed: edge {self._edge(int(open_[0]))} has 1 adjacent face "
+                f"({plural(open_.size, 'boundary edge')})")
+
+    def _non_manifold_edge(self) -> str | None:
+        many = np.flatnonzero(self.edge_face_counts > 2)
+        if not many.size:
+            return None
+        k = int(many[0])
+        return (f"cage is not a 2-manifold: edge {self._edge(k)} has "
+                f"{int(self.edge_face_counts[k])} adjacent faces {self._faces_of(k)} "
+                f"({plural(many.size, 'such edge')})")
+
+    def _bowtie_vertex(self) -> str | None:
+        fans = self.fans
+        bowtie = np.flatnonzero(fans > 1)
+        if not bowtie.size:
+            return None
+        i = int(bowtie[0])
+        return (f"cage is not a 2-manifold: vertex {i} joins {int(fans[i])} separate fans of "
+                f"faces ({_vertices(bowtie.size)})")
+
+    def _inconsistent_edge(self) -> str | None:
+        # Consistently oriented: the two faces of an edge traverse it in opposite directions.
+        counts = self.edge_face_counts
+        forward = np.bincount(self._edge_table[1], weights=self.forward.astype(float),
+                              minlength=counts.size)
+        incons = np.flatnonzero((counts == 2) & (forward != 1))
+        if not incons.size:
+            return None
+        k = int(incons[0])
+        return (f"cage is not consistently oriented: faces {self._faces_of(k)} traverse edge "
+                f"{self._edge(k)} in the same direction ({plural(incons.size, 'such edge')})")
+
+    def _inward(self) -> str | None:
+        if self.volume > 0.0:
+            return None
+        return (f"cage is oriented inward (signed volume {self.volume:.6g}); reverse the "
+                f"winding of every face, e.g. cage_faces[:, ::-1]")
 
 
 def validate_cage(cage_points, cage_faces) -> Cage:
@@ -210,13 +496,22 @@ def validate_cage(cage_points, cage_faces) -> Cage:
     Raises
     ------
     ValueError
-        If the shapes or dtypes are wrong, a point is not finite, an index is out of range,
-        a face repeats a vertex or has zero area, a vertex is used by no face, an edge does
-        not have exactly two adjacent faces (open or non-manifold cage), two faces traverse
-        an edge in the same direction (inconsistent orientation), or the enclosed volume is
-        not positive. A consistently *inward* cage is refused, not flipped: flipping would
-        silently change what the face data of a stored binding mean. Reverse the winding of
-        every face (for example ``cage_faces[:, ::-1]``) to fix it.
+        If the shapes or dtypes are wrong, a point is not finite, there are fewer than 4
+        vertices, an index is out of range, a face repeats a vertex or has zero area, a
+        vertex is used by no face, an edge does not have exactly two adjacent faces (open
+        or non-manifold cage), a vertex joins two or more fans of faces that meet only there
+        (a bowtie: non-manifold at the vertex although every edge has two faces), two
+        faces traverse an edge in the same direction (inconsistent orientation), or the
+        enclosed volume is not positive. A consistently *inward* cage is refused, not
+        flipped: flipping would silently change what the face data of a stored binding
+        mean. Reverse the winding of every face (for example ``cage_faces[:, ::-1]``) to
+        fix it. Each message names the first instance and how many there are;
+        :func:`usd_somigliana.cage_checks.cage_problems` reports every kind at once.
+
+    Notes
+    -----
+    Self-intersections and faces too thin for float32 points are not refused here (see
+    :func:`usd_somigliana.cage_checks.cage_problems` and :func:`thin_faces`).
 
     Examples
     --------
@@ -226,75 +521,17 @@ def validate_cage(cage_points, cage_faces) -> Cage:
     >>> round(validate_cage(pts, tris).volume, 6)
     0.166667
     """
-    points = _as_points(cage_points, 3, "cage_points")
-    n_vertices = points.shape[0]
-    if n_vertices < 4:
-        raise ValueError(f"cage_points must have at least 4 vertices; got {n_vertices}")
-    faces = _as_faces(cage_faces, n_vertices, 3)
-    n_faces = faces.shape[0]
+    survey = CageSurvey(cage_points, cage_faces)
+    if survey.n_vertices < 4:
+        raise ValueError(f"cage_points must have at least 4 vertices; got {survey.n_vertices}")
+    for _, why in survey.findings():
+        raise ValueError(why)
 
-    rep = np.flatnonzero((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
-                         | (faces[:, 2] == faces[:, 0]))
-    if rep.size:
-        f = int(rep[0])
-        raise ValueError(f"cage face {f} repeats a vertex: {faces[f].tolist()}")
-
-    used = np.zeros(n_vertices, bool)
-    used[faces.ravel()] = True
-    unused = np.flatnonzero(~used)
-    if unused.size:
-        raise ValueError(f"cage vertex {int(unused[0])} is not used by any face "
-                         f"({unused.size} unused vertices)")
-
-    p0, p1, p2 = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
-    cross = np.cross(p1 - p0, p2 - p0)
-    dbl_area = np.linalg.norm(cross, axis=1)
-    size = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
-    zero = np.flatnonzero(dbl_area <= 2.0 * tol.ZERO_AREA * size * size)
-    if zero.size:
-        f = int(zero[0])
-        raise ValueError(f"cage face {f} {faces[f].tolist()} has zero area "
-                         f"({zero.size} degenerate faces)")
-
-    # Directed edges: in a closed, consistently oriented 2-manifold every directed edge
-    # appears exactly once and its reverse exactly once.
-    a = faces.ravel()
-    b = np.roll(faces, -1, axis=1).ravel()
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    key = lo * n_vertices + hi
-    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    bad = np.flatnonzero(counts != 2)
-    if bad.size:
-        k = int(bad[0])
-        e = (int(uniq[k] // n_vertices), int(uniq[k] % n_vertices))
-        if counts[k] == 1:
-            raise ValueError(f"cage is not closed: edge {e} has 1 adjacent face "
-                             f"({int(np.sum(counts == 1))} boundary edges)")
-        faces_of = (np.flatnonzero(inverse == k) // 3).tolist()
-        raise ValueError(f"cage is not a 2-manifold: edge {e} has {int(counts[k])} adjacent "
-                         f"faces {faces_of}")
-    forward = (a < b)
-    fwd_count = np.bincount(inverse, weights=forward.astype(float), minlength=uniq.size)
-    incons = np.flatnonzero(fwd_count != 1)
-    if incons.size:
-        k = int(incons[0])
-        e = (int(uniq[k] // n_vertices), int(uniq[k] % n_vertices))
-        faces_of = (np.flatnonzero(inverse == k) // 3).tolist()
-        raise ValueError(f"cage is not consistently oriented: faces {faces_of} traverse edge "
-                         f"{e} in the same direction")
-
-    volume = float(np.einsum("ij,ij->", p0, np.cross(p1, p2)) / 6.0)
-    if volume <= 0.0:
-        raise ValueError(f"cage is oriented inward (signed volume {volume:.6g}); reverse the "
-                         f"winding of every face, e.g. cage_faces[:, ::-1]")
-
-    edges = np.stack([uniq // n_vertices, uniq % n_vertices], axis=1).astype(np.int64)
-    face_edges = inverse.reshape(n_faces, 3).astype(np.int64)
-    face_edge_sign = np.where(forward, 1.0, -1.0).reshape(n_faces, 3)
-    normals = cross / dbl_area[:, None]
-    return Cage(points=points, faces=faces, edges=edges, face_edges=face_edges,
-                face_edge_sign=face_edge_sign, normals=normals, areas=0.5 * dbl_area,
-                volume=volume, size=size)
+    return Cage(points=survey.points, faces=survey.faces, edges=survey.edges,
+                face_edges=survey.face_edges,
+                face_edge_sign=np.where(survey.forward, 1.0, -1.0).reshape(-1, 3),
+                normals=survey.cross / survey.double_areas[:, None],
+                areas=0.5 * survey.double_areas, volume=survey.volume, size=survey.size)
 
 
 def validate_polygon(cage_points) -> Polygon:
@@ -356,9 +593,15 @@ def thin_faces(cage: Cage, relative_height: float) -> tuple[np.ndarray, np.ndarr
     heights : (k,) float64 array
         Their heights, twice the area over the longest edge, in cage units.
     """
-    p = cage.points[cage.faces]
+    return _thin(cage.points, cage.faces, 2.0 * cage.areas, relative_height * cage.size)
+
+
+def _thin(points, faces, double_areas, limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """Faces whose height (twice the area over the longest edge) is below ``limit``, thinnest
+    first, with their heights."""
+    p = points[faces]
     longest = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).max(axis=1)
-    heights = 2.0 * cage.areas / longest
-    thin = np.flatnonzero(heights < relative_height * cage.size)
-    thin = thin[np.argsort(heights[thin])]
+    heights = double_areas / np.where(longest > 0.0, longest, 1.0)
+    thin = np.flatnonzero(heights < limit)
+    thin = thin[np.argsort(heights[thin], kind="stable")]
     return thin.astype(np.int64), heights[thin]
