@@ -144,3 +144,12 @@ def test_a_binding_moved_without_its_scene_is_an_error_naming_it(moved_binding):
     assert result.returncode == 1, result.stderr
     assert "scene.usda" in result.stderr
     assert not (moved / "deformed.usdc").exists()
+
+
+def test_readme_python_tour_runs(tmp_path):
+    blocks = [b.group("body") for b in _FENCE.finditer((ROOT / "README.md").read_text())
+              if b.group("info").strip() == "python"]
+    assert len(blocks) == 1 and "us.deform" in blocks[0]
+    result = subprocess.run([sys.executable, "-c", blocks[0]], cwd=tmp_path, env=_environment(),
+                            capture_output=True, text=True, timeout=600, check=False)
+    assert result.returncode == 0, result.stderr
