@@ -107,7 +107,7 @@ def _override(base: Path, out: Path, edit) -> Path:
     (["deform", "x.usda", "--frames", "1:10", "-o", "o.usdc", "--saveEvery", "0"],
      "argument --saveEvery: must be an integer >= 1"),
     (["deform", "x.usda", "--frames", "10:1x", "-o", "o.usdc"], "--frames"),
-    (["deform", "x.usda", "--frames", "1:3", "-o", "x.usda"], "is the input"),
+    (["deform", "x.usda", "--frames", "10:5", "-o", "o.usdc"], "runs backwards"),
     (["check"], "required: FILE"),
 ])
 def test_usage_errors_exit_2(tmp_path, args, message):

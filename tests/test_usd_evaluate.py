@@ -743,7 +743,9 @@ def test_bind_file_and_deform_file_write_layers_that_open_on_their_own(tmp_path)
     assert bound == [Sdf.Path(BODY)]
     assert shot_path.read_bytes() == shot_bytes
     bind_layer = Sdf.Layer.OpenAsAnonymous(str(bind_path))
-    assert list(bind_layer.subLayerPaths) == ["../shot.usda"]
+    # the scene lies outside the binding's folder: named by its absolute path, so that the
+    # binding can be published (copied) on its own
+    assert list(bind_layer.subLayerPaths) == [os.path.abspath(shot_path).replace(os.sep, "/")]
     assert "usd_somigliana" in bind_layer.comment
     bind_stage = Usd.Stage.Open(str(bind_path))
     assert su.binding_status(bind_stage.GetPrimAtPath(BODY)) == []

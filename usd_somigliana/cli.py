@@ -21,7 +21,6 @@ import os
 import re
 import sys
 import time
-from pathlib import Path
 
 from .checks import ParameterError
 from .compression import DEFAULT_TOLERANCE, MAX_TOLERANCE, MIN_RATIO
@@ -151,6 +150,33 @@ def _frames(text: str) -> str:
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return text
+
+
+#: The options whose value is a frame spec, which may start with a minus sign.
+_FRAME_OPTIONS = ("--frames", "--within")
+
+#: A frame spec that starts with a negative frame (``-5:3``, ``-10``, ``-2.5:4x0.5,7``).
+_NEGATIVE_SPEC = re.compile(r"^-(\d|\.\d)")
+
+
+def _joined_frame_specs(argv):
+    """``argv`` with ``--frames -5:3`` joined into ``--frames=-5:3``.
+
+    argparse reads a value that starts with ``-`` as an option unless it is a plain negative
+    number, so a frame spec starting with a negative frame would need the ``=`` form;
+    OpenUSD's tools take it after a space.
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    out = []
+    i = 0
+    while i < len(args):
+        if args[i] in _FRAME_OPTIONS and i + 1 < len(args) and _NEGATIVE_SPEC.match(args[i + 1]):
+            out.append(f"{args[i]}={args[i + 1]}")
+            i += 2
+        else:
+            out.append(args[i])
+            i += 1
+    return out
 
 
 # --- the parser --------------------------------------------------------------------------
@@ -331,19 +357,19 @@ def _existing_file(path: str) -> str:
     return path
 
 
-def _check_output(args) -> None:
-    if Path(args.out).resolve() == Path(args.input).resolve():
-        args.usage_error(f"the output {args.out} is the input; write to another file (the "
-                         f"output sublayers the input)")
-
-
-def _open_stage(path: str):
+def _open_stage(path: str, *, resolved: bool = True):
+    """The stage of ``path``; with ``resolved``, a sublayer, reference or payload that does
+    not resolve is a data error naming it (``check`` reports those itself)."""
     from pxr import Usd
+
+    from .usd.composition import require_resolved
 
     _existing_file(path)
     stage = Usd.Stage.Open(path)
     if stage is None:
         raise _DataError(f"{path}: USD could not open it")
+    if resolved:
+        require_resolved(stage, path)
     return stage
 
 
@@ -441,15 +467,13 @@ def _deform_chunked(args, prims, start: float) -> int:
 def _print_plan(args, chunks, prims) -> int:
     """The farm plan as JSON on stdout: each chunk's command, then the stitch command. The
     chunk folder is created, so that the commands run as printed."""
-    from pxr import Usd
-
     from .farm import chunk_folder
     from .usd import plan_deform
+    from .usd.files import check_paths, open_input
 
-    source, output = os.path.abspath(args.input), os.path.abspath(args.out)
-    stage = Usd.Stage.Open(source)
-    if stage is None:
-        raise _DataError(f"{args.input}: USD could not open it")
+    source, output = check_paths(args.input, args.out)
+    stage = open_input(source, [(output, "output")],
+                       [(chunk_folder(output), "the chunk folder")])
     plan_deform(stage, args.frames, prims=prims, stretch_primvars=args.stretchPrimvars,
                 **_parameters(args))  # refuse what the chunks would refuse, before printing
     options = []
@@ -568,7 +592,7 @@ def _cmd_check(args) -> int:
 
     from .usd.validation import validate
 
-    stage = _open_stage(args.file)
+    stage = _open_stage(args.file, resolved=False)
     registry = UsdValidation.ValidationRegistry()
     extra = []
     if args.allValidators:
@@ -649,13 +673,7 @@ def main(argv=None) -> int:
     """Run ``usdsomigliana``; return the exit code (0 ok, 1 data error, 2 usage error)."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-        if args.command in ("bind", "deform"):
-            _check_output(args)
-        if args.command == "stitch" and any(
-                Path(c).resolve() == Path(args.out).resolve() for c in args.chunks):
-            args.usage_error(f"the output {args.out} is one of the chunks; write to another "
-                             f"file")
+        args = parser.parse_args(_joined_frame_specs(argv))
     except SystemExit as exc:  # --help, --version and usage errors (argparse exits 2)
         return exc.code if isinstance(exc.code, int) else 2
     try:

@@ -391,10 +391,8 @@ def deform_chunked(input_path, output_path, frames, chunk: int, *,
     and moved into place when complete (:mod:`usd_somigliana.atomic`); the temporary
     files of attempts lost with their worker are removed by the rerun and at the end.
     """
-    from pxr import Usd
-
     from .usd.evaluate import plan_deform
-    from .usd.files import check_paths, stitch_files
+    from .usd.files import check_paths, open_input, stitch_files
 
     source, target = check_paths(input_path, output_path)
     chunks = plan_chunks(target, frames, chunk)
@@ -406,9 +404,8 @@ def deform_chunked(input_path, output_path, frames, chunk: int, *,
                "blend": blend, "stretch_primvars": stretch_primvars}
     log = log or (lambda line: None)
     start = time.perf_counter()
-    stage = Usd.Stage.Open(source)
-    if stage is None:
-        raise ValueError(f"cannot open input {source}")
+    stage = open_input(source, [(target, "output")],
+                       [(chunk_folder(target), "the chunk folder")])
     for c in chunks:  # every check before any work; the fingerprints decide what to keep
         check_terminated()
         c.fingerprint = plan_deform(stage, c.spec, within=within, **options).fingerprint

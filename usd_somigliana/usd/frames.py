@@ -35,7 +35,8 @@ def parse_frames(spec: str) -> list[float]:
     spec : str
         Comma-separated parts, each ``FRAME``, ``START:END`` or ``START:ENDxSTRIDE`` as read
         by ``pxr.UsdUtils.TimeCodeRange.CreateFromFrameSpec`` (``1001``, ``1001:1100``,
-        ``1001:1100x2``, ``1001:1010x0.25``, ``1, 5, 10:20``); spaces around parts are allowed.
+        ``1001:1100x2``, ``1001:1010x0.25``, ``1100:1001x-1``, ``-5:3``, ``1, 5, 10:20``);
+        spaces around parts are allowed. A reversed range needs its negative stride.
 
     Returns
     -------
@@ -46,7 +47,8 @@ def parse_frames(spec: str) -> list[float]:
     ------
     ValueError
         If ``spec`` is not a string, is empty, has an empty or invalid part (zero stride,
-        stride of the wrong sign, non-finite frames), or enumerates more than
+        stride of the wrong sign, a range whose end precedes its start without a negative
+        stride such as ``10:5``, non-finite frames), or enumerates more than
         :data:`MAX_FRAMES` frames; the message names the spec.
 
     Examples
@@ -72,6 +74,10 @@ def parse_frames(spec: str) -> list[float]:
             raise ValueError(f"invalid frame spec {spec!r}: {part!r} is not FRAME, START:END "
                              f"or START:ENDxSTRIDE ({_tf_message(exc)})") from None
         start, end, stride = r.startTimeCode.GetValue(), r.endTimeCode.GetValue(), r.stride
+        if end < start and "x" not in part:
+            raise ValueError(f"frame spec {spec!r}: {part!r} runs backwards; a reversed range "
+                             f"needs a negative stride ({_reversed(part)}), or write "
+                             f"{_forward(part)}")
         if not (math.isfinite(start) and math.isfinite(end)) or not r.IsValid():
             raise ValueError(f"invalid frame spec {spec!r}: {part!r} is not a finite range")
         count = math.floor((end - start) / stride + 1e-9) + 1
@@ -83,6 +89,15 @@ def parse_frames(spec: str) -> list[float]:
     if not frames:
         raise ValueError(f"frame spec {spec!r} has no frames")
     return sorted(frames)
+
+
+def _reversed(part: str) -> str:
+    return f"{part}x-1"
+
+
+def _forward(part: str) -> str:
+    start, _, end = part.partition(":")
+    return f"{end.strip()}:{start.strip()}"
 
 
 def _tf_message(exc: Exception) -> str:
