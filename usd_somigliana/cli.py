@@ -26,7 +26,7 @@ from .checks import ParameterError
 from .compression import DEFAULT_TOLERANCE, MAX_TOLERANCE, MIN_RATIO
 from .extension import OUTSIDE_MODES
 from .kinds import KIND_NAMES
-from .parameters import OVERRIDABLE
+from .parameters import BIND_OPTIONS, OVERRIDABLE
 from .signals import Terminated, terminate_on_signals
 from .text import plural
 
@@ -193,15 +193,38 @@ def _add_cluster(parser, what: str, workers_default: str, group: bool = False) -
                            f"ADDRESS (tcp://host:8786)")
 
 
+def _primvar_name(text: str) -> str:
+    """--weightPrimvar: a primvar name, with or without its ``primvars:`` namespace."""
+    name = text.strip().removeprefix("primvars:")
+    if not name or any(c.isspace() for c in name):
+        raise argparse.ArgumentTypeError(f"must be a primvar name such as mask or "
+                                         f"primvars:mask; got {text!r}")
+    return name
+
+
 def _add_parameters(parser: argparse.ArgumentParser, what: str, stored: bool) -> None:
-    """The options of the evaluation parameters that have one (the parameter table)."""
+    """The options of the evaluation parameters that have one (the parameter table): at
+    bind every one, at deform (``stored``) those it can override."""
     group = parser.add_argument_group(f"evaluation parameters ({what})")
-    for entry in OVERRIDABLE:
-        default = ("default: the value stored on the binding" if stored
-                   else f"{entry.fallback:g} by default")
-        group.add_argument(entry.flag, type=_parameter_type(entry), metavar=entry.metavar,
-                           dest=entry.name,
-                           help=f"{entry.doc}, in {entry.range_text}; {default}")
+    for entry in (OVERRIDABLE if stored else BIND_OPTIONS):
+        if stored:
+            default = "default: the value stored on the binding"
+        elif entry.value == "real":
+            default = f"{entry.fallback:g} by default"
+        else:
+            default = f"default: {entry.fallback or 'none'}"
+        if entry.value == "choice":
+            kind = {"choices": entry.python_choices}
+            values = ""
+        elif entry.value == "name":
+            kind = {"type": _primvar_name}
+            values = ""
+        else:
+            kind = {"type": _parameter_type(entry)}
+            values = f", in {entry.range_text}"
+        metavar = None if entry.value == "choice" else entry.metavar  # show the choices
+        group.add_argument(entry.flag, metavar=metavar, dest=entry.name,
+                           help=f"{entry.doc}{values}; {default}", **kind)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -226,7 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "INPUT and holds only overrides.")
     p.add_argument("input", metavar="INPUT", help="the scene (.usd, .usda, .usdc)")
     p.add_argument("--cage", required=True, type=_prim_path, metavar="PRIM",
-                   help="the cage: a closed Mesh of triangles around the meshes")
+                   help="the cage: a closed, manifold, outward-facing Mesh (triangles, quads "
+                        "or convex polygons) around the meshes; 'check INPUT --cage PRIM' "
+                        "checks it first")
     p.add_argument("--meshes", required=True, type=_prim_paths, metavar="PRIM[,PRIM...]",
                    help="the point-based prims to bind")
     p.add_argument("--time", type=_time_code, metavar="T",
@@ -374,7 +399,9 @@ def _open_stage(path: str, *, resolved: bool = True):
 
 
 def _parameters(args) -> dict:
-    return {entry.name: getattr(args, entry.name) for entry in OVERRIDABLE}
+    """The evaluation parameters the command's options give (None: not given)."""
+    entries = BIND_OPTIONS if args.command == "bind" else OVERRIDABLE
+    return {entry.name: getattr(args, entry.name) for entry in entries}
 
 
 # --- subcommands -------------------------------------------------------------------------
@@ -651,7 +678,7 @@ _OPTIONS = {"cage_path": "--cage", "mesh_paths": "--meshes", "prims": "--mask",
             "chunk": "--chunk", "workers": "--workers", "scheduler": "--scheduler",
             "within": "--within", "chunk_paths": "CHUNK", "manifest_path": "--manifest",
             "tolerance": "--tolerance", "min_ratio": "--min-ratio",
-            **{entry.name: entry.flag for entry in OVERRIDABLE}}
+            **{entry.name: entry.flag for entry in BIND_OPTIONS}}
 
 #: The location part of a pxr.Tf error ("Error in 'Func' at line 12 in file f.cpp : ").
 _TF_LOCATION = re.compile(r"Error in '[^']*' at line \d+ in file \S+ : ")

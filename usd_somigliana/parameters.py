@@ -21,6 +21,7 @@ import numpy as np
 from .checks import ParameterError, check_bool, check_choice, check_real, interval_text
 
 __all__ = [
+    "BIND_OPTIONS",
     "DEFORM_PARAMETERS",
     "NAMESPACE",
     "OVERRIDABLE",
@@ -63,7 +64,11 @@ class Parameter:
     uniform : bool
         Stored as a ``uniform`` attribute (not animatable).
     flag : str, optional
-        The command-line option that overrides or sets it (``bind`` and ``deform``).
+        The command-line option that sets it at ``bind`` (and overrides it at ``deform``
+        when :attr:`deform_option`).
+    deform_option : bool
+        ``deform`` (and the USD evaluator's keywords) can override it for one bake; False
+        for what only ``bind`` authors (envelope, weight primvar, mode).
     symbol : str, optional
         The short name the command line's messages use (``nu``, ``gamma``).
     metavar : str, optional
@@ -82,6 +87,7 @@ class Parameter:
     choices: tuple = ()
     uniform: bool = False
     flag: str | None = None
+    deform_option: bool = True
     symbol: str | None = None
     metavar: str | None = None
     singular: str = ""
@@ -237,14 +243,18 @@ PARAMETERS: tuple[Parameter, ...] = (
               choices=(("log", "log"), ("cayley", "cayley")), uniform=True),
     Parameter("envelope", "envelope", "real", 1.0,
               "0 gives the input points, 1 the fully deformed points",
-              scope="stage", interval=(0.0, 1.0, False, False)),
+              scope="stage", interval=(0.0, 1.0, False, False), flag="--envelope",
+              deform_option=False, symbol="envelope", metavar="E"),
     Parameter("weight_primvar", "weightPrimvar", "name", "",
               "a float vertex primvar in [0, 1] masking the deformation per point (empty: none)",
-              scope="stage", uniform=True),
+              scope="stage", uniform=True, flag="--weightPrimvar", deform_option=False,
+              symbol="weightPrimvar", metavar="PRIMVAR"),
     Parameter("mode", "mode", "choice", "replace",
-              "replace the points by the deformed ones, or add the cage's displacement",
+              "replace the points by the deformed ones, or add the cage's displacement "
+              "(keeps the mesh's own animation)",
               scope="stage", choices=(("replace", "replace"), ("additive", "additive")),
-              uniform=True),
+              uniform=True, flag="--mode", deform_option=False, symbol="mode",
+              metavar="MODE"),
     Parameter("stretch_primvars", "stretchPrimvars", "bool", False,
               "bake primvars:somigliana:stretch and primvars:somigliana:principalStretch "
               "(area and principal stretch per point) with the points",
@@ -253,9 +263,13 @@ PARAMETERS: tuple[Parameter, ...] = (
 
 _BY_NAME = {p.name: p for p in PARAMETERS}
 
+#: The parameters that ``bind`` sets from the command line (and ``usd.bind`` takes as
+#: keywords): those with an option.
+BIND_OPTIONS: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.flag)
+
 #: The parameters that ``bind`` sets and ``deform`` overrides from the command line (and the
-#: USD functions take as keywords): those with an option.
-OVERRIDABLE: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.flag)
+#: USD evaluator takes as keywords).
+OVERRIDABLE: tuple[Parameter, ...] = tuple(p for p in BIND_OPTIONS if p.deform_option)
 
 #: The keywords of :func:`usd_somigliana.deform`, in table order.
 DEFORM_PARAMETERS: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.scope == "deform")

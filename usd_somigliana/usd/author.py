@@ -24,7 +24,7 @@ from ..coordinates import coordinate_chunks, prepare_points
 from ..extension import OUTSIDE_MODES
 from ..kinds import kind
 from ..mesh import polygon_shape_problems
-from ..parameters import OVERRIDABLE
+from ..parameters import BIND_OPTIONS
 from ._registration import SCHEMA_NAME, require_schema
 from .schema import (
     BIND_DATA,
@@ -53,6 +53,7 @@ from .schema import (
     value_type,
 )
 from .specs import set_value
+from .status import weight_values
 from .stage_geometry import (
     DEFAULT_TIME,
     as_prim_path,
@@ -83,7 +84,8 @@ class _Prepared:
 def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          coordinates: str = "somigliana", layer: Sdf.Layer | None = None,
          poisson_ratio: float | None = None, bulge: float | None = None,
-         blend: float | None = None,
+         blend: float | None = None, envelope: float | None = None,
+         weight_primvar: str | None = None, mode: str | None = None,
          progress: bool | Callable[[int, int], None] | None = None,
          chunk_size: int | None = None, outside: str = "extend", rows_map=None,
          tolerance: float | None = None, min_ratio: float | None = MIN_RATIO,
@@ -119,6 +121,15 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         ``somigliana:bulge``, as ``poisson_ratio`` (fallback 0).
     blend : float in [0, 1], optional
         ``somigliana:blend``, as ``poisson_ratio`` (fallback 1).
+    envelope : float in [0, 1], optional
+        ``somigliana:envelope``, as ``poisson_ratio`` (fallback 1: fully deformed).
+    weight_primvar : str, optional
+        ``somigliana:weightPrimvar``: a float vertex primvar of every bound prim, values in
+        [0, 1], that masks the deformation per point (named with or without ``primvars:``;
+        checked on every prim at ``time``); "" authors none (the fallback).
+    mode : {"replace", "additive"}, optional
+        ``somigliana:mode``: the bake replaces the points (fallback), or adds the cage's
+        displacement to the prim's own, possibly animated, points.
     progress : bool or callable(done, total), optional
         As in :func:`usd_somigliana.somigliana_coordinates`; a callable receives the points
         done and the total over all prims.
@@ -205,8 +216,11 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         raise ParameterError("stage", f"must be a Usd.Stage; got {type(stage).__name__}")
     time = as_time(time)
     entry = kind(coordinates)
-    given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend}
-    explicit = {p.attribute: p.to_usd(p.check(given[p.name])) for p in OVERRIDABLE
+    if isinstance(weight_primvar, str):
+        weight_primvar = weight_primvar.removeprefix("primvars:")
+    given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend,
+             "envelope": envelope, "weight_primvar": weight_primvar, "mode": mode}
+    explicit = {p.attribute: p.to_usd(p.check(given[p.name])) for p in BIND_OPTIONS
                 if given[p.name] is not None}
     check_chunk_size(chunk_size)
     check_choice(outside, "outside", OUTSIDE_MODES)
@@ -288,6 +302,11 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     for prim in prims:
         matrices.append(world_transform(prim, time))
         pts.append(world_points(prim, time))
+    if weight_primvar:
+        for prim, x in zip(prims, pts):
+            weight_values(prim, weight_primvar, len(x), time)
+    if mode != "additive":
+        notes += _animated_points_notes(prims)
 
     total = sum(len(x) for x in pts)
     prepared = []
@@ -348,6 +367,21 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     result.notes = notes
     result.storage = storage
     return result
+
+
+def _animated_points_notes(prims) -> list:
+    """A note for every prim whose own points are time sampled: ``replace`` (the default
+    mode) bakes the deformation of its rest points, so its animation would be lost."""
+    notes = []
+    for prim in prims:
+        attr = UsdGeom.PointBased(prim).GetPointsAttr()
+        count = attr.GetNumTimeSamples() if attr else 0
+        if count > 1:
+            notes.append(f"{prim.GetPath()}: its points are animated ({count} time samples); "
+                         f"the bake replaces them with the deformation of its points at the "
+                         f"bind time, and --mode additive (mode='additive') adds the cage's "
+                         f"displacement to its own animation instead")
+    return notes
 
 
 def _polygon_notes(cage: Usd.Prim, time, points: np.ndarray) -> list:

@@ -259,6 +259,8 @@ def deform_file(input_path, output_path, frames, *, sublayer_input: bool = True,
 def bind_file(input_path, output_path, cage, meshes, *, time=None,
               coordinates: str = "somigliana", poisson_ratio: float | None = None,
               bulge: float | None = None, blend: float | None = None,
+              envelope: float | None = None, weight_primvar: str | None = None,
+              mode: str | None = None,
               progress: bool | Callable[[int, int], None] | None = None,
               outside: str = "extend", rows_map=None, tolerance: float | None = None,
               min_ratio: float | None = MIN_RATIO, batches_map=None) -> list:
@@ -279,7 +281,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
     time : float or Usd.TimeCode, optional
         The bind time (default: as :func:`usd_somigliana.usd.bind`).
     coordinates : {"somigliana", "green", "meanValue"}, default "somigliana"
-    poisson_ratio, bulge, blend : float, optional
+    poisson_ratio, bulge, blend, envelope, weight_primvar, mode : optional
         Authored as the evaluation parameters (see :func:`usd_somigliana.usd.bind`).
     progress : bool or callable(done, total), optional
         As in :func:`usd_somigliana.usd.bind`.
@@ -320,7 +322,9 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
             result = bind(stage, cage, meshes,
                           time=Usd.TimeCode.Default() if time is None else time,
                           coordinates=coordinates, layer=layer, poisson_ratio=poisson_ratio,
-                          bulge=bulge, blend=blend, progress=progress, outside=outside,
+                          bulge=bulge, blend=blend, envelope=envelope,
+                          weight_primvar=weight_primvar, mode=mode, progress=progress,
+                          outside=outside,
                           rows_map=rows_map, tolerance=tolerance, min_ratio=min_ratio,
                           batches_map=batches_map)
         finally:
