@@ -335,8 +335,8 @@ def test_info_lists_the_binding(bound, scene):
     assert LIMB in out and f"cage         {CAGE}" in out
     n = len(demo.limb_mesh(12, 8).points)
     v, f = (len(a) for a in demo.limb_cage(4))
-    mb = 4 * (n * v + n * f) / 1e6                            # green: 1 + 1 numbers
-    assert f"N={n} points, V={v} cage points, F={f} cage triangles, {mb:.3g} MB" in out
+    mib = 4 * (n * v + n * f) / 2 ** 20                       # green: 1 + 1 numbers
+    assert f"N={n} points, V={v} cage points, F={f} cage triangles, {mib:.2g} MiB" in out
     assert "coordinates  green, bound at the default time" in out
     # a green binding lists only the parameters green coordinates use
     assert "parameters   envelope=1 " in out and "poissonRatio" not in out

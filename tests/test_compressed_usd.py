@@ -35,6 +35,10 @@ def scene(tmp_path_factory):
     return demo.write_demo_scene(tmp_path_factory.mktemp("scene") / "scene.usda")
 
 
+#: What the compressed bind printed, by output path (its note is compared with info's).
+_BIND_NOTES = {}
+
+
 @pytest.fixture(scope="module")
 def binds(scene, tmp_path_factory):
     """(dense bind layer, compressed bind layer) of the demo limb, by the CLI."""
@@ -47,6 +51,7 @@ def binds(scene, tmp_path_factory):
                  "-o", packed)
     assert result.returncode == 0, result.stderr
     assert "compressed within 1e-05" in result.stderr and "formatVersion 2" in result.stderr
+    _BIND_NOTES[packed] = result.stderr
     return dense, packed
 
 
@@ -110,7 +115,12 @@ def test_info_reports_the_stored_and_dense_sizes_the_tolerance_and_the_ratio(bin
     assert 1.2 <= summary["denseMB"] / summary["MB"] < 2.0
     assert summary["denseMB"] == pytest.approx(4 * 3138 * (10 * 42 + 7 * 80) / 1e6)
     text = run("info", packed_path).stdout
-    assert re.search(r"MB compressed within 1e-05 \([\d.]+ MB dense, 1\.\dx smaller\)", text), text
+    found = re.search(r"([\d.,]+ MiB) compressed within 1e-05 \(([\d.,]+ MiB) dense, "
+                      r"(1\.\dx smaller)\)", text)
+    assert found, text
+    # bind's note says the same sizes and ratio as info (one formatter, one byte count)
+    stored, dense, ratio = found.groups()
+    assert f"{stored} instead of {dense} dense ({ratio};" in _BIND_NOTES[packed_path], _BIND_NOTES[packed_path]
     (summary,) = json.loads(run("info", "--json", dense_path).stdout)["boundPrims"]
     assert summary["storage"] == "dense" and summary["tolerance"] is None
     assert summary["MB"] == summary["denseMB"]

@@ -28,7 +28,7 @@ from .extension import OUTSIDE_MODES
 from .kinds import KIND_NAMES
 from .parameters import BIND_OPTIONS, OVERRIDABLE
 from .signals import Terminated, terminate_on_signals
-from .text import plural
+from .text import plural, ratio_text, size_text
 
 __all__ = ["build_parser", "main"]
 
@@ -334,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "info", parents=[common], help="list the bound prims of a file",
         description="List the bound prims of FILE: their cage, coordinates, parameters and "
-                    "binding sizes (N points, V cage points, F cage triangles, MB stored).")
+                    "binding sizes (N points, V cage points, F cage triangles, MiB stored).")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=_cmd_info)
@@ -595,10 +595,9 @@ def _cmd_info(args) -> int:
 
 def _describe_storage(s: dict) -> str:
     if s.get("storage") != "compressed":
-        return f"{s['MB']:.3g} MB dense"
-    ratio = s["denseMB"] / s["MB"] if s["MB"] else math.inf
-    return (f"{s['MB']:.3g} MB compressed within {_fmt(s['tolerance'])} ({s['denseMB']:.3g} MB "
-            f"dense, {ratio:.1f}x smaller)")
+        return f"{size_text(s['bytes'])} dense"
+    return (f"{size_text(s['bytes'])} compressed within {_fmt(s['tolerance'])} "
+            f"({size_text(s['denseBytes'])} dense, {ratio_text(s['denseBytes'], s['bytes'])})")
 
 
 def _describe_extended(e: dict) -> str:
@@ -657,8 +656,7 @@ def _cmd_demo(args) -> int:
         (result.deformed, "the deformed points (sublayers bind.usdc)"),
     ]
     for path, what in described:
-        size = os.path.getsize(path) / 1e6
-        print(f"  {rel(path)}  {size:.2f} MB  {what}")
+        print(f"  {rel(path)}  {size_text(os.path.getsize(path))}  {what}")
     _say(args, "timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in result.seconds.items()))
     for line in result.notes:
         print(f"note: {line}", file=sys.stderr)

@@ -1,8 +1,12 @@
-"""Words for messages and reports: counts with their nouns, lists joined with "and"."""
+"""Words for messages and reports: counts with their nouns, lists joined with "and", and
+sizes (one formatter, so that every note, help text and ``info`` line says the same)."""
 
 from __future__ import annotations
 
-__all__ = ["join_words", "plural"]
+__all__ = ["join_words", "plural", "ratio_text", "size_text"]
+
+#: Bytes in a MiB: every size the package prints is in MiB (2**20 bytes).
+MIB = 2 ** 20
 
 
 def plural(n: int, noun: str) -> str:
@@ -24,3 +28,15 @@ def join_words(words) -> str:
     if len(words) <= 1:
         return "".join(words)
     return f"{', '.join(words[:-1])} and {words[-1]}"
+
+
+def size_text(nbytes: float) -> str:
+    """``"77.3 MiB"``, ``"12,345.6 MiB"``, ``"0.041 MiB"``: a byte count in MiB."""
+    mib = float(nbytes) / MIB
+    return f"{mib:,.1f} MiB" if mib >= 0.1 or mib == 0 else f"{mib:.2g} MiB"
+
+
+def ratio_text(dense_bytes: float, stored_bytes: float) -> str:
+    """``"2.1x smaller"``: how many times smaller stored is than dense (one decimal)."""
+    ratio = float(dense_bytes) / stored_bytes if stored_bytes else float("inf")
+    return f"{ratio:.1f}x smaller"

@@ -52,6 +52,8 @@ from .schema import (
     extension_values,
     value_type,
 )
+from ..text import ratio_text, size_text
+from .read import stored_bytes
 from .specs import set_value
 from .status import weight_values
 from .stage_geometry import (
@@ -511,10 +513,15 @@ class _CoordinateArrays:
             return (f"{path}: compressed within {tolerance:g}, its coordinates would not be "
                     f"{min_ratio:g}x smaller than dense ({self.n} points): stored dense and "
                     f"exact (formatVersion {DENSE_FORMAT})")
-        b = self.compressed
+        stored, dense = stored_bytes(self.arrays(), True), self.dense_bytes
         return (f"{path}: coordinates compressed within {tolerance:g} of the cage's extent: "
-                f"{b.nbytes / 1e6:,.1f} MB instead of {b.dense_nbytes / 1e6:,.1f} MB "
-                f"dense ({b.ratio:.1f}x smaller; formatVersion {COMPRESSED_FORMAT})")
+                f"{size_text(stored)} instead of {size_text(dense)} dense "
+                f"({ratio_text(dense, stored)}; formatVersion {COMPRESSED_FORMAT})")
+
+    @property
+    def dense_bytes(self) -> int:
+        """Bytes of the dense float32 coordinate arrays (what ``info`` calls dense)."""
+        return 4 * self.n * (self.nv * self.cage.n_vertices + self.nf * self.cage.n_faces)
 
     def binding(self):
         if self.compressed is not None:

@@ -311,11 +311,11 @@ def _read_info(prim: Usd.Prim):
         cage_bind_transform=np.array(values[CAGE_BIND_TRANSFORM], dtype=np.float64),
         rest_points=np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3),
         tolerance=float(values[TOLERANCE]) if stored.compressed else None,
-        stored_bytes=_stored_bytes(values, stored.compressed))
+        stored_bytes=stored_bytes(values, stored.compressed))
     return info, stored
 
 
-def _stored_bytes(values: dict, compressed: bool) -> int:
+def stored_bytes(values: dict, compressed: bool) -> int:
     """Bytes of the stored coordinate arrays (float32 and int32 values)."""
     names = list(COMPRESSED_ARRAYS.values()) if compressed else [VERTEX_COORDINATES,
                                                                    FACE_COORDINATES]
@@ -347,7 +347,8 @@ def binding_summary(prim: Usd.Prim) -> dict:
     dict
         ``prim``, ``cage`` (a path, or the list of targets when there is not exactly one),
         ``coordinates``, ``bindTime`` (None for the default time), ``N``, ``V``, ``F``,
-        ``MB`` (the stored coordinate arrays), ``denseMB`` (their dense size),
+        ``bytes`` (the stored coordinate arrays), ``denseBytes`` (their dense size;
+        ``MB`` and ``denseMB`` are the same in units of 1e6 bytes, kept for older scripts),
         ``storage`` ("dense" or "compressed"), ``tolerance`` (None when dense),
         ``parameters`` (USD name -> ``{"value",
         "authored"[, "timeSamples"]}``, only the parameters the coordinate kind reads and
@@ -365,6 +366,8 @@ def binding_summary(prim: Usd.Prim) -> dict:
     fshape = list(get(FACE_COORDINATES_SHAPE) or [])
     n_values = (math.prod(vshape) if len(vshape) == 3 else 0) + \
         (math.prod(fshape) if len(fshape) == 3 else 0)
+    stored = (stored_bytes({a: get(a) for a in COMPRESSED_ARRAYS.values()}, True)
+              if compressed else 4 * n_values)
     bind_time = get(BIND_TIME)
     name = get(COORDINATES)
     used = set(kind(name).parameters) if name in COORDINATE_KINDS else None
@@ -387,8 +390,9 @@ def binding_summary(prim: Usd.Prim) -> dict:
         "N": vshape[0] if vshape else None,
         "V": vshape[1] if len(vshape) > 1 else None,
         "F": fshape[1] if len(fshape) > 1 else None,
-        "MB": (_stored_bytes({a: get(a) for a in COMPRESSED_ARRAYS.values()}, True)
-               if compressed else 4 * n_values) / 1e6,
+        "bytes": stored,
+        "denseBytes": 4 * n_values,
+        "MB": stored / 1e6,
         "denseMB": 4 * n_values / 1e6,
         "storage": "compressed" if compressed else "dense",
         "tolerance": _plain(get(TOLERANCE)) if compressed else None,
