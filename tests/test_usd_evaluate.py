@@ -350,12 +350,16 @@ def test_velocities_are_per_second_differences_of_sub_frame_samples():
     attr = UsdGeom.Mesh(out.GetPrimAtPath(BODY)).GetVelocitiesAttr()
     assert attr.GetTimeSamples() == frames
     assert UsdGeom.Mesh(out.GetPrimAtPath(BODY)).GetPointsAttr().GetTimeSamples() == frames
+    # the reference bakes other frames in other batches: its float32 points may differ by
+    # CHUNK_ROUNDING (relative to max(1, |P|)), which the difference over 1/96 s amplifies
+    scale = max(1.0, max(np.abs(p).max() for p in P.values()))
+    atol = tol.difference_quotient(tol.CHUNK_ROUNDING * scale, 0.5 / 48.0)
     for t in frames:
         want = (P[t + 0.25] - P[t - 0.25]) / 0.5 * 48.0
         got = np.asarray(attr.Get(t))
-        assert_allclose(got, want, rtol=2 * tol.FLOAT32_STORAGE,
-                        atol=2 * tol.FLOAT32_STORAGE * np.abs(want).max())
-    assert np.abs(want).max() > 1.0
+        assert_allclose(got, want, rtol=2 * tol.FLOAT32_STORAGE, atol=atol)
+    # a wrong neighbour or time scale would be far outside that bound
+    assert np.abs(want).max() > 1.0 and atol < 0.05 * np.abs(want).max()
 
 
 def test_velocities_are_one_sided_where_the_animation_ends():

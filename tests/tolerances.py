@@ -66,6 +66,16 @@ FLOAT32_STORAGE = 2.0 ** -24
 #: central) is off by half a second difference, 0.1 or more in the test scenes.
 CHUNK_ROUNDING = 2 * FLOAT32_EVAL
 
+def difference_quotient(value_tol: float, step_seconds: float) -> float:
+    """Tolerance of a difference quotient (a velocity) of two values, each within
+    ``value_tol`` of its reference, taken over ``step_seconds``: the two errors add and the
+    division by the step amplifies them, 2 value_tol / step. For velocities of float32
+    bakes, ``value_tol`` is CHUNK_ROUNDING (two runs sum the float32 product in other
+    orders, by batch shape and BLAS kernel): a quarter-frame step at 48 time codes per
+    second (central difference over half a frame, 1/96 s) amplifies it 192 times."""
+    return 2.0 * value_tol / step_seconds
+
+
 #: Numbers of a golden .usda baseline (float32 values printed shortest-round-trip): a change
 #: of the kernels' float64 round-off can move a stored float32 by an ulp (1.2e-7 relative);
 #: 1e-6 allows a few ulps and nothing that a real change of the coordinates would give.
