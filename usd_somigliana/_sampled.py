@@ -290,8 +290,9 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int
     samples (doubled until the singular values fall below the threshold): on C for a far
     part alone, on the factors for a sum, or on the block built dense where the factors
     are as wide as it. ``cache[key]`` keeps the decomposition for a later call with a smaller
-    threshold (None for a block stored dense, as :func:`compression._low_rank` keeps it)."""
-    from .compression import _DENSE, _low_rank, _truncation
+    threshold where it can serve it (None for a block stored dense, as
+    :func:`compression._low_rank` keeps it; ``compression._remember``)."""
+    from .compression import _DENSE, _low_rank, _remember, _truncation
 
     limit = (m * width) // (m + width)
 
@@ -302,8 +303,11 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int
         return dense
 
     def finish(out, svd):
-        cache[key] = None if out is _DENSE else svd  # None: dense (as _low_rank keeps it)
-        return (build(), None) if out is _DENSE else out
+        if out is _DENSE:
+            cache[key] = None                        # dense (as _low_rank keeps it)
+            return build(), None
+        _remember(cache, key, svd, threshold, limit)
+        return out
 
     if key in cache:
         held = cache[key]

@@ -6,9 +6,9 @@ points with a group of cage elements have low numerical rank, near ones included
 docs/theory.md section 9). This module stores the rows that way:
 
 - the points (the ones the kernels evaluate: anchors for points bound outside) are split by
-  a kd split into leaves of at most :data:`LEAF_POINTS`; the cage vertices and faces into
-  groups of at most :data:`GROUP_ELEMENTS` by a kd split of their positions, the columns of
-  a group being all fields of its elements;
+  a kd split into leaves of at most :func:`leaf_points` (:data:`LEAF_POINTS`); the cage
+  vertices and faces into groups of at most :data:`GROUP_ELEMENTS` by a kd split of their
+  positions, the columns of a group being all fields of its elements;
 - every (leaf, group) block is stored as ``U @ Vt`` (a truncated randomized SVD whose
   singular values above ``TRUNCATION x tolerance x`` the leaf's largest entry are kept),
   or dense where that is not smaller;
@@ -16,7 +16,8 @@ docs/theory.md section 9). This module stores the rows that way:
   kernels compute each face's own terms for only the faces it needs, and whole rows for a
   few points); other leaves' rows are computed by the dense kernels one leaf at a time.
   Either way the dense (N, B) matrix never exists: memory is the compressed binding plus
-  one leaf's rows per thread;
+  one leaf's rows per thread (at most :data:`LEAF_BYTES`: wide cages get smaller leaves)
+  and their factorizations, and the probe coefficients of the check (B x Q float32);
 - the leaves are compressed in batches of :data:`LEAF_BATCH`, one thread per core here
   or one task per batch on a cluster (:func:`compress_batch`), with the same result;
 - the blocks are held, and stored in files, as the flat arrays of :data:`LAYOUT_ARRAYS`
@@ -46,6 +47,7 @@ __all__ = [
     "GROUP_ELEMENTS",
     "LAYOUT_ARRAYS",
     "LEAF_BATCH",
+    "LEAF_BYTES",
     "LEAF_POINTS",
     "MAX_TOLERANCE",
     "MIN_RATIO",
@@ -57,10 +59,22 @@ __all__ = [
     "compress_batch",
     "factor_problems",
     "layout_problems",
+    "leaf_points",
 ]
 
 #: Points per leaf at most (the rows one kernel call computes).
 LEAF_POINTS = 1024
+
+#: Bytes of a leaf's float64 rows at most: in wide cages leaves hold fewer points than
+#: LEAF_POINTS, so that a leaf's working set (its rows, the blocks' factorizations kept for
+#: its refinements, its stored blocks) does not grow with the cage. 1,024 rows of a
+#: 1,000-face Somigliana cage are 94 MiB (their leaves keep 1,024 points); of a 20,480-face
+#: cage 1.9 GiB, which made the compressed bind of 1,728 points there peak at 6.5 GiB with
+#: two threads (68 points a leaf now).
+LEAF_BYTES = 128 << 20
+
+#: Points per leaf at least, however wide the rows.
+MIN_LEAF_POINTS = 32
 
 #: Cage vertices or faces per column group at most.
 GROUP_ELEMENTS = 64
@@ -151,6 +165,13 @@ def _kd_leaves(positions: np.ndarray, size: int) -> list[np.ndarray]:
     return out
 
 
+def leaf_points(width: int) -> int:
+    """Points per leaf at most for rows of ``width`` numbers: :data:`LEAF_POINTS`, fewer
+    where their float64 rows would exceed :data:`LEAF_BYTES` (at least
+    :data:`MIN_LEAF_POINTS`)."""
+    return min(LEAF_POINTS, max(MIN_LEAF_POINTS, LEAF_BYTES // (8 * max(1, width))))
+
+
 def _column_groups(cage, nv: int, nf: int) -> list[np.ndarray]:
     """The column index sets of the element groups (vertex groups, then face groups)."""
     V = cage.n_vertices
@@ -192,32 +213,32 @@ def _probe_motions(cage) -> np.ndarray:
     return np.stack([move(q, 0, 1), move(0, q, 1), move(0, 0, 2), move(q, q, 2), similar])
 
 
-def _probe_coefficients(kind: str, cage) -> np.ndarray:
-    """(B, Q) coefficients of the probe motions, each column scaled to the displacement a
-    unit error in it makes (points-space columns x 1; for the local Somigliana variant the
-    3x3 system's columns x the cage's extent, and all x 2, a bound of ||M^-1||). Columns
-    that repeat (variants that share them: 102 of 300 for Somigliana) are kept once: the
-    check takes the largest error over them."""
+def _probe_variants(kind: str, cage):
+    """Yield (B, k) float64 coefficients of the probe motions: per variant and motion
+    (Somigliana; one motion at a time holds a fifth of what all five do: the local
+    variants peaked at 0.57 GB in a 20,480-face cage) or all at once (the others). Each
+    column is scaled to the displacement a unit error in it makes (points-space columns
+    x 1; for the local Somigliana variant the 3x3 system's columns x the cage's extent,
+    and all x 2, a bound of ||M^-1||)."""
     from .cage_motion import frame_quantities, green_face_terms
     from .evaluation import coefficient_matrix
 
     frames = _probe_motions(cage)
     extent = float(np.ptp(cage.points, axis=0).max())
     if kind == "somigliana":
-        columns = []
         for nu in (0.0, 0.45):
             for blend in (0.0, 1.0):
                 for bulge in (0.0, 2.0):
-                    fq = frame_quantities(cage, frames, poisson_ratio=nu, bulge=bulge,
-                                          blend=blend)
-                    C = coefficient_matrix(cage, frames, fq, nu)
-                    ncol = C.shape[1] // len(frames)
-                    w = np.ones(ncol)
-                    if ncol == 12:
-                        w[:9] = extent
-                        w *= 2.0
-                    columns.append(C * np.tile(w, len(frames)))
-        return np.ascontiguousarray(np.unique(np.hstack(columns), axis=1))
+                    for frame in frames:         # one at a time: a fifth of the memory
+                        one = frame[None]
+                        fq = frame_quantities(cage, one, poisson_ratio=nu, bulge=bulge,
+                                              blend=blend)
+                        C = coefficient_matrix(cage, one, fq, nu)
+                        if C.shape[1] == 12:
+                            C[:, :9] *= extent
+                            C *= 2.0
+                        yield C
+        return
     center = frames.mean(axis=1)
     vertex = frames - center[:, None, :]                              # (f, V, 3)
     parts = [vertex]
@@ -225,8 +246,41 @@ def _probe_coefficients(kind: str, cage) -> np.ndarray:
         normals, stretch = green_face_terms(cage, frames)
         parts.append(stretch[..., None] * normals)                    # (f, F, 3)
     stacked = np.concatenate(parts, axis=1)                           # (f, V [+ F], 3)
-    return np.ascontiguousarray(np.unique(stacked.transpose(1, 0, 2).reshape(
-        stacked.shape[1], -1), axis=1))
+    yield stacked.transpose(1, 0, 2).reshape(stacked.shape[1], -1)
+
+
+#: Storage of the probe coefficients. The check multiplies both the exact rows and the
+#: stored factors by them in float64, so their rounding only moves the probe motions by
+#: 6e-8 of themselves; float32 halves the one array of the check that grows with the cage
+#: alone (B x Q: 195 MB for Somigliana in a 20,480-face cage, Q = 198).
+PROBE_DTYPE = np.float32
+
+
+def _probe_coefficients(kind: str, cage, groups: list) -> list[np.ndarray]:
+    """Per column group, the (n_g, Q) :data:`PROBE_DTYPE` coefficients of the probe motions
+    at its columns (:func:`_probe_variants`). Columns that repeat (variants that share them:
+    102 of 300 for Somigliana) are kept once, in the order they first come: the check takes
+    the largest error over them. Repeats are found by a 128-bit hash of each float64 column
+    (-0.0 taken as 0.0), not by sorting the (B, 300) matrix: in a 20,480-face cage
+    ``numpy.unique(axis=1)`` took 25 of the probes' 40 s, and they peaked at 2.8 GB
+    (now 6 s and 0.39 GB, 0.19 GB of it kept)."""
+    import hashlib
+
+    seen, kept = set(), []
+    for C in _probe_variants(kind, cage):
+        for j in range(C.shape[1]):
+            column = C[:, j] + 0.0
+            key = hashlib.blake2b(column.tobytes(), digest_size=16).digest()
+            if key not in seen:
+                seen.add(key)
+                kept.append(column.astype(PROBE_DTYPE))
+        del C
+    out = [np.empty((len(cols), len(kept)), dtype=PROBE_DTYPE) for cols in groups]
+    for q, column in enumerate(kept):
+        for cols, block in zip(groups, out):
+            block[:, q] = column[cols]
+        kept[q] = None                   # each column freed once copied out
+    return out
 
 
 # --- the compressed binding --------------------------------------------------------------
@@ -610,6 +664,28 @@ def _pack(stored: list, dtype) -> tuple:
 #: What :func:`_truncation` returns for a block whose rank saves nothing over dense.
 _DENSE = "dense"
 
+#: Each refinement of a leaf that fails its check divides its truncation by this.
+REFINE_FACTOR = 10.0
+
+
+def _remember(cache: dict, key, svd: tuple, threshold: float, limit: int) -> None:
+    """Keep in ``cache[key]`` what the leaf's next refinement (a :data:`REFINE_FACTOR`
+    smaller threshold) can reuse of a range finder's ``svd`` made at ``threshold``: None
+    where that rank stores the block dense, else the decomposition, unless the refinement
+    would sample again anyway (:func:`_truncation` finds too few values) or it holds more
+    than ``limit / 2`` singular values (then it is nearly as large as the block, whose
+    rows the leaf still has). Small leaves of wide rows (68 points in a 20,480-face cage)
+    have blocks of nearly full rank, whose kept decompositions measured 130 MiB beside
+    the leaf's 128 MiB of rows."""
+    s, whole = svd[2], svd[4]
+    k = int(np.sum(s > threshold / REFINE_FACTOR))
+    if (whole or k < len(s) - 4) and k >= limit:
+        cache[key] = None
+    elif (whole or k < len(s) - 4) and 2 * len(s) <= limit:
+        cache[key] = svd
+    else:
+        cache.pop(key, None)
+
 
 def _truncation(svd: tuple, threshold: float, limit: int):
     """From a range finder's ``(Q, Ub, s, Vt, whole)`` (``whole``: its sample spans the
@@ -631,7 +707,8 @@ def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48, cache=N
     range finder that starts from ``guess`` + 16 samples, the rank of a similar block, and
     doubles its sample until it sees values below), or None when storing it so is not
     smaller than dense. ``cache[key]`` (optional) keeps the decomposition, so that a later
-    call for the same block with a smaller threshold reuses it where its sample suffices."""
+    call for the same block with a smaller threshold reuses it where its sample suffices
+    (:func:`_remember`)."""
     m, n = block.shape
     limit = (m * n) // (m + n)          # ranks at or above this save nothing
     if cache is not None and key in cache:
@@ -643,6 +720,7 @@ def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48, cache=N
             cache[key] = None
             return None
         if out is not None:
+            _remember(cache, key, held, threshold, limit)
             return out
     sample = min(limit, max(16, guess + 16))
     while sample > 0:
@@ -655,7 +733,7 @@ def _low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48, cache=N
             break
         if out is not None:
             if cache is not None:
-                cache[key] = svd
+                _remember(cache, key, svd, threshold, limit)
             return out
         if sample >= limit:
             break
@@ -690,7 +768,7 @@ def _checked_blocks(block, n_groups: int, threshold: float, probes: list, rows,
                 approx += U[rows].astype(np.float64) @ (Vt.astype(np.float64) @ probes[g])
         if np.abs(approx - target).max(initial=0.0) <= allowed:
             return stored
-        threshold /= 10.0
+        threshold /= REFINE_FACTOR
     return None
 
 
@@ -754,7 +832,7 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
 
     cage, pts = prepared.cage, prepared.evaluated
     compressor = _Compressor(entry, cage, tolerance, dtype, prepared.geometry)
-    leaves = _kd_leaves(pts, LEAF_POINTS) if len(pts) else []
+    leaves = _kd_leaves(pts, leaf_points(compressor.width)) if len(pts) else []
     row_order = np.concatenate(leaves) if leaves else np.zeros(0, dtype=np.int64)
     leaf_starts = np.cumsum([0] + [len(leaf) for leaf in leaves]).astype(np.int64)
     sample = sorted(set(np.linspace(0, len(leaves) - 1, min(len(leaves), SAMPLE_LEAVES))
@@ -893,8 +971,7 @@ class _Compressor:
         nv, nf = entry.field_counts(3)
         self.groups = _column_groups(cage, nv, nf)
         self.width = nv * cage.n_vertices + nf * cage.n_faces
-        self.probes = _probe_coefficients(entry.name, cage)
-        self.group_probes = [np.ascontiguousarray(self.probes[cols]) for cols in self.groups]
+        self.group_probes = _probe_coefficients(entry.name, cage, self.groups)
         extent = float(np.ptp(cage.points, axis=0).max())
         self.allowed = CHECK_SHARE * tolerance * extent
         self.sampled = None
@@ -928,7 +1005,8 @@ class _Compressor:
         groups = self.groups
         with _KERNEL_LOCK:
             self.entry.rows(self.cage, self.geometry, x, rows)
-        scale = float(np.abs(rows).max(initial=0.0)) or 1.0
+        # the largest |entry| without an |rows| copy (a leaf's rows again)
+        scale = max(float(rows.max(initial=0.0)), -float(rows.min(initial=0.0))) or 1.0
         cache: dict = {}
 
         def block(g, threshold):
@@ -936,9 +1014,11 @@ class _Compressor:
             low = _low_rank(dense, threshold, rng, ranks[g], cache, g)
             return (dense, None) if low is None else low
 
+        target = sum(rows[:, cols] @ p for cols, p in zip(groups, self.group_probes,
+                                                           strict=True))
         stored = _checked_blocks(block, len(groups), TRUNCATION * self.tolerance * scale,
-                                 self.group_probes, slice(None), rows @ self.probes,
-                                 self.allowed, self.dtype, ranks)
+                                 self.group_probes, slice(None), target, self.allowed,
+                                 self.dtype, ranks)
         if stored is None:
             stored = [(g, rows[:, cols].astype(self.dtype), None)
                       for g, cols in enumerate(groups)]
