@@ -330,22 +330,32 @@ class CageSurvey:
         return float(np.einsum("ij,ij->", p0, np.cross(p1, p2)) / 6.0)
 
     @cached_property
+    def edge_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Face edges on one edge, pairwise: (P,) ``h1`` and ``h2`` (face edge ``3 f + j``), the
+        face edges of an edge of more than two faces joined in a chain."""
+        inverse = self._edge_table[1]
+        order = np.argsort(inverse, kind="stable")
+        same = inverse[order[1:]] == inverse[order[:-1]]
+        return order[:-1][same], order[1:][same]
+
+    @cached_property
+    def components(self) -> tuple[int, np.ndarray]:
+        """The number of edge-connected components of faces, and (F,) the label of every
+        face."""
+        h1, h2 = self.edge_pairs
+        return _components(h1 // 3, h2 // 3, len(self.faces))
+
+    @cached_property
     def fans(self) -> np.ndarray:
         """(V,) the number of separate fans of faces around every vertex (0 for unused ones).
 
         The faces around a vertex form one fan when they are connected through the edges
         that contain it. Nodes are the face corners; the two corners of faces that share an
-        edge are joined at each of its end vertices (the faces of an edge with more than two
-        are joined in a chain); a vertex whose corners fall into more than one connected
-        component joins that many fans (a bowtie).
+        edge are joined at each of its end vertices (:attr:`edge_pairs`); a vertex whose
+        corners fall into more than one connected component joins that many fans (a
+        bowtie).
         """
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
-        inverse = self._edge_table[1]
-        order = np.argsort(inverse, kind="stable")
-        same = inverse[order[1:]] == inverse[order[:-1]]
-        h1, h2 = order[:-1][same], order[1:][same]   # face edges on one edge, pairwise
+        h1, h2 = self.edge_pairs
 
         def end(h):                                  # the corner where face edge h ends
             return h - h % 3 + (h + 1) % 3
@@ -354,11 +364,9 @@ class CageSurvey:
         along = a[h1] == a[h2]                       # both run the same way along the edge
         rows = np.concatenate([h1, end(h1)])
         cols = np.concatenate([np.where(along, h2, end(h2)), np.where(along, end(h2), h2)])
-        n = a.size
-        graph = coo_matrix((np.ones(rows.size, np.int8), (rows, cols)), shape=(n, n))
-        _, label = connected_components(graph, directed=False)
-        pairs = np.unique(a * n + label)
-        return np.bincount(pairs // n, minlength=self.n_vertices)
+        _, label = _components(rows, cols, a.size)
+        pairs = np.unique(a * a.size + label)
+        return np.bincount(pairs // a.size, minlength=self.n_vertices)
 
     def thin(self, relative_height: float) -> tuple[np.ndarray, np.ndarray]:
         """Faces of nonzero area whose height is below ``relative_height`` times the size,
@@ -476,6 +484,15 @@ class CageSurvey:
             return None
         return (f"cage is oriented inward (signed volume {self.volume:.6g}); reverse the "
                 f"winding of every face, e.g. cage_faces[:, ::-1]")
+
+
+def _components(rows: np.ndarray, cols: np.ndarray, n: int) -> tuple[int, np.ndarray]:
+    """Connected components of the graph of n nodes joined by (rows[k], cols[k])."""
+    from scipy.sparse import coo_matrix  # scipy on first use: importing the package stays light
+    from scipy.sparse.csgraph import connected_components
+
+    graph = coo_matrix((np.ones(rows.size, np.int32), (rows, cols)), shape=(n, n))
+    return connected_components(graph, directed=False)
 
 
 def validate_cage(cage_points, cage_faces) -> Cage:
