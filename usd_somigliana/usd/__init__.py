@@ -25,6 +25,7 @@ except SchemaRegistrationError as _exc:
     warnings.warn(str(_exc), SchemaRegistrationWarning, stacklevel=2)
 
 from .author import BindResult, bind, resolve_bind_time
+from .cage_check import check_cage, named_cages
 from .evaluate import DeformReport, binding_fingerprint, deform_stage, plan_deform
 from .files import BoundPrims, StitchReport, bind_file, deform_file, stitch_files
 from .frames import parse_frames, velocity_neighbours
@@ -63,8 +64,10 @@ __all__ = [
     "binding_summary",
     "bound_prims",
     "cage_triangles",
+    "check_cage",
     "deform_file",
     "deform_stage",
+    "named_cages",
     "parse_frames",
     "plan_deform",
     "read_binding",
