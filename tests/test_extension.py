@@ -133,9 +133,11 @@ def test_check_names_the_faces_of_a_cage_that_intersects_itself():
     cage.CreateFaceVertexIndicesAttr(f.ravel().tolist())
     UsdGeom.Points.Define(stage, "/Body").CreatePointsAttr([(0.25, 0.25, 0.25)])
     su.bind(stage, "/Cage", "/Body")
-    messages = [e.GetMessage() for e in validate(stage)
-                if e.GetIdentifier().endswith("CageSelfIntersects")]
-    assert len(messages) == 1 and "12 faces lie inside another part of it" in messages[0]
+    # the faces that cross are the same twelve (the cage validator's test, on the cage)
+    errors = [e for e in validate(stage) if e.GetIdentifier().endswith("CageSelfIntersection")]
+    assert len(errors) == 1 and str(errors[0].GetSites()[0].GetPrim().GetPath()) == "/Cage"
+    assert "cage intersects itself: faces" in errors[0].GetMessage()
+    assert "intersecting pairs of 12 faces" in errors[0].GetMessage()
 
 
 def test_the_garment_with_points_pushed_out_binds_and_deforms():

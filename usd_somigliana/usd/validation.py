@@ -5,6 +5,24 @@ registers Python prim validators with its registry, so that any tool that builds
 ``UsdValidation.ValidationContext`` from them (or from their keyword ``usdSomigliana``) checks
 bindings the way ``usdchecker`` checks core schemas:
 
+``usdSomigliana:CageValidator`` (a stage validator)
+    Every prim that a ``somigliana:cage`` relationship names (:func:`named_cages`, bound or
+    not), checked as a bind reads it (:func:`check_cage`): one error or warning per kind of
+    problem, sited on the cage and named ``Cage`` + the capitalised kind
+    (``CageNotClosed``, ``CageNonManifoldEdge``, ``CageBowtieVertex``,
+    ``CageInconsistentOrientation``, ``CageInward``, ``CageDegenerateFace``,
+    ``CageUnusedVertex``, ``CageRepeatedVertex``, ``CageIndexOutOfRange``,
+    ``CageNonFinitePoints``, ``CageThinFaces``, ``CageNotAMesh``, ``CageInvalidFaces``,
+    ``CageNoPoints``, ``CageUntriangulable``; warnings ``CageSelfIntersection``,
+    ``CageNestedComponent``, ``CageInwardComponent``), the message naming the cage, the
+    time and the first face, edge or vertex. A cage is read at the bind time of every bound
+    prim that names it, and at the time a bind would read it when an unbound prim (or one
+    without a bind time) names it. This validator owns the cage's geometry: the
+    BindingValidator leaves its ``CageNotClosedTriangleMesh`` and ``CageThinFaces`` to it
+    when the cage still has the stored rest points at bind time; a bound prim's
+    ``CageNotClosedTriangleMesh`` for a cage that is not a Mesh or has unreadable faces, and
+    its ``PointCountChanged`` for a cage without points, stay with the BindingValidator
+    (sited on the bound prim), and this validator does not repeat them.
 ``usdSomigliana:BindingValidator`` (errors)
     Everything :func:`usd_somigliana.usd.binding_status` finds on a bound prim, one error each,
     named by the kind of the checker that found it (:data:`usd_somigliana.usd.status.CHECKERS`:
@@ -12,7 +30,8 @@ bindings the way ``usdchecker`` checks core schemas:
     ``CageNotClosedTriangleMesh``,
     ``CageThinFaces``, ``CageTopologyChanged``, ``PointCountChanged``, ``NonFiniteCoordinates``,
     ``ParameterOutOfRange``; ``InvalidBinding``
-    for a prim that is not a readable binding).
+    for a prim that is not a readable binding), except the cage geometry the CageValidator
+    reports (above).
 ``usdSomigliana:CageAnimationValidator`` (time dependent)
     Errors ``PointCountChanged`` and ``NonFinitePoints`` for a cage time sample (in the
     validated time range) whose point count differs from the binding's or that holds NaN or
@@ -24,8 +43,8 @@ bindings the way ``usdchecker`` checks core schemas:
     points, so an edit made after the bind is silently ignored until the prim is rebound.
 ``usdSomigliana:CageFitValidator`` (warnings)
     ``PointsOutsideCage``: points were bound outside the cage farther than
-    ``tolerances.OUTSIDE_WARN`` of its size, or in an overlap of it; ``CageSelfIntersects``:
-    faces of the rest cage lie inside another part of it (named).
+    ``tolerances.OUTSIDE_WARN`` of its size, or in an overlap of it (a cage that intersects
+    itself is the CageValidator's ``CageSelfIntersection`` or ``CageNestedComponent``).
 ``usdSomigliana:SchemaNotAppliedValidator`` (warnings)
     ``SchemaNotApplied``: a prim has ``somigliana:*`` properties but not the API schema (an
     ``apiSchemas`` edit lost in composition, for instance), so nothing evaluates it.
@@ -36,7 +55,7 @@ bindings the way ``usdchecker`` checks core schemas:
     stage holds now (the prim was rebound since); an error ``ChunkMissing`` when a stitched
     bake names a chunk layer that does not exist.
 
-Registration happens on import and is idempotent; :func:`validate` runs all six on a stage.
+Registration happens on import and is idempotent; :func:`validate` runs all seven on a stage.
 """
 
 from __future__ import annotations
@@ -47,14 +66,14 @@ import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdValidation
 
 from .. import tolerances as tol
-from ..extension import overlapping_faces
 from ..text import plural
+from .cage_check import cage_users, check_cage
 from .evaluate import binding_fingerprint
 from .files import CHUNK_DATA, recorded_chunk_data
 from .read import extended_summary, read_binding_info
 from .schema import BIND_TIME, CAGE_REST_POINTS, REST_POINTS, SCHEMA_NAME, is_bound
-from .stage_geometry import describe_time, world_points
-from .status import binding_status, cage_target, inspect_binding
+from .stage_geometry import cage_triangles, describe_time, is_mirror, world_points, world_transform
+from .status import binding_status, cage_target
 
 __all__ = [
     "KEYWORD",
@@ -67,6 +86,7 @@ __all__ = [
 #: Keyword shared by every validator of this module (``ValidationRegistry`` metadata).
 KEYWORD = "usdSomigliana"
 
+_CAGE = f"{KEYWORD}:CageValidator"
 _BINDING = f"{KEYWORD}:BindingValidator"
 _CAGE_ANIMATION = f"{KEYWORD}:CageAnimationValidator"
 _REST_POSE = f"{KEYWORD}:RestPoseValidator"
@@ -75,10 +95,21 @@ _CAGE_FIT = f"{KEYWORD}:CageFitValidator"
 _BAKE = f"{KEYWORD}:BakeValidator"
 
 #: The registered validator names, in the order :func:`validate` runs them.
-VALIDATOR_NAMES = (_BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED, _CAGE_FIT, _BAKE)
+VALIDATOR_NAMES = (_CAGE, _BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED, _CAGE_FIT,
+                   _BAKE)
 
 _ERROR = UsdValidation.ValidationErrorType.Error
 _WARN = UsdValidation.ValidationErrorType.Warn
+
+#: The binding checkers whose problems are the cage's geometry, which the CageValidator
+#: reports on the cage instead.
+_CAGE_GEOMETRY = ("CageNotClosedTriangleMesh", "CageThinFaces")
+
+#: What the BindingValidator says of a bound prim's cage that cannot be read (as
+#: ``CageNotClosedTriangleMesh`` or ``PointCountChanged``): the CageValidator leaves these
+#: to it for a cage that a bound prim names.
+_READ_BY_BINDING = ("notAMesh", "invalidFaces", "noPoints")
+
 
 def _error(name: str, kind, prim: Usd.Prim, message: str):
     site = UsdValidation.ValidationErrorSite(prim.GetStage(), prim.GetPath())
@@ -91,12 +122,74 @@ def _cage_of(prim: Usd.Prim) -> Usd.Prim | None:
     return cage if cage is not None and cage.IsA(UsdGeom.Mesh) else None
 
 
+def _bind_time(prim: Usd.Prim) -> Usd.TimeCode | None:
+    """A bound prim's stored bind time (NaN is the default time), or None."""
+    attr = prim.GetAttribute(BIND_TIME) if is_bound(prim) else None
+    value = attr.Get() if attr else None
+    return None if value is None else Usd.TimeCode(value)
+
+
+def _rest_drift(prim: Usd.Prim, source: Usd.Prim, attr_name: str,
+                time: Usd.TimeCode) -> tuple[float, float] | None:
+    """How far ``source``'s world points at ``time`` are from the points ``prim`` stores in
+    ``attr_name`` (largest distance and the scale it is judged by), or None when there is
+    nothing to compare (no points, no stored points, other counts)."""
+    attr = prim.GetAttribute(attr_name)
+    stored = attr.Get() if attr else None
+    try:
+        current = world_points(source, time)
+    except ValueError:
+        return None   # the BindingValidator reports missing points
+    if stored is None or len(stored) != len(current):
+        return None   # ditto for changed counts
+    return _drift(stored, current)
+
+
 # --- the validators' tasks ---------------------------------------------------------------
+
+def _check_cages(stage: Usd.Stage, _time_range=None):
+    errors = []
+    for path, users in cage_users(stage).items():
+        cage = stage.GetPrimAtPath(path)
+        times = {_bind_time(user) for user in users}
+        bind_times = sorted(times - {None})
+        seen = set()
+        # bind times first; None (a user without one) reads where a bind would, which is
+        # often one of them: the same message is reported once
+        for time in bind_times + ([None] if None in times else []):
+            for problem in check_cage(stage, path, time):
+                if (bind_times and problem.kind in _READ_BY_BINDING) or problem.message in seen:
+                    continue   # the BindingValidator says it on the bound prim, or said above
+                seen.add(problem.message)
+                kind = _ERROR if problem.severity == "error" else _WARN
+                name = "Cage" + problem.kind[0].upper() + problem.kind[1:]
+                errors.append(_error(name, kind, cage, problem.message))
+    return errors
+
+
+def _geometry_checked_on_cage(prim: Usd.Prim) -> bool:
+    """True when the CageValidator checks the geometry the binding's cage checkers do: the
+    cage is a Mesh whose faces read at bind time and whose world points there are the
+    stored rest points."""
+    cage = _cage_of(prim)
+    time = _bind_time(prim)
+    if cage is None or time is None:
+        return False
+    try:
+        cage_triangles(cage, time, mirrored=is_mirror(world_transform(cage, time)))
+    except ValueError:
+        return False
+    drift = _rest_drift(prim, cage, CAGE_REST_POINTS, time)
+    return drift is not None and drift[0] <= tol.REST_POSE_EDITED * drift[1]
+
 
 def _check_binding(prim: Usd.Prim, _time_range=None):
     if not is_bound(prim):
         return []
-    return [_error(p.kind, _ERROR, prim, p) for p in binding_status(prim)]
+    problems = binding_status(prim)
+    if any(p.kind in _CAGE_GEOMETRY for p in problems) and _geometry_checked_on_cage(prim):
+        problems = [p for p in problems if p.kind not in _CAGE_GEOMETRY]
+    return [_error(p.kind, _ERROR, prim, p) for p in problems]
 
 
 def _sample_times(attr: Usd.Attribute, time_range) -> list[float]:
@@ -158,13 +251,9 @@ def _drift(stored, current: np.ndarray) -> tuple[float, float]:
 
 
 def _check_rest_pose(prim: Usd.Prim, _time_range=None):
-    if not is_bound(prim):
+    time = _bind_time(prim)
+    if time is None:
         return []
-    bind_time = prim.GetAttribute(BIND_TIME)
-    bind_time = bind_time.Get() if bind_time else None
-    if bind_time is None:
-        return []
-    time = Usd.TimeCode(bind_time)   # NaN is the default time
     errors = []
     checks = [("RestPointsEdited", prim, REST_POINTS, f"{prim.GetPath()}")]
     cage = _cage_of(prim)
@@ -172,15 +261,10 @@ def _check_rest_pose(prim: Usd.Prim, _time_range=None):
         checks.append(("CageRestPointsEdited", cage, CAGE_REST_POINTS,
                        f"cage {cage.GetPath()}"))
     for name, source, attr_name, what in checks:
-        attr = prim.GetAttribute(attr_name)
-        stored = attr.Get() if attr else None
-        try:
-            current = world_points(source, time)
-        except ValueError:
-            continue  # the BindingValidator reports missing points
-        if stored is None or len(stored) != len(current):
-            continue  # ditto for changed counts
-        drift, scale = _drift(stored, current)
+        measured = _rest_drift(prim, source, attr_name, time)
+        if measured is None:
+            continue
+        drift, scale = measured
         if drift > tol.REST_POSE_EDITED * scale:
             when = describe_time(time)
             errors.append(_error(
@@ -216,16 +300,6 @@ def _check_cage_fit(prim: Usd.Prim, _time_range=None):
             f"{summary['farthest']:.2g} of the cage size, the warning starts at "
             f"{tol.OUTSIDE_WARN:g}): they follow their closest face; enlarge the cage to "
             f"enclose them"))
-    stored, _ = inspect_binding(prim)
-    if stored is not None and stored.rest_cage is not None:
-        faces = overlapping_faces(stored.rest_cage)
-        if faces.size:
-            errors.append(_error(
-                "CageSelfIntersects", _WARN, prim,
-                f"cage {stored.cage.GetPath()} intersects itself at bind time: "
-                f"{plural(faces.size, 'face')} lie inside another part of it (faces "
-                f"{faces[:10].tolist()}{', ...' if faces.size > 10 else ''}); points there are "
-                f"covered twice"))
     return errors
 
 
@@ -273,22 +347,31 @@ def _chunk_binding(path: str, prim_path: str) -> str | None:
 
 
 _DOCS = {
+    _CAGE: ("Named cages (targets of somigliana:cage, bound or not), as a bind reads them: a "
+            "Mesh with faces and points, closed, manifold at every edge and vertex, "
+            "consistently outward, faces of nonzero area thick enough for float32, no unused "
+            "vertices; warnings for faces that cross and components nested or inward."),
     _BINDING: ("Bound prims: the SomiglianaBindingAPI bind data is complete, its cage exists "
-               "and is a closed triangle Mesh whose topology and point count, and the prim's "
-               "point count, match the binding; shapes and parameters are valid."),
+               "and is a Mesh whose topology and point count, and the prim's point count, "
+               "match the binding (its geometry is the CageValidator's); shapes and "
+               "parameters are valid."),
     _CAGE_ANIMATION: ("Bound prims: every cage time sample has the binding's point count and "
                       "finite points; the cage topology is not time sampled."),
     _REST_POSE: ("Bound prims: the prim and its cage still have, at bind time, the rest "
                  "points stored in the binding (else an edit is ignored until a rebind)."),
     _NOT_APPLIED: "Prims with somigliana:* properties have SomiglianaBindingAPI applied.",
     _CAGE_FIT: ("Bound prims: no point was bound farther outside the cage than OUTSIDE_WARN of "
-                "its size or in an overlap, and the cage does not intersect itself."),
+                "its size or in an overlap."),
     _BAKE: ("Bound prims: the bakes in the layer stack (and the chunks of stitched ones) "
             "were computed from the binding the stage holds, and every chunk exists."),
 }
 
+#: The stage validators (the others are prim validators).
+_STAGE_TASKS = (_CAGE,)
+
 #: name -> (task, time dependent?)
 _TASKS = {
+    _CAGE: (_check_cages, False),
     _BINDING: (_check_binding, False),
     _CAGE_ANIMATION: (_check_cage_animation, True),
     _REST_POSE: (_check_rest_pose, False),
@@ -309,7 +392,10 @@ def register_validators() -> None:
             continue
         metadata = UsdValidation.ValidatorMetadata(
             name=name, doc=_DOCS[name], keywords=[KEYWORD], isTimeDependent=time_dependent)
-        registry.RegisterPrimValidator(metadata, task)
+        if name in _STAGE_TASKS:
+            registry.RegisterStageValidator(metadata, task)
+        else:
+            registry.RegisterPrimValidator(metadata, task)
 
 
 def validators() -> list:
