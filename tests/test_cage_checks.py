@@ -328,6 +328,9 @@ def test_check_cage_reads_the_cage_as_bind_does():
     stage = _stage(v, f[:, ::-1])                         # reversed, but left-handed
     UsdGeom.Mesh(stage.GetPrimAtPath("/Cage")).CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
     assert su.check_cage(stage, "/Cage") == []
+    stage = _stage(v, f)                                  # mirrored: read reversed, outward
+    UsdGeom.Xformable(stage.GetPrimAtPath("/Cage")).AddScaleOp().Set(Gf.Vec3f(-1, 1, 1))
+    assert su.check_cage(stage, "/Cage") == []
     quads = np.array([[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4],
                       [1, 5, 7, 3]])
     assert su.check_cage(_stage(v, quads), "/Cage") == []
@@ -347,7 +350,7 @@ def test_check_cage_reads_only_sampled_points_where_bind_does():
     points.Set([Gf.Vec3f(*p) for p in v], 5.0)
     problems = su.check_cage(stage, "/Cage")
     assert kinds(problems) == ["notClosed"] and "at time 5)" in problems[0].message
-    assert kinds(su.check_cage(stage, "/Cage", time=Usd.TimeCode.Default())) == ["notClosed"]
+    assert "at time 7)" in su.check_cage(stage, "/Cage", time=7)[0].message
 
 
 def test_check_cage_reports_what_stops_reading_it():

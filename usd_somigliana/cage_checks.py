@@ -121,9 +121,7 @@ def cage_problems(cage_points, cage_faces) -> list[CageProblem]:
             f"{survey.faces[k].tolist()}: height {heights[0]:.3g}, "
             f"{heights[0] / survey.size:.2g} of the cage size; the least accepted is "
             f"{tol.THIN_FACE:g})")))
-    usable = np.ones(len(survey.faces), bool)
-    usable[survey.repeated] = usable[survey.degenerate] = False
-    pairs = _intersecting_pairs(survey.points, survey.faces, usable, tol.ON_CAGE * survey.size)
+    pairs = _crossing_pairs(survey)
     if pairs.size:
         a, b = pairs[0].tolist()
         problems.append(_problem("selfIntersection", (
@@ -193,16 +191,22 @@ def self_intersections(cage_points, cage_faces) -> np.ndarray:
     12
     """
     survey = CageSurvey(cage_points, cage_faces)
-    for kind, why in survey.findings():
+    for kind, why in survey.findings():     # these two come first; stop at any other
         if kind in ("nonFinitePoints", "indexOutOfRange"):
             raise ValueError(why)
-    usable = np.ones(len(survey.faces), bool)
-    usable[survey.repeated] = usable[survey.degenerate] = False
-    return _intersecting_pairs(survey.points, survey.faces, usable, tol.ON_CAGE * survey.size)
+        break
+    return _crossing_pairs(survey)
 
 
 def _problem(kind: str, message: str) -> CageProblem:
     return CageProblem(kind=kind, severity=SEVERITY[kind], message=message)
+
+
+def _crossing_pairs(survey: CageSurvey) -> np.ndarray:
+    """:func:`self_intersections` of a surveyed cage whose points and indices are usable."""
+    usable = np.ones(len(survey.faces), bool)
+    usable[survey.repeated] = usable[survey.degenerate] = False
+    return _intersecting_pairs(survey.points, survey.faces, usable, tol.ON_CAGE * survey.size)
 
 
 # --- candidate pairs ----------------------------------------------------------------------
