@@ -348,7 +348,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true", help="warnings fail the check too")
     p.add_argument("--allValidators", action="store_true",
                    help="also run every other validator registered with USD")
-    p.set_defaults(func=_cmd_check)
+    p.add_argument("--cage", type=_prim_path, metavar="PRIM",
+                   help="check only this Mesh as a cage, bound or not (before a bind): "
+                        "closed, manifold, no bowtie vertices, outward, faces thick enough "
+                        "for float32, no self-intersections")
+    p.add_argument("--time", type=_time_code, metavar="T",
+                   help="with --cage: the time code to read it at (default: the default "
+                        "time, or its first sample when it is only time sampled)")
+    p.set_defaults(func=_cmd_check, usage_error=p.error)
 
     p = sub.add_parser(
         "demo", parents=[common], help="write, bind and deform the built-in demo scene",
@@ -619,6 +626,10 @@ def _cmd_check(args) -> int:
     from .usd.validation import validate
 
     stage = _open_stage(args.file, resolved=False)
+    if args.cage is not None:
+        return _check_cage(args, stage)
+    if args.time is not None:
+        args.usage_error("--time is for --cage PRIM (the validators read every time)")
     registry = UsdValidation.ValidationRegistry()
     extra = []
     if args.allValidators:
@@ -635,6 +646,24 @@ def _cmd_check(args) -> int:
     failed = n_errors > 0 or (args.strict and n_warnings > 0)
     summary = f"{plural(n_errors, 'error')}, {plural(n_warnings, 'warning')}"
     print(f"{'Failed' if failed else 'Success'}! {args.file}: {summary}")
+    return 1 if failed else 0
+
+
+def _check_cage(args, stage) -> int:
+    """``check FILE --cage PRIM``: the cage's own checks, in check's words and exit codes."""
+    from .usd import check_cage
+
+    if args.allValidators:
+        args.usage_error("--cage checks one cage; --allValidators is for the whole file")
+    problems = check_cage(stage, args.cage, time=args.time)
+    n_errors = sum(p.severity == "error" for p in problems)
+    n_warnings = len(problems) - n_errors
+    for p in problems:
+        label = "Error" if p.severity == "error" else "Warning"
+        print(f"{label}: (usdSomigliana:cage:{p.kind}) {p.message}")
+    failed = n_errors > 0 or (args.strict and n_warnings > 0)
+    summary = f"{plural(n_errors, 'error')}, {plural(n_warnings, 'warning')}"
+    print(f"{'Failed' if failed else 'Success'}! {args.file} cage {args.cage}: {summary}")
     return 1 if failed else 0
 
 
