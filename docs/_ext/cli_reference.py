@@ -99,9 +99,16 @@ class CliReference(Directive):
     has_content = False
 
     def run(self) -> list[nodes.Node]:
+        import usd_somigliana
         from usd_somigliana.cli import build_parser
 
         document = self.state.document
+        # The parser is built from the package's tables (parameters, kinds, ...): rebuild
+        # this page whenever a module of the package changes, not only on a clean build.
+        package = os.path.dirname(usd_somigliana.__file__)
+        for name in sorted(os.listdir(package)):
+            if name.endswith(".py"):
+                document.settings.env.note_dependency(os.path.join(package, name))
         parser = build_parser()
         columns = os.environ.get("COLUMNS")
         os.environ["COLUMNS"] = str(_WIDTH + 2)
