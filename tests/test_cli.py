@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tolerances as tol
+from helpers import one_error_line, override_layer
+from helpers import run_cli as run
 from numpy.testing import assert_allclose
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdUtils, Vt
 
@@ -24,18 +26,8 @@ import usd_somigliana.usd as su
 from usd_somigliana import demo
 from usd_somigliana.usd import validation
 
-IMPORT_ROOT = str(Path(usd_somigliana.__file__).resolve().parents[1])
 LIMB, CAGE = demo.LIMB_PATH, demo.CAGE_PATH
 FRAMES = 6
-
-
-def run(*args, cwd=None):
-    """Run ``usdsomigliana ARGS`` in a fresh interpreter (stderr is not a terminal)."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [IMPORT_ROOT] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
-    env.pop("PXR_PLUGINPATH_NAME", None)
-    return subprocess.run([sys.executable, "-m", "usd_somigliana.cli", *map(str, args)],
-                          cwd=cwd, env=env, capture_output=True, text=True, timeout=600, check=False)
 
 
 def points_samples(path) -> dict:
@@ -45,20 +37,10 @@ def points_samples(path) -> dict:
     return {t: np.asarray(attr.Get(t)) for t in attr.GetTimeSamples()}
 
 
-def _one_error_line(result, *patterns):
-    """stderr is exactly one line 'error: ...' matching every pattern."""
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("error: "), result.stderr
-    for pattern in patterns:
-        assert re.search(pattern, lines[0]), lines[0]
-
-
 @pytest.fixture(scope="module")
-def scene(tmp_path_factory) -> Path:
-    """A small demo scene: 86-point limb, 24-point cage, FRAMES frames."""
-    path = tmp_path_factory.mktemp("scene") / "scene.usda"
-    return demo.write_demo_scene(path, n_around=12, n_rows=8, n_rings=4, frames=FRAMES)
+def scene(small_demo_scene) -> Path:
+    """The small demo scene (conftest): 86-point limb, 24-point cage, FRAMES frames."""
+    return small_demo_scene
 
 
 def _bind_in_process(scene: Path, out: Path, **kwargs) -> Path:
@@ -76,16 +58,6 @@ def _bind_in_process(scene: Path, out: Path, **kwargs) -> Path:
 def bound(scene, tmp_path_factory) -> Path:
     return _bind_in_process(scene, tmp_path_factory.mktemp("bound") / "bind.usda",
                             coordinates="green")
-
-
-def _override(base: Path, out: Path, edit) -> Path:
-    """A layer over ``base`` with one edit made on its stage (to damage a binding)."""
-    layer = Sdf.Layer.CreateNew(str(out))
-    layer.subLayerPaths.append(str(base))
-    stage = Usd.Stage.Open(layer)
-    edit(stage)
-    layer.Save()
-    return out
 
 
 # --- usage errors (exit 2) ---------------------------------------------------------------
@@ -135,7 +107,7 @@ def test_help_and_version_exit_0():
 def test_missing_input_file_is_a_data_error(tmp_path, command):
     result = run(command[0], "missing.usda", *command[1:], cwd=tmp_path)
     assert result.returncode == 1
-    _one_error_line(result, "missing.usda: no such file")
+    one_error_line(result, "missing.usda: no such file")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -144,7 +116,7 @@ def test_unreadable_file_is_a_data_error(tmp_path):
     bad.write_text("#usda 1.0\nthis is not usd {\n")
     result = run("info", bad)
     assert result.returncode == 1
-    _one_error_line(result)
+    one_error_line(result)
 
 
 @pytest.mark.parametrize("cage, meshes, named", [
@@ -157,17 +129,17 @@ def test_bind_failure_names_the_prim_and_leaves_no_output(tmp_path, scene, cage,
     result = run("bind", scene, "--cage", cage, "--meshes", meshes, "--outside", "error",
                  "-o", out, cwd=tmp_path)
     assert result.returncode == 1, result.stderr
-    _one_error_line(result, re.escape(named))
+    one_error_line(result, re.escape(named))
     assert list(tmp_path.iterdir()) == []
 
 
 def test_deform_of_a_damaged_binding_fails_without_output(tmp_path, bound):
-    broken = _override(bound, tmp_path / "broken.usda",
+    broken = override_layer(bound, tmp_path / "broken.usda",
                        lambda stage: stage.GetPrimAtPath(LIMB).GetRelationship(
                            "somigliana:cage").SetTargets(["/World/Gone"]))
     result = run("deform", broken, "--frames", "1:3", "-o", tmp_path / "out.usdc")
     assert result.returncode == 1
-    _one_error_line(result, "/World/Gone")
+    one_error_line(result, "/World/Gone")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usda"]
 
 
@@ -180,7 +152,7 @@ def test_nan_in_a_stored_binding_is_reported_and_blamed_on_the_binding(tmp_path,
         values[7] = np.nan
         attr.Set(Vt.FloatArray.FromNumpy(values))
 
-    broken = _override(bound, tmp_path / "nan.usda", poison)
+    broken = override_layer(bound, tmp_path / "nan.usda", poison)
     result = run("check", broken)
     assert result.returncode == 1
     assert "BindingValidator.NonFiniteCoordinates)" in result.stdout
@@ -189,7 +161,7 @@ def test_nan_in_a_stored_binding_is_reported_and_blamed_on_the_binding(tmp_path,
     assert info.returncode == 0 and "non-finite" in info.stdout
     result = run("deform", broken, "--frames", "1:3", "-o", tmp_path / "out.usdc")
     assert result.returncode == 1
-    _one_error_line(result, f"the binding of {LIMB} holds non-finite numbers")
+    one_error_line(result, f"the binding of {LIMB} holds non-finite numbers")
     assert "cage" not in result.stderr.split("numbers")[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["nan.usda"]
 
@@ -268,7 +240,7 @@ def test_deform_overrides_and_mask(tmp_path, scene):
     for mask in ("/World/Cage", "/World/Nope"):
         result = run("deform", bind_out, "--frames", "2", "--mask", mask, "-o", masked)
         assert result.returncode == 1
-        _one_error_line(result, f"--mask: .*{mask}")
+        one_error_line(result, f"--mask: .*{mask}")
         assert not masked.exists()
 
 
@@ -389,7 +361,7 @@ def test_check_passes_a_good_binding(bound):
     (_cage_not_a_mesh, r"BindingValidator\.CageNotClosedTriangleMesh.*/World/Cage is not a Mesh"),
 ])
 def test_check_errors_fail(tmp_path, bound, damage, error):
-    broken = _override(bound, tmp_path / "broken.usda", damage)
+    broken = override_layer(bound, tmp_path / "broken.usda", damage)
     result = run("check", broken)
     assert result.returncode == 1
     assert re.search(r"^Error: \(usdSomigliana:" + error, result.stdout, re.MULTILINE), result.stdout
@@ -397,7 +369,7 @@ def test_check_errors_fail(tmp_path, bound, damage, error):
 
 
 def test_check_strict_fails_on_warnings(tmp_path, bound):
-    edited = _override(bound, tmp_path / "edited.usda", _move_limb_points)
+    edited = override_layer(bound, tmp_path / "edited.usda", _move_limb_points)
     result = run("check", edited)
     assert result.returncode == 0, result.stdout
     assert re.search(r"^Warning: \(usdSomigliana:RestPoseValidator\.RestPointsEdited\) "
@@ -497,7 +469,7 @@ def test_demo_into_a_file_path_fails_cleanly(tmp_path):
     target.write_text("x")
     result = run("demo", target)
     assert result.returncode == 1
-    _one_error_line(result, "somefile")
+    one_error_line(result, "somefile")
     assert target.read_text() == "x" and sorted(tmp_path.iterdir()) == [target]
 
 

@@ -15,8 +15,9 @@ import re
 import numpy as np
 import pytest
 import tolerances as tol
+from helpers import one_error_line, override_layer
+from helpers import run_cli as run
 from pxr import Sdf, Usd, UsdGeom, Vt
-from test_cli import _one_error_line, _override, run
 
 import usd_somigliana as us
 import usd_somigliana.usd as su
@@ -221,7 +222,7 @@ DAMAGE = {
 def test_a_damaged_compressed_binding_is_reported_by_check_and_refused_by_deform(
         binds, tmp_path, damage):
     name, change, kind, pattern = DAMAGE[damage]
-    broken = _override(binds[1], tmp_path / "broken.usdc", _damage(name, change))
+    broken = override_layer(binds[1], tmp_path / "broken.usdc", _damage(name, change))
     result = run("check", broken)
     assert result.returncode == 1
     assert f"BindingValidator.{kind})" in result.stdout and re.search(pattern, result.stdout), \
@@ -229,10 +230,10 @@ def test_a_damaged_compressed_binding_is_reported_by_check_and_refused_by_deform
     result = run("deform", broken, "--frames", "1:3", "-o", tmp_path / "out.usdc")
     assert result.returncode == 1
     if kind == "NonFiniteCoordinates":
-        _one_error_line(result, f"the binding of {LIMB} holds non-finite numbers in "
+        one_error_line(result, f"the binding of {LIMB} holds non-finite numbers in "
                                 f"somigliana:compressed:rightFactors")
     else:
-        _one_error_line(result, re.escape(LIMB), pattern)
+        one_error_line(result, re.escape(LIMB), pattern)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usdc"]
 
 
@@ -294,12 +295,12 @@ def test_green_and_mean_value_bindings_compress_in_usd_too(scene, coordinates):
 
 def test_a_compressed_binding_missing_an_array_is_reported_by_name(binds, tmp_path):
     name = schema.COMPRESSED_ARRAYS["rightFactors"]
-    broken = _override(binds[1], tmp_path / "broken.usdc",
+    broken = override_layer(binds[1], tmp_path / "broken.usdc",
                        lambda stage: stage.GetPrimAtPath(LIMB).GetAttribute(name).Block())
     result = run("check", broken)
     assert result.returncode == 1
     assert f"BindingValidator.BindDataMissing) {LIMB}.{name} is not authored" in result.stdout
     result = run("deform", broken, "--frames", "1:3", "-o", tmp_path / "out.usdc")
     assert result.returncode == 1
-    _one_error_line(result, re.escape(f"{LIMB}.{name} is not authored"))
+    one_error_line(result, re.escape(f"{LIMB}.{name} is not authored"))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usdc"]

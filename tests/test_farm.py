@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tolerances as tol
+from helpers import cli_env, run_cli
 from numpy.testing import assert_allclose
 from pxr import Sdf, Usd, UsdGeom, Vt
-from test_usd_evaluate import BODY, CAGE, shot
+from scenes import BODY, CAGE, shot
 
 import usd_somigliana as us
 import usd_somigliana.usd as su
@@ -315,29 +316,15 @@ def test_a_chunked_bake_of_compressed_bindings_equals_their_single_bake(tmp_path
 
 # --- command line -----------------------------------------------------------------------
 
-def _env() -> dict:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
-    env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")
-    env.pop("PXR_PLUGINPATH_NAME", None)
-    return env
-
-
-def _cli(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "usd_somigliana.cli", *map(str, args)],
-                          env=_env(), capture_output=True, text=True, timeout=timeout,
-                          check=False)
-
-
 def test_plan_commands_run_as_printed_and_stitch_into_one_bake(bound, tmp_path):
     bind_path, want = bound
     out = tmp_path / "planned.usda"
-    result = _cli("deform", bind_path, "--frames", FRAMES, "--chunk", "5", "--plan", "-o", out)
+    result = run_cli("deform", bind_path, "--frames", FRAMES, "--chunk", "5", "--plan", "-o", out)
     assert result.returncode == 0, result.stderr
     plan = json.loads(result.stdout)
     assert [c["frames"] for c in plan["chunks"]] == ["1:5", "6:10", "11:15", "16"]
     for job in plan["chunks"] + [plan["stitch"]]:  # as a farm manager runs them
-        ran = subprocess.run(job["command"], env=_env(), capture_output=True, text=True,
+        ran = subprocess.run(job["command"], env=cli_env(), capture_output=True, text=True,
                              timeout=600, check=False)
         assert ran.returncode == 0, ran.stderr
     _assert_same(_values(out), want)
@@ -347,14 +334,14 @@ def test_plan_commands_run_as_printed_and_stitch_into_one_bake(bound, tmp_path):
 def test_cli_chunked_run_on_local_workers_reports_each_chunk(bound, tmp_path):
     bind_path, want = bound
     out = tmp_path / "deformed.usdc"
-    result = _cli("deform", bind_path, "--frames", FRAMES, "--chunk", "8", "--workers", "1",
+    result = run_cli("deform", bind_path, "--frames", FRAMES, "--chunk", "8", "--workers", "1",
                   "-o", out)
     assert result.returncode == 0, result.stderr
     lines = result.stderr.splitlines()
     assert sum(line.startswith("chunk ") and " baked on " in line for line in lines) == 2
     assert "2 chunks (2 baked)" in lines[-1]
     _assert_same(_values(out), want, atol=tol.CHUNK_ROUNDING)
-    again = _cli("deform", bind_path, "--frames", FRAMES, "--chunk", "8", "--workers", "1",
+    again = run_cli("deform", bind_path, "--frames", FRAMES, "--chunk", "8", "--workers", "1",
                  "-o", out)
     assert again.returncode == 0 and "2 chunks (2 reused)" in again.stderr
 
@@ -363,18 +350,18 @@ def test_cli_chunked_run_on_local_workers_reports_each_chunk(bound, tmp_path):
 def test_cli_refuses_bad_farm_input_with_one_line_and_leaves_nothing(bound, tmp_path):
     bind_path, _ = bound
     out = tmp_path / "x.usda"
-    zero = _cli("deform", bind_path, "--frames", FRAMES, "--chunk", "0", "-o", out)
+    zero = run_cli("deform", bind_path, "--frames", FRAMES, "--chunk", "0", "-o", out)
     assert zero.returncode == 2 and "argument --chunk: must be an integer >= 1" in zero.stderr
-    alone = _cli("deform", bind_path, "--frames", FRAMES, "--workers", "2", "-o", out)
+    alone = run_cli("deform", bind_path, "--frames", FRAMES, "--workers", "2", "-o", out)
     assert alone.returncode == 2 and "--workers needs --chunk" in alone.stderr
-    unreachable = _cli("deform", bind_path, "--frames", FRAMES, "--chunk", "4",
+    unreachable = run_cli("deform", bind_path, "--frames", FRAMES, "--chunk", "4",
                        "--scheduler", "tcp://127.0.0.1:9", "-o", out)
     assert unreachable.returncode == 1
     assert unreachable.stderr.strip().count("\n") == 0
     assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in unreachable.stderr
     chunk = tmp_path / "chunk.usdc"
     su.deform_file(bind_path, chunk, "1:4")
-    stitched = _cli("stitch", chunk, bind_path, "-o", out)
+    stitched = run_cli("stitch", chunk, bind_path, "-o", out)
     assert stitched.returncode == 1 and "not written by usdsomigliana deform" in stitched.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["chunk.usdc"]
 
@@ -382,7 +369,7 @@ def test_cli_refuses_bad_farm_input_with_one_line_and_leaves_nothing(bound, tmp_
 # --- a real scheduler, real workers, one killed -----------------------------------------
 
 def _start(args, folder: Path) -> subprocess.Popen:
-    return subprocess.Popen(args, env=_env(), cwd=folder, stdout=subprocess.DEVNULL,
+    return subprocess.Popen(args, env=cli_env(), cwd=folder, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
 
 
@@ -409,7 +396,7 @@ def test_a_worker_killed_mid_chunk_costs_only_its_chunk(tmp_path):
         out = tmp_path / "farm.usda"
         run = subprocess.Popen([sys.executable, "-m", "usd_somigliana.cli", "deform",
                                 str(bind_path), "--frames", frames, "--chunk", "24",
-                                "--scheduler", address, "-o", str(out)], env=_env(),
+                                "--scheduler", address, "-o", str(out)], env=cli_env(),
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         folder = tmp_path / "farm.chunks"
         killed = None
@@ -446,7 +433,7 @@ def test_the_core_the_usd_layer_and_the_cli_import_nothing_of_dask():
     code = ("import sys, usd_somigliana, usd_somigliana.usd, usd_somigliana.cli; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in "
             "('dask', 'distributed')))")
-    result = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True,
+    result = subprocess.run([sys.executable, "-c", code], env=cli_env(), capture_output=True,
                             text=True, timeout=120, check=True)
     assert result.stdout.strip() == "[]"
 
@@ -455,7 +442,7 @@ def test_the_core_the_usd_layer_and_the_cli_import_nothing_of_dask():
 def test_cli_bind_on_local_workers_equals_the_local_bind(bound, tmp_path):
     bind_path, _ = bound
     out = tmp_path / "spread.usdc"
-    result = _cli("bind", bind_path.parent / "shot.usda", "--cage", CAGE, "--meshes",
+    result = run_cli("bind", bind_path.parent / "shot.usda", "--cage", CAGE, "--meshes",
                   f"{BODY},{DOTS}", "--time", "1", "--bulge", "0.5", "--workers", "1",
                   "-o", out)
     assert result.returncode == 0, result.stderr
@@ -473,7 +460,7 @@ def test_a_terminated_farm_run_leaves_no_partial_file_and_a_rerun_finishes_it(tm
     out = tmp_path / "farm.usda"
     args = [sys.executable, "-m", "usd_somigliana.cli", "deform", str(bind_path), "--frames",
             "1:96", "--chunk", "8", "--workers", "1", "-o", str(out)]
-    run = subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    run = subprocess.Popen(args, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            text=True)
     lines = []
     for line in run.stderr:  # one line per chunk in logs: stop after the first
@@ -488,7 +475,7 @@ def test_a_terminated_farm_run_leaves_no_partial_file_and_a_rerun_finishes_it(tm
     assert _leftovers(tmp_path) == []
     done = sorted(p.name for p in (tmp_path / "farm.chunks").glob("*.usdc"))
     assert 1 <= len(done) < 12
-    again = subprocess.run(args, env=_env(), capture_output=True, text=True, timeout=600,
+    again = subprocess.run(args, env=cli_env(), capture_output=True, text=True, timeout=600,
                            check=False)
     assert again.returncode == 0, again.stderr
     assert f"{len(done)} reused" in again.stderr.splitlines()[-1]
@@ -501,7 +488,7 @@ def test_ctrl_c_on_the_process_group_gives_one_error_line(tmp_path):
     out = tmp_path / "farm.usda"
     run = subprocess.Popen([sys.executable, "-m", "usd_somigliana.cli", "deform",
                             str(bind_path), "--frames", "1:400", "--chunk", "4", "--workers",
-                            "2", "-o", str(out)], env=_env(), stdout=subprocess.PIPE,
+                            "2", "-o", str(out)], env=cli_env(), stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     for line in run.stderr:  # a terminal's Ctrl-C reaches the client and every worker
         if line.startswith("chunk "):
@@ -537,5 +524,5 @@ def test_check_reports_a_stale_bake_and_a_missing_chunk(tmp_path):
     su.bind_file(tmp_path / "shot.usda", bind_path, CAGE, [BODY, DOTS], time=1,
                  coordinates="green")
     assert found(single) == ["BakeStale"]
-    result = _cli("check", single, "--strict")
+    result = run_cli("check", single, "--strict")
     assert result.returncode == 1 and "BakeStale" in result.stdout

@@ -16,83 +16,10 @@ import tolerances as tol
 from cages import cube
 from numpy.testing import assert_allclose, assert_array_equal
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+from scenes import BODY, CAGE, COUNTS, GRID, INDICES, composed, set_points, shot
 
 import usd_somigliana.usd as su
 from usd_somigliana import deform
-
-CAGE = "/World/Rig/Cage"
-BODY = "/World/Body"
-
-# A small bumpy grid of 3 x 3 points, 3 quads and 2 triangles, inside the cage at time 1.
-_GRID = np.array([[x, y, 0.25 * x * x - 0.3 * y * y + 0.1 * x * y]
-                  for y in (-0.5, 0.0, 0.5) for x in (-0.6, 0.0, 0.6)])
-_COUNTS = [4, 4, 4, 3, 3]
-_INDICES = [0, 1, 4, 3, 1, 2, 5, 4, 3, 4, 7, 6, 4, 5, 8, 4, 8, 7]
-
-
-def _set_points(attr, points, time=None):
-    time = Usd.TimeCode.Default() if time is None else time
-    attr.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, dtype=np.float32)), time)
-
-
-def shot(stage=None, *, body_animated=False):
-    """/World/Rig (animated translate and rotation) / Cage: the cube [-1, 1]^3 in triangles,
-    with its own animated scale and animated points (samples at 1, 4, 10: the top twists and
-    stretches, a corner is pulled out); /World/Body: the bumpy grid, with its own animated transform (and, with
-    ``body_animated``, animated points). Bound nothing yet; frames 1 to 10."""
-    stage = stage or Usd.Stage.CreateInMemory()
-    stage.SetStartTimeCode(1)
-    stage.SetEndTimeCode(10)
-    world = UsdGeom.Xform.Define(stage, "/World")
-    stage.SetDefaultPrim(world.GetPrim())
-    rig = UsdGeom.Xform.Define(stage, "/World/Rig")
-    translate = rig.AddTranslateOp()
-    translate.Set(Gf.Vec3d(0.5, 0, 0), 1)
-    translate.Set(Gf.Vec3d(2, 1, -0.5), 10)
-    rotate = rig.AddRotateXYZOp()
-    rotate.Set(Gf.Vec3f(0, 0, 0), 1)
-    rotate.Set(Gf.Vec3f(10, 30, 20), 10)
-    v, f = cube(2.0)
-    v = v - 1.0
-    cage = UsdGeom.Mesh.Define(stage, CAGE)
-    cage.GetFaceVertexCountsAttr().Set([3] * len(f))
-    cage.GetFaceVertexIndicesAttr().Set(f.ravel().tolist())
-    top = v[:, 2] > 0
-    for t, twist, stretch, pull in ((1, 0.0, 1.0, 0.0), (4, 25.0, 1.2, 0.0),
-                                    (10, -30.0, 1.5, 0.3)):
-        c, s = np.cos(np.radians(twist)), np.sin(np.radians(twist))
-        w = v.copy()
-        w[top, :2] = w[top, :2] @ np.array([[c, s], [-s, c]])
-        w[top, 2] *= stretch
-        w[7] += pull
-        _set_points(cage.GetPointsAttr(), w, t)
-    scale = cage.AddScaleOp()
-    scale.Set(Gf.Vec3f(1, 1, 1), 1)
-    scale.Set(Gf.Vec3f(1.3, 1, 0.8), 10)
-    body = UsdGeom.Mesh.Define(stage, BODY)
-    body.GetFaceVertexCountsAttr().Set(_COUNTS)
-    body.GetFaceVertexIndicesAttr().Set(_INDICES)
-    _set_points(body.GetPointsAttr(), _GRID)
-    if body_animated:
-        for t in (1, 5, 10):
-            _set_points(body.GetPointsAttr(), _GRID * [1.0, 1.0, 1.0 + 0.1 * (t - 1)], t)
-    move = body.AddTranslateOp()
-    move.Set(Gf.Vec3d(0.5, 0, 0), 1)
-    move.Set(Gf.Vec3d(1, 0.5, 0), 10)
-    turn = body.AddRotateZOp()
-    turn.Set(0.0, 1)
-    turn.Set(45.0, 10)
-    UsdGeom.PrimvarsAPI(body).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                             UsdGeom.Tokens.vertex).Set(
-        Vt.Vec2fArray.FromNumpy(_GRID[:, :2].astype(np.float32)))
-    return stage
-
-
-def composed(stage, layer):
-    """A stage with ``layer`` sublayered over the stage's root layer."""
-    root = Sdf.Layer.CreateAnonymous(".usda")
-    root.subLayerPaths = [layer.identifier, stage.GetRootLayer().identifier]
-    return Usd.Stage.Open(root)
 
 
 def _gf_points(prim, points, time, inverse=False):
@@ -145,14 +72,14 @@ def test_points_equal_numpy_deform_of_the_world_space_cage_in_local_space(kind):
     layer = Sdf.Layer.CreateAnonymous(".usda")
     report = su.deform_stage(stage, FRAMES, layer)
     assert report.prims == [Sdf.Path(BODY)] and report.cages == [Sdf.Path(CAGE)]
-    assert report.frames == FRAMES and report.n_points == len(_GRID)
+    assert report.frames == FRAMES and report.n_points == len(GRID)
     out = composed(stage, layer)
     moved = 0.0
     for t in FRAMES:
         _, local, binding = reference(stage, BODY, t)
         got = _points(out, BODY, t)
         assert_allclose(got, local, rtol=0, atol=_atol(binding))
-        moved = max(moved, np.abs(local - _GRID).max())
+        moved = max(moved, np.abs(local - GRID).max())
         extent = np.asarray(UsdGeom.Mesh(out.GetPrimAtPath(BODY)).GetExtentAttr().Get(t))
         assert_array_equal(extent, np.asarray(UsdGeom.PointBased.ComputeExtent(
             Vt.Vec3fArray.FromNumpy(got.astype(np.float32)))))
@@ -220,7 +147,7 @@ def _direct_face_varying(P, counts, indices, corner_in):
 def test_vertex_normals_are_recomputed_from_the_written_points():
     stage = shot()
     body = UsdGeom.Mesh(stage.GetPrimAtPath(BODY))
-    body.GetNormalsAttr().Set([(0, 0, 1)] * len(_GRID))
+    body.GetNormalsAttr().Set([(0, 0, 1)] * len(GRID))
     body.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
     su.bind(stage, CAGE, BODY, time=1)
     layer = Sdf.Layer.CreateAnonymous(".usda")
@@ -231,7 +158,7 @@ def test_vertex_normals_are_recomputed_from_the_written_points():
     for t in FRAMES:
         P = np.asarray(mesh.GetPointsAttr().Get(t), dtype=np.float64)
         got = np.asarray(mesh.GetNormalsAttr().Get(t))
-        assert_allclose(got, _direct_vertex_normals(P, _COUNTS, _INDICES),
+        assert_allclose(got, _direct_vertex_normals(P, COUNTS, INDICES),
                         atol=tol.UNIT_VECTOR_FLOAT32)
     assert mesh.GetNormalsInterpolation() == UsdGeom.Tokens.vertex
 
@@ -239,17 +166,17 @@ def test_vertex_normals_are_recomputed_from_the_written_points():
 @pytest.mark.parametrize("style", ["flat", "smooth", "crease"])
 def test_face_varying_normals_keep_the_input_smoothing(style):
     stage = shot()
-    faces = _direct_face_vectors(_GRID, _COUNTS, _INDICES)
+    faces = _direct_face_vectors(GRID, COUNTS, INDICES)
     faces /= np.linalg.norm(faces, axis=1)[:, None]
-    face_of = np.repeat(np.arange(len(_COUNTS)), _COUNTS)
+    face_of = np.repeat(np.arange(len(COUNTS)), COUNTS)
     if style == "flat":          # every corner its face's normal: all edges hard
         corner = faces[face_of]
         cos = np.einsum("ij,kj->ik", faces, faces)
         assert cos[~np.eye(len(faces), dtype=bool)].max() < np.cos(np.radians(1))
     elif style == "smooth":      # every corner its point's normal: no hard edge
-        corner = _direct_vertex_normals(_GRID, _COUNTS, _INDICES)[_INDICES]
+        corner = _direct_vertex_normals(GRID, COUNTS, INDICES)[INDICES]
     else:                        # smooth, but the two triangles split from the quads
-        vertex = _direct_vertex_normals(_GRID, _COUNTS, _INDICES)[_INDICES]
+        vertex = _direct_vertex_normals(GRID, COUNTS, INDICES)[INDICES]
         corner = np.where((face_of >= 3)[:, None], faces[face_of], vertex)
     pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(BODY)).CreatePrimvar(
         "normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.faceVarying)
@@ -263,14 +190,14 @@ def test_face_varying_normals_keep_the_input_smoothing(style):
     for t in FRAMES:
         P = _points(out, BODY, t)
         got = np.asarray(pv.Get(t))
-        want = _direct_face_varying(P, _COUNTS, np.array(_INDICES), corner_in)
+        want = _direct_face_varying(P, COUNTS, np.array(INDICES), corner_in)
         assert_allclose(got, want, atol=tol.UNIT_VECTOR_FLOAT32)
         if style == "flat":
-            fv = _direct_face_vectors(P, _COUNTS, _INDICES)
+            fv = _direct_face_vectors(P, COUNTS, INDICES)
             assert_allclose(got, (fv / np.linalg.norm(fv, axis=1)[:, None])[face_of],
                             atol=tol.UNIT_VECTOR_FLOAT32)
         if style == "smooth":
-            assert_allclose(got, _direct_vertex_normals(P, _COUNTS, _INDICES)[_INDICES],
+            assert_allclose(got, _direct_vertex_normals(P, COUNTS, INDICES)[INDICES],
                             atol=tol.UNIT_VECTOR_FLOAT32)
 
 
@@ -280,7 +207,7 @@ def test_left_handed_meshes_get_flipped_normals():
         stage = shot()
         body = UsdGeom.Mesh(stage.GetPrimAtPath(BODY))
         body.GetOrientationAttr().Set(orientation)
-        body.GetNormalsAttr().Set([(0, 0, 1)] * len(_GRID))
+        body.GetNormalsAttr().Set([(0, 0, 1)] * len(GRID))
         su.bind(stage, CAGE, BODY, time=1, coordinates="meanValue")
         layer = Sdf.Layer.CreateAnonymous(".usda")
         su.deform_stage(stage, [4.0], layer)
@@ -296,7 +223,7 @@ def test_indexed_normals_are_written_flattened_with_the_indices_blocked():
     pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(BODY)).CreatePrimvar(
         "normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.faceVarying)
     pv.Set([(0, 0, 1)])
-    pv.SetIndices(Vt.IntArray([0] * len(_INDICES)))
+    pv.SetIndices(Vt.IntArray([0] * len(INDICES)))
     su.bind(stage, CAGE, BODY, time=1, coordinates="meanValue")
     layer = Sdf.Layer.CreateAnonymous(".usda")
     report = su.deform_stage(stage, [1.0, 4.0], layer)
@@ -305,18 +232,18 @@ def test_indexed_normals_are_written_flattened_with_the_indices_blocked():
     out_pv = UsdGeom.PrimvarsAPI(out.GetPrimAtPath(BODY)).GetPrimvar("normals")
     assert not out_pv.IsIndexed()
     got = np.asarray(out_pv.ComputeFlattened(4.0))
-    assert got.shape == (len(_INDICES), 3)
+    assert got.shape == (len(INDICES), 3)
     # One input normal everywhere: one smooth group per point, i.e. the vertex normals.
     P = _points(out, BODY, 4.0)
-    assert_allclose(got, _direct_vertex_normals(P, _COUNTS, _INDICES)[_INDICES],
+    assert_allclose(got, _direct_vertex_normals(P, COUNTS, INDICES)[INDICES],
                     atol=tol.UNIT_VECTOR_FLOAT32)
 
 
 def test_uniform_normals_are_blocked_over_animated_input_normals():
     stage = shot()
     body = UsdGeom.Mesh(stage.GetPrimAtPath(BODY))
-    body.GetNormalsAttr().Set([(0, 0, 1)] * len(_COUNTS), 1)
-    body.GetNormalsAttr().Set([(0, 1, 0)] * len(_COUNTS), 10)
+    body.GetNormalsAttr().Set([(0, 0, 1)] * len(COUNTS), 1)
+    body.GetNormalsAttr().Set([(0, 1, 0)] * len(COUNTS), 10)
     body.SetNormalsInterpolation(UsdGeom.Tokens.uniform)
     su.bind(stage, CAGE, BODY, time=1, coordinates="meanValue")
     layer = Sdf.Layer.CreateAnonymous(".usda")
@@ -385,6 +312,14 @@ def test_chunks_baked_within_the_whole_range_equal_one_bake():
     su.deform_stage(stage, "1:6", whole)
     reference = composed(stage, whole)
     body = reference.GetPrimAtPath(BODY)
+    scale = max(1.0, max(np.abs(_points(reference, BODY, t)).max() for t in range(1, 7)))
+    # a chunk multiplies its frames (and neighbours) in batches of other shapes than the
+    # whole bake, so BLAS may sum the float32 product in another order: points within
+    # CHUNK_ROUNDING, which the central difference over two frames amplifies
+    # (tolerances.difference_quotient); a one-sided end velocity would be off by > 0.1
+    near = tol.CHUNK_ROUNDING * scale
+    atol = {"points": near, "extent": near,
+            "velocities": tol.difference_quotient(near, 2.0 / stage.GetTimeCodesPerSecond())}
     for spec in ("1:2", "3:5", "6"):
         layer = Sdf.Layer.CreateAnonymous(".usda")
         report = su.deform_stage(stage, spec, layer, within="1:6")
@@ -394,7 +329,7 @@ def test_chunks_baked_within_the_whole_range_equal_one_bake():
             for name in ("points", "velocities", "extent"):
                 assert_allclose(np.asarray(chunk.GetAttribute(name).Get(t)),
                                 np.asarray(body.GetAttribute(name).Get(t)), rtol=0,
-                                atol=tol.FLOAT32_STORAGE, err_msg=f"{name} at {t} of {spec}")
+                                atol=atol[name], err_msg=f"{name} at {t} of {spec}")
     assert report.neighbours[0] == 5.0
     with pytest.raises(ValueError, match="within"):
         su.deform_stage(stage, "2:3", Sdf.Layer.CreateAnonymous(".usda"), within="4:8")
@@ -403,8 +338,8 @@ def test_chunks_baked_within_the_whole_range_equal_one_bake():
 def test_one_frame_blocks_authored_velocities_and_accelerations():
     stage = shot()
     body = UsdGeom.Mesh(stage.GetPrimAtPath(BODY))
-    body.GetVelocitiesAttr().Set([(1, 0, 0)] * len(_GRID))
-    body.GetAccelerationsAttr().Set([(1, 0, 0)] * len(_GRID))
+    body.GetVelocitiesAttr().Set([(1, 0, 0)] * len(GRID))
+    body.GetAccelerationsAttr().Set([(1, 0, 0)] * len(GRID))
     su.bind(stage, CAGE, BODY, time=1, coordinates="meanValue")
     layer = Sdf.Layer.CreateAnonymous(".usda")
     # frame 20 is past the animation (1 to 10): no neighbour moves, nothing to difference
@@ -435,7 +370,7 @@ def test_envelope_zero_gives_the_input_and_one_half_the_midpoint():
     layer = Sdf.Layer.CreateAnonymous(".usda")
     su.deform_stage(stage, [1.0, 5.0, 9.0], layer)
     out = composed(stage, layer)
-    input_points = np.asarray(_GRID, dtype=np.float32).astype(np.float64)
+    input_points = np.asarray(GRID, dtype=np.float32).astype(np.float64)
     assert_array_equal(_points(out, BODY, 1.0), input_points)
     _, full, binding = reference(stage, BODY, 5.0)
     assert_allclose(_points(out, BODY, 5.0), 0.5 * (input_points + full), rtol=0,
@@ -446,7 +381,7 @@ def test_envelope_zero_gives_the_input_and_one_half_the_midpoint():
 
 def test_weight_primvar_masks_the_deformation_per_point():
     stage = shot()
-    mask = np.linspace(0.0, 1.0, len(_GRID))
+    mask = np.linspace(0.0, 1.0, len(GRID))
     UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(BODY)).CreatePrimvar(
         "cageMask", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex).Set(
         Vt.FloatArray.FromNumpy(mask.astype(np.float32)))
@@ -458,7 +393,7 @@ def test_weight_primvar_masks_the_deformation_per_point():
     su.deform_stage(stage, [4.0, 10.0], layer)
     out = composed(stage, layer)
     w = 0.8 * np.asarray(mask, dtype=np.float32).astype(np.float64)[:, None]
-    grid = np.asarray(_GRID, dtype=np.float32).astype(np.float64)
+    grid = np.asarray(GRID, dtype=np.float32).astype(np.float64)
     for t in (4.0, 10.0):
         _, full, binding = reference(stage, BODY, t)
         assert_allclose(_points(out, BODY, t), grid + w * (full - grid), rtol=0,
@@ -491,10 +426,10 @@ def test_several_prims_on_one_cage_and_progress_over_prims_and_frames():
     stage = shot()
     rng = np.random.default_rng(0)
     spray = UsdGeom.Points.Define(stage, "/World/Spray")
-    _set_points(spray.GetPointsAttr(), rng.uniform(-0.4, 0.4, size=(20, 3)) + [0.5, 0, 0])
+    set_points(spray.GetPointsAttr(), rng.uniform(-0.4, 0.4, size=(20, 3)) + [0.5, 0, 0])
     spray.GetWidthsAttr().Set([0.1] * 20)
     other = UsdGeom.Points.Define(stage, "/World/Other")   # other parameters: its own pass
-    _set_points(other.GetPointsAttr(), rng.uniform(-0.4, 0.4, size=(5, 3)) + [0.5, 0, 0])
+    set_points(other.GetPointsAttr(), rng.uniform(-0.4, 0.4, size=(5, 3)) + [0.5, 0, 0])
     su.bind(stage, CAGE, [BODY, "/World/Spray"], time=1)
     su.bind(stage, CAGE, "/World/Other", time=1, poisson_ratio=0.1)
     layer = Sdf.Layer.CreateAnonymous(".usda")
@@ -502,7 +437,7 @@ def test_several_prims_on_one_cage_and_progress_over_prims_and_frames():
     report = su.deform_stage(stage, FRAMES, layer,
                              progress=lambda done, total: calls.append((done, total)))
     assert report.prims == [Sdf.Path(BODY), Sdf.Path("/World/Spray"), Sdf.Path("/World/Other")]
-    assert report.cages == [Sdf.Path(CAGE)] and report.n_points == len(_GRID) + 25
+    assert report.cages == [Sdf.Path(CAGE)] and report.n_points == len(GRID) + 25
     assert calls[-1] == (15, 15) and [d for d, _ in calls] == sorted(d for d, _ in calls)
     out = composed(stage, layer)
     for path, nu in ((BODY, 0.0), ("/World/Spray", 0.0), ("/World/Other", 0.1)):
@@ -522,9 +457,9 @@ def test_prims_on_two_cages_are_each_deformed_by_their_own():
     second.GetFaceVertexCountsAttr().Set([3] * len(f))
     second.GetFaceVertexIndicesAttr().Set(f.ravel().tolist())
     for t, s in ((1, 1.0), (10, 2.0)):
-        _set_points(second.GetPointsAttr(), (v - 1.0) * [s, 1.0, 1.0] + [5.0, 0, 0], t)
+        set_points(second.GetPointsAttr(), (v - 1.0) * [s, 1.0, 1.0] + [5.0, 0, 0], t)
     probe = UsdGeom.Points.Define(stage, "/World/Probe")
-    _set_points(probe.GetPointsAttr(), [[5.2, 0.1, -0.3], [4.7, -0.5, 0.6]])
+    set_points(probe.GetPointsAttr(), [[5.2, 0.1, -0.3], [4.7, -0.5, 0.6]])
     su.bind(stage, CAGE, BODY, time=1)
     su.bind(stage, "/World/Second", "/World/Probe", time=1, coordinates="meanValue")
     layer = Sdf.Layer.CreateAnonymous(".usda")
@@ -588,7 +523,11 @@ def test_frames_outside_the_cage_animation_hold_its_end_pose_and_are_noted():
     body_notes = report.notes[Sdf.Path(BODY)]
     assert any("points samples outside frames 10 to 12" in n for n in body_notes)
     out = composed(stage, layer)
-    assert_array_equal(_points(out, BODY, 12.0), _points(out, BODY, 10.0))
+    # the same pose, multiplied as two columns of one float32 product: BLAS may sum the
+    # columns in other orders (CHUNK_ROUNDING); the cage's motion from 4 to 10 is ~0.5
+    held = _points(out, BODY, 10.0)
+    assert_allclose(_points(out, BODY, 12.0), held, rtol=0,
+                    atol=tol.CHUNK_ROUNDING * max(1.0, np.abs(held).max()))
 
 
 # --- refusals ------------------------------------------------------------------------------
@@ -611,24 +550,24 @@ def _renumbered_cage(stage):
 
 def _extra_cage_point(stage):
     attr = UsdGeom.Mesh(stage.GetPrimAtPath(CAGE)).GetPointsAttr()
-    _set_points(attr, np.vstack([np.asarray(attr.Get(4)), [[0, 0, 0]]]), 5)
+    set_points(attr, np.vstack([np.asarray(attr.Get(4)), [[0, 0, 0]]]), 5)
 
 
 def _nan_cage_point(stage):
     attr = UsdGeom.Mesh(stage.GetPrimAtPath(CAGE)).GetPointsAttr()
     p = np.asarray(attr.Get(4), dtype=np.float64)
     p[3, 1] = np.nan
-    _set_points(attr, p, 5)
+    set_points(attr, p, 5)
 
 
 def _fewer_body_points(stage):
-    _set_points(UsdGeom.Mesh(stage.GetPrimAtPath(BODY)).GetPointsAttr(), _GRID[:-1])
+    set_points(UsdGeom.Mesh(stage.GetPrimAtPath(BODY)).GetPointsAttr(), GRID[:-1])
 
 
 def _animated_fewer_body_points(stage):
     attr = UsdGeom.Mesh(stage.GetPrimAtPath(BODY)).GetPointsAttr()
-    _set_points(attr, _GRID, 1)
-    _set_points(attr, _GRID[:-1], 7)
+    set_points(attr, GRID, 1)
+    set_points(attr, GRID[:-1], 7)
 
 
 def _zero_scale_body(stage):
@@ -699,7 +638,8 @@ def test_a_stage_without_bindings_is_refused():
     ("1001:1005", [1001.0, 1002.0, 1003.0, 1004.0, 1005.0]),
     ("1001:1010x3", [1001.0, 1004.0, 1007.0, 1010.0]),
     ("1001:1002x0.25", [1001.0, 1001.25, 1001.5, 1001.75, 1002.0]),
-    ("5:3", [3.0, 4.0, 5.0]),
+    ("5:3x-1", [3.0, 4.0, 5.0]),
+    ("-5:-3", [-5.0, -4.0, -3.0]),
     ("1:2x0.1, 1.7", [round(1 + 0.1 * k, 9) for k in range(11)]),
     ("10, 1:3, 2", [1.0, 2.0, 3.0, 10.0]),
     ("-2.5", [-2.5]),
@@ -715,6 +655,8 @@ def test_parse_frames(spec, frames):
     ("abc", "invalid frame spec 'abc'"),
     ("1:3x0", "invalid frame spec '1:3x0'"),
     ("1:3x-1", "invalid frame spec"),
+    ("5:3", r"runs backwards; a reversed range needs a negative stride \(5:3x-1\)"),
+    ("1, 10:5", "'10:5' runs backwards"),
     ("inf", "not a finite range"),
     ("1:1e12", "more than"),
     (1001, "must be a frame spec string"),
