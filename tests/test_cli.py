@@ -478,7 +478,7 @@ def test_error_lines_name_options_only_for_errors_about_a_parameter():
     from that, and never rewrites message text (USD's sentences, or a word that happens to
     be a parameter name)."""
     from usd_somigliana import ParameterError
-    from usd_somigliana.cli import _one_line
+    from usd_somigliana.cli.main import one_line as _one_line
 
     assert _one_line(ParameterError("prims", "/World/X does not exist on the stage",
                                     sep=": ")) == "--mask: /World/X does not exist on the stage"

@@ -1,0 +1,89 @@
+"""``usdsomigliana bind``: bind meshes to a cage into a binding layer."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from ..compression import DEFAULT_TOLERANCE, MAX_TOLERANCE, MIN_RATIO
+from ..extension import OUTSIDE_MODES
+from ..kinds import KIND_NAMES
+from .common import existing_file, log_lines, progress, say
+from .options import (
+    add_cluster,
+    add_parameters,
+    parameters,
+    prim_path,
+    prim_paths,
+    ratio,
+    time_code,
+    tolerance,
+)
+
+
+def add_parser(sub, common) -> None:
+    """The ``bind`` subcommand's options."""
+    p = sub.add_parser(
+        "bind", parents=[common], help="bind meshes to a cage, writing a binding layer",
+        description="Compute cage coordinates of the meshes' points and write them, with "
+                    "the SomiglianaBindingAPI schema, into OUTPUT: a layer that sublayers "
+                    "INPUT and holds only overrides.")
+    p.add_argument("input", metavar="INPUT", help="the scene (.usd, .usda, .usdc)")
+    p.add_argument("--cage", required=True, type=prim_path, metavar="PRIM",
+                   help="the cage: a closed, manifold, outward-facing Mesh (triangles, quads "
+                        "or convex polygons) around the meshes; 'check INPUT --cage PRIM' "
+                        "checks it first")
+    p.add_argument("--meshes", required=True, type=prim_paths, metavar="PRIM[,PRIM...]",
+                   help="the point-based prims to bind")
+    p.add_argument("--time", type=time_code, metavar="T",
+                   help="time code of the rest pose (default: the default time, or the "
+                        "stage's start time code when the cage is only time sampled)")
+    p.add_argument("--coordinates", choices=KIND_NAMES, default=KIND_NAMES[0],
+                   help=f"kind of coordinates (default: {KIND_NAMES[0]})")
+    p.add_argument("--outside", choices=OUTSIDE_MODES, default="extend",
+                   help="points outside, on, or in an overlap of the cage: bind them anchored "
+                        "to their closest face (extend, the default) or refuse them (error)")
+    group = p.add_argument_group("compression")
+    group.add_argument("--tolerance", type=tolerance, metavar="T",
+                       help=f"store the coordinates compressed (formatVersion 2), the deformed "
+                            f"points within T times the cage's largest extent of the dense "
+                            f"ones; T in [0, {MAX_TOLERANCE:g}), default {DEFAULT_TOLERANCE:g}; "
+                            f"0 stores them dense and exact (formatVersion 1)")
+    group.add_argument("--min-ratio", type=ratio, default=MIN_RATIO, metavar="R",
+                       dest="min_ratio",
+                       help=f"store a prim dense unless compression makes it R times "
+                            f"smaller (default {MIN_RATIO:g}; 1: whenever it is smaller)")
+    add_parameters(p, "stored on the binding", stored=False)
+    add_cluster(p, "compute (and compress) the coordinate rows block by block",
+                 "(the bind layer is written here)")
+    p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
+                   help="the binding layer to write")
+    p.set_defaults(func=run, usage_error=p.error)
+
+
+def run(args) -> int:
+    from ..usd import bind_file
+
+    existing_file(args.input)
+    start = time.perf_counter()
+    tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
+    options = dict(time=args.time, coordinates=args.coordinates, progress=progress(),
+                   outside=args.outside, tolerance=tolerance, min_ratio=args.min_ratio,
+                   **parameters(args))
+    if args.workers is not None or args.scheduler is not None:
+        from ..farm import bind_distributed
+        bound = bind_distributed(args.input, args.out, args.cage, args.meshes,
+                                 workers=args.workers, scheduler=args.scheduler,
+                                 log=log_lines(), **options)
+    else:
+        bound = bind_file(args.input, args.out, args.cage, args.meshes, **options)
+    say(args, f"bound {', '.join(str(p) for p in bound)} to {args.cage} "
+               f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
+    for line in bound.notes:
+        print(f"note: {line}", file=sys.stderr)
+    for line in bound.storage.values():   # a note when --tolerance was given, else with -v
+        if args.tolerance is not None:
+            print(f"note: {line}", file=sys.stderr)
+        else:
+            say(args, line)
+    return 0
