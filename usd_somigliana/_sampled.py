@@ -85,6 +85,30 @@ MIN_POINTS = 256
 _DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d > (1, 1, 1)], dtype=float) - 1.0
 
 
+def face_spheres(cage) -> tuple[np.ndarray, np.ndarray]:
+    """(F, 3) centroids and (F,) radii (their largest corner distance) of the cage's faces."""
+    corners = cage.points[cage.faces]                                      # (F, 3, 3)
+    centroids = corners.mean(axis=1)
+    return centroids, np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
+
+
+def near_faces(centroids: np.ndarray, radii: np.ndarray,
+               x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F,) bool: the faces near the leaf at ``x`` (centroid within its radius + NEAR leaf
+    radii of the leaf's box centre), and (F,) the faces' gaps (centroid distance less
+    radius) to that centre."""
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    gap = np.linalg.norm(centroids - centre, axis=1) - radii
+    return gap < NEAR * radius, gap
+
+
+def from_samples(n_points: int, near_share: float) -> bool:
+    """Whether a leaf of ``n_points`` with this share of the faces near it is built from
+    samples (before its check: one that fails it is computed whole)."""
+    return n_points >= MIN_POINTS and near_share <= NEAR_SHARE and near_share < 1.0
+
+
 class SampledLeaves:
     """What building leaves from samples needs for one cage (made once per cage)."""
 
@@ -93,9 +117,7 @@ class SampledLeaves:
         self.groups, self.nv, self.nf = groups, nv, nf
         F, V = cage.n_faces, cage.n_vertices
         self.per_face = 3 * nv + nf
-        corners = cage.points[cage.faces]                                  # (F, 3, 3)
-        self.centroids = corners.mean(axis=1)
-        self.radii = np.linalg.norm(corners - self.centroids[:, None], axis=2).max(axis=1)
+        self.centroids, self.radii = face_spheres(cage)
         # term t of all faces' terms (corner (f, j, c) at nv (3 f + j) + c, then face (f, c)
         # at 3 nv F + nf f + c) adds to binding column assemble[t]
         corner_cols = (nv * cage.faces[..., None] + np.arange(nv)).reshape(-1)
@@ -149,13 +171,8 @@ class SampledLeaves:
         return out
 
     def near(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(F,) bool: the faces near the leaf at ``x`` (centroid within its radius + NEAR
-        leaf radii of the leaf's box centre), and (F,) the faces' gaps (centroid distance
-        less radius) to that centre."""
-        lo, hi = x.min(axis=0), x.max(axis=0)
-        centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
-        gap = np.linalg.norm(self.centroids - centre, axis=1) - self.radii
-        return gap < NEAR * radius, gap
+        """:func:`near_faces` of the leaf at ``x``."""
+        return near_faces(self.centroids, self.radii, x)
 
     def proxies(self, near: np.ndarray, gap: np.ndarray) -> np.ndarray:
         """Sorted proxy faces: per face cell, its PROXIES far faces of smallest gap (more
@@ -195,7 +212,7 @@ class SampledLeaves:
         if m < MIN_POINTS:
             return None
         near, gap = self.near(x)
-        if near.mean() > NEAR_SHARE or near.all():
+        if not from_samples(m, float(near.mean())):
             return None
         check = self.check_sample(x, rng)
         exact_check = self.rows(x[check])

@@ -35,6 +35,7 @@ import itertools
 import math
 import os
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -54,11 +55,14 @@ __all__ = [
     "REFINEMENTS",
     "TRUNCATION",
     "CompressedBinding",
+    "LeafPlan",
+    "builds_from_samples",
     "check_tolerance",
     "compress",
     "compress_batch",
     "factor_problems",
     "layout_problems",
+    "leaf_plan",
     "leaf_points",
 ]
 
@@ -172,17 +176,106 @@ def leaf_points(width: int) -> int:
     return min(LEAF_POINTS, max(MIN_LEAF_POINTS, LEAF_BYTES // (8 * max(1, width))))
 
 
+@dataclass(frozen=True)
+class LeafPlan:
+    """How :func:`compress` cuts points into leaves and columns into groups, and how far
+    apart they are (:func:`leaf_plan`): what an estimate of the compressed binding's size
+    and time reads (:func:`usd_somigliana.estimate.estimate_bind`).
+
+    Attributes
+    ----------
+    points : (L,) int array
+        Points per leaf.
+    near_share : (L,) float array
+        The share of the cage's faces near each leaf (the test of ``_sampled``).
+    sampled : (L,) bool array
+        Whether each leaf is built from samples (before its check; one that fails it is
+        computed whole).
+    flatness : (L,) float array
+        sqrt(smallest / largest eigenvalue) of each leaf's point covariance: 0 for points
+        on a plane, 1 for a round blob.
+    separation : (L, G) float32 array
+        Per leaf and column group, the sum of their radii (half box diagonals; a face
+        group's grown by its largest face radius) over the distance between their box
+        centres: below 1 they are apart, above it they overlap.
+    columns : (G,) int array
+        Columns per group (vertex groups, then face groups).
+    """
+
+    points: np.ndarray
+    near_share: np.ndarray
+    sampled: np.ndarray
+    flatness: np.ndarray
+    separation: np.ndarray
+    columns: np.ndarray
+
+
+def leaf_plan(kind_name: str, cage, points: np.ndarray) -> LeafPlan:
+    """The leaves and groups :func:`compress` would make of ``points`` in ``cage``, and
+    their geometry (:class:`LeafPlan`), computing nothing of the binding. ``points`` are
+    the ones the kernels evaluate (a bind's own points serve for an estimate); ``cage`` a
+    validated :class:`usd_somigliana.cage.Cage`. Cheap: a kd split of the points, then
+    per leaf a covariance and one distance per face and per group."""
+    from .kinds import kind
+
+    nv, nf = kind(kind_name).field_counts(3)
+    width = nv * cage.n_vertices + nf * cage.n_faces
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    centroids, radii = _sampled.face_spheres(cage)
+    centres, reach, columns = [], [], []
+    for elements, positions, _, fields, grow in _element_groups(cage, nv, nf, centroids,
+                                                                 radii):
+        lo, hi = positions[elements].min(axis=0), positions[elements].max(axis=0)
+        centres.append(0.5 * (lo + hi))
+        reach.append(0.5 * float(np.linalg.norm(hi - lo)) + (grow[elements].max()
+                                                               if grow is not None else 0.0))
+        columns.append(fields * len(elements))
+    leaves = _kd_leaves(points, leaf_points(width)) if len(points) else []
+    counts, shares, flat = [], [], []
+    separation = np.zeros((len(leaves), len(columns)), dtype=np.float32)
+    for i, leaf in enumerate(leaves):
+        x = points[leaf]
+        share = float(_sampled.near_faces(centroids, radii, x)[0].mean())
+        lo, hi = x.min(axis=0), x.max(axis=0)
+        gap = np.linalg.norm(np.asarray(centres) - 0.5 * (lo + hi), axis=1)
+        separation[i] = (0.5 * np.linalg.norm(hi - lo) + np.asarray(reach)) / np.maximum(
+            gap, 1e-300)
+        spread = np.linalg.eigvalsh(np.cov(x.T)) if len(x) > 1 else np.zeros(3)
+        flat.append(float(np.sqrt(max(spread[0], 0.0) / spread[2])) if spread[2] > 0 else 0.0)
+        counts.append(len(leaf))
+        shares.append(share)
+    return LeafPlan(
+        points=np.asarray(counts, dtype=np.int64), near_share=np.asarray(shares),
+        sampled=np.array([builds_from_samples(kind_name, m, a) for m, a in zip(counts, shares)],
+                         dtype=bool),
+        flatness=np.asarray(flat), separation=separation,
+        columns=np.asarray(columns, dtype=np.int64))
+
+
+def _element_groups(cage, nv: int, nf: int, centroids=None, radii=None):
+    """Yield (element indices, their positions, their first column, columns per element,
+    per-element growth of the group's radius or None) of each column group: kd cells of
+    at most GROUP_ELEMENTS vertices, then (when ``nf``) of face centroids."""
+    for leaf in _kd_leaves(cage.points, GROUP_ELEMENTS):
+        yield np.sort(leaf), cage.points, 0, nv, None
+    if nf:
+        if centroids is None:
+            centroids = cage.points[cage.faces].mean(axis=1)
+        for leaf in _kd_leaves(centroids, GROUP_ELEMENTS):
+            yield np.sort(leaf), centroids, nv * cage.n_vertices, nf, radii
+
+
+def builds_from_samples(kind_name: str, n_points: int, near_share: float) -> bool:
+    """Whether a leaf of ``n_points`` of this kind, with this share of the cage's faces
+    near it, is built from samples (before its check), or computed whole."""
+    return bool(SAMPLED and kind_name in _sampled.KINDS
+                and _sampled.from_samples(n_points, near_share))
+
+
 def _column_groups(cage, nv: int, nf: int) -> list[np.ndarray]:
     """The column index sets of the element groups (vertex groups, then face groups)."""
-    V = cage.n_vertices
-    groups = []
-    for leaf in _kd_leaves(cage.points, GROUP_ELEMENTS):
-        groups.append((nv * np.sort(leaf)[:, None] + np.arange(nv)).ravel())
-    if nf:
-        centroids = cage.points[cage.faces].mean(axis=1)
-        for leaf in _kd_leaves(centroids, GROUP_ELEMENTS):
-            groups.append((nv * V + nf * np.sort(leaf)[:, None] + np.arange(nf)).ravel())
-    return groups
+    return [(first + fields * elements[:, None] + np.arange(fields)).ravel()
+            for elements, _, first, fields, _ in _element_groups(cage, nv, nf)]
 
 
 # --- probes ------------------------------------------------------------------------------

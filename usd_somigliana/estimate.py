@@ -1,0 +1,478 @@
+"""What a bind will cost before it starts: its time, its peak memory and what it stores.
+
+:func:`estimate_bind` predicts, from the sizes of a bind (points, cage vertices and faces),
+its kind and its tolerance, the seconds a bind takes, the memory it adds to the process at
+its peak and the bytes it stores, dense or compressed, and says which of the two a
+``min_ratio`` bind stores. ``usd_somigliana.usd.bind`` refuses a bind whose estimated peak
+exceeds the free memory (:func:`free_memory`, :func:`check_free_memory`) before it computes
+anything, and stores dense where compression would be slower and hardly smaller.
+
+The model (docs/theory.md, "What a bind costs"), each constant measured on this project's
+machine (2 cores, 24 GiB) through ``usd_somigliana.usd.bind_file`` in a warm process
+(``python benchmarks/bench_estimate.py`` prints estimate against measurement):
+
+- dense: the kernels take a time per (point, face) pair of the kind; storing and saving
+  the float32 arrays a time per byte; the memory is the arrays plus one chunk of float64
+  rows (``coordinates.CHUNK_BYTES``, at least 64 points) and the kernels' scratch;
+- compressed: the check's probe coefficients a time per binding column; each leaf
+  (:func:`usd_somigliana.compression.leaf_points` points) computed whole pays the dense
+  kernels' time, its blocks' randomized SVDs (a time per rows x columns x rank) and its
+  check (a time per entry and probe column), and a leaf built from samples a time per
+  entry and its recompressions; a block stores the smaller of dense and its rank times
+  (rows + columns), the rank growing with how close the block's leaf and column group are
+  against their sizes and with how round the leaf is (:data:`RANKS`); the memory is what
+  is stored, the probe coefficients, and each thread's leaf working set.
+
+Where the points lie against the cage decides most of the compressed figures, and the
+sizes alone do not tell it: a bind passes the geometry of its leaves
+(:func:`usd_somigliana.compression.leaf_plan`, ``leaves=``); without it the points are
+assumed on a sphere well inside a round cage (:data:`ASSUMED_DEPTH`), a rough guide.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._memory import free_memory
+from .compression import (
+    GROUP_ELEMENTS,
+    MIN_RATIO,
+    LeafPlan,
+    builds_from_samples,
+    check_tolerance,
+    leaf_points,
+)
+from .coordinates import CHUNK_BYTES, DEFAULT_CHUNK
+from .kinds import kind as kind_entry
+from .text import size_text
+
+__all__ = [
+    "SLOW_MIN_RATIO",
+    "BindEstimate",
+    "check_free_memory",
+    "estimate_bind",
+    "free_memory",
+]
+
+# --- calibration: each constant measured on 2 cores (benchmarks/bench_estimate.py) -------
+
+#: Cores the time constants were measured on; times scale by this over ``threads``
+#: (assumed, not measured elsewhere: the kernels and the leaves' factorizations both run
+#: one thread per core).
+CALIBRATION_CORES = 2
+
+#: Seconds per (point, cage face) pair of a dense bind's kernels, by kind: a least-squares
+#: fit of bind_file's wall time, less STORE_BYTE_SECONDS per stored byte, over dense binds
+#: of 1,728-120,000 points in cages of 184-20,480 faces (two runs each).
+PAIR_SECONDS = {"somigliana": 3.3e-7, "green": 9.0e-8, "meanValue": 9.0e-8}
+
+#: Seconds per stored byte: moving float32 rows into the layer's arrays and writing the
+#: .usdc file (fitted with PAIR_SECONDS).
+STORE_BYTE_SECONDS = 1.5e-9
+
+#: Memory a dense bind adds besides its arrays, in float64 chunks of rows: the chunk, its
+#: float32 copy and the kernels' per-point scratch (measured: 103-110 MiB over the arrays
+#: for 64 MiB chunks of Somigliana rows, 209 MiB for 120 MiB chunks of a 20,480-face cage).
+CHUNK_COPIES = 1.6
+
+#: Memory a dense bind adds per (chunk point, cage face) pair, the mean value and Green
+#: kernels' per-face scratch (measured: 72 and 147 MiB over the arrays of 64 MiB chunks in
+#: 5,120- and 20,480-face cages).
+CHUNK_FACE_BYTES = 4.0
+
+#: Memory a bind adds whatever its size (prepared points, the layer, USD's own).
+FIXED_BYTES = 8 << 20
+
+#: Seconds per binding column of a compression's probe coefficients (40 solves of the
+#: probe motions for Somigliana, one for the others): 6.1 s for the 245,780 columns of a
+#: 20,480-face cage.
+PROBE_COLUMN_SECONDS = {"somigliana": 2.5e-5, "green": 1e-6, "meanValue": 1e-6}
+
+#: Bytes per binding column while the probe coefficients are made (the float64 solves of
+#: one motion and the float32 columns kept): 386 MiB peak for 245,780 columns.
+PROBE_BUILD_BYTES = 1650
+
+#: Probe coefficient columns the check keeps, by kind (their repeats removed: 198 of 300
+#: for Somigliana in every cage measured, 15 for Green, 13-15 for mean value).
+PROBE_COLUMNS = {"somigliana": 198, "green": 15, "meanValue": 15}
+
+#: Seconds per unit of a leaf's factorization work (per block, rows x columns x (rank +
+#: SKETCH_EXTRA): its randomized SVD), for leaves computed whole and built from samples.
+WHOLE_RANK_SECONDS = 1e-10
+SAMPLED_RANK_SECONDS = 1e-10
+
+#: Columns a block's range finder samples beyond its rank.
+SKETCH_EXTRA = 24
+
+#: Seconds per (point, column, probe column) of a leaf computed whole: its check's
+#: products of the exact rows and the stored blocks with the probe coefficients.
+CHECK_SECONDS = 1e-10
+
+#: Seconds per (point, column) entry of a leaf built from samples, its kernels included.
+SAMPLED_ENTRY_SECONDS = 3e-8
+
+#: The numerical rank of a block, K x s^p x (1 + c f), by kind: s the separation of its
+#: leaf and column group (their radii over their distance), f the leaf's flatness
+#: (:class:`usd_somigliana.compression.LeafPlan`). Fitted by least squares on log rank
+#: over the blocks of 10 Somigliana, 8 Green and 6 mean value compressed bindings
+#: (1,728-120,000 points in 80-20,480-face cages: surfaces, grids, a mesh hugging its
+#: cage, points filling one): the stored sizes they predict are within 0.75-1.44x of the
+#: measured ones.
+RANKS = {"somigliana": (26.0, 1.2, 2.4), "green": (15.0, 1.1, 0.75),
+         "meanValue": (14.0, 1.2, 1.9)}
+
+#: The largest factor between the stored size of a compressed binding predicted from its
+#: leaf plan and the measured one (1.44, above): a bind does not even try to compress a
+#: prim predicted this much below ``min_ratio``; nearer it, the bind's own measure on a
+#: few leaves (``compression.compress``, ``min_ratio``) decides.
+RATIO_ERROR = 1.5
+
+#: Without a leaf plan the points are taken on a sphere at this share of a round cage's
+#: radius, their leaves of this flatness (a mesh well inside its cage).
+ASSUMED_DEPTH = 0.8
+ASSUMED_FLATNESS = 0.15
+
+#: A leaf's working set in units of its float64 rows: the rows, the decompositions its
+#: refinements may reuse (at most half of them), its blocks and their packed copy.
+LEAF_WORKING = 2.0
+
+#: Without a leaf plan, the share of the cage's faces near a leaf of m of n points is
+#: taken as NEAR_SURFACE x sqrt(m / n) (at most 1), which decides whether it is built from
+#: samples (measured 3.5 at 20,000 points on the bumpy surface of bench_memory.py in its
+#: 1,000-face cage; it falls faster with n there, so this overstates the near share).
+NEAR_SURFACE = 3.5
+
+# --- the decision ------------------------------------------------------------------------
+
+#: A compression predicted slower than the dense bind is stored only where it is predicted
+#: at least this many times smaller (with ``min_ratio`` at least :data:`MIN_RATIO`): below
+#: it the bind costs more time for a file that is still large. Measured: 1,728 points in a
+#: 20,480-face cage were 2.1x smaller and 2.5x slower; meshes hugging their cages 2-4x and
+#: slower; 40,000 points in a 1,000-face cage 6.4x and 2.7x slower.
+SLOW_MIN_RATIO = 4.0
+
+
+@dataclass(frozen=True)
+class BindEstimate:
+    """What a bind is predicted to cost (:func:`estimate_bind`).
+
+    Attributes
+    ----------
+    kind : str
+    n_points, n_cage_vertices, n_cage_faces : int
+        ``n_points`` summed over the prims.
+    tolerance : float or None
+        The tolerance asked for (None: dense).
+    compressed : bool
+        Whether the bind stores compressed coordinates (for several prims: any of them).
+    seconds : float
+        The bind's wall time, writing its layer included.
+    peak_bytes : int
+        Memory the bind adds to the process at its peak.
+    stored_bytes : int
+        Bytes of the coordinate arrays it stores.
+    dense_bytes : int
+        Bytes of the dense float32 arrays (exact: N (nv V + nf F) 4).
+    dense_seconds, dense_peak_bytes : float, int
+        The same bind stored dense.
+    compressed_bytes, compressed_seconds, compressed_peak_bytes : int, float, int or None
+        The same bind compressed (None without a tolerance).
+    reason : str
+        Why a bind with a tolerance stores dense ("" otherwise): a clause such as
+        ``would not be 2x smaller than dense (about 1.6x)``.
+    parts : tuple of BindEstimate
+        One estimate per prim, when there are several.
+    """
+
+    kind: str
+    n_points: int
+    n_cage_vertices: int
+    n_cage_faces: int
+    tolerance: float | None
+    compressed: bool
+    seconds: float
+    peak_bytes: int
+    stored_bytes: int
+    dense_bytes: int
+    dense_seconds: float
+    dense_peak_bytes: int
+    compressed_bytes: int | None = None
+    compressed_seconds: float | None = None
+    compressed_peak_bytes: int | None = None
+    reason: str = ""
+    parts: tuple = field(default=(), repr=False)
+
+    @property
+    def ratio(self) -> float | None:
+        """Dense over compressed bytes, as predicted (None without a tolerance)."""
+        if self.compressed_bytes is None:
+            return None
+        return self.dense_bytes / max(1, self.compressed_bytes)
+
+    def describe(self) -> str:
+        """One line: ``somigliana bind of 1,728 points to a 10,242-vertex, 20,480-face cage:
+        about 17 s, 1,846.2 MiB at its peak, storing 1,620.1 MiB dense (...)``."""
+        how = "compressed" if self.compressed else "dense"
+        line = (f"{self.kind} bind of {self.n_points:,} points to a "
+                f"{self.n_cage_vertices:,}-vertex, {self.n_cage_faces:,}-face cage: about "
+                f"{_seconds_text(self.seconds)}, {size_text(self.peak_bytes)} at its peak, "
+                f"storing {size_text(self.stored_bytes)} {how}")
+        if self.compressed and self.ratio is not None:
+            return (f"{line} (about {self.ratio:.1f}x smaller than dense, in "
+                    f"{self.seconds / max(self.dense_seconds, 1e-9):.1f}x its time)")
+        if self.reason:
+            return f"{line} (compressed, its coordinates {self.reason})"
+        return line
+
+
+def _seconds_text(seconds: float) -> str:
+    return f"{seconds:,.0f} s" if seconds >= 10 else f"{seconds:.2g} s"
+
+
+def estimate_bind(n_points, n_cage_vertices: int, n_cage_faces: int,
+                  kind: str = "somigliana", tolerance: float | None = None, *,
+                  min_ratio: float | None = MIN_RATIO, leaves=None,
+                  threads: int | None = None) -> BindEstimate:
+    """Predict a bind's time, peak memory and stored size before it starts.
+
+    Parameters
+    ----------
+    n_points : int >= 0, or sequence of them
+        The points to bind; one count per prim for a bind of several (their estimates are
+        summed: the prims' arrays are all held until they are authored).
+    n_cage_vertices, n_cage_faces : int > 0
+        The cage's vertices and triangles.
+    kind : {"somigliana", "green", "meanValue"}, default "somigliana"
+    tolerance : float in [0, 0.1), optional
+        As :func:`usd_somigliana.usd.bind`: None or 0 stores dense; otherwise compressed
+        where that pays (see ``min_ratio``).
+    min_ratio : float >= 1 or None, default 2
+        As :func:`usd_somigliana.usd.bind`: a prim predicted less than this many times
+        smaller compressed is stored dense; and, with ``min_ratio`` at least the default,
+        one whose compressed bind is predicted slower than dense unless it is at least
+        :data:`SLOW_MIN_RATIO` times smaller. None compresses every prim.
+    leaves : LeafPlan, or sequence of them (or None) per prim, optional
+        :func:`usd_somigliana.compression.leaf_plan` of the points: their leaves, whether
+        each is built from samples, and how far each is from each column group. None
+        assumes points on a sphere well inside a round cage (:data:`ASSUMED_DEPTH`).
+    threads : int > 0, optional
+        Cores the bind runs on (default: those numba uses).
+
+    Returns
+    -------
+    BindEstimate
+
+    Raises
+    ------
+    ValueError
+        If a count is negative or not an integer, the cage has no faces, ``kind`` is not
+        a kind, ``tolerance`` is out of range or ``leaves`` does not match ``n_points``.
+
+    Examples
+    --------
+    >>> from usd_somigliana.estimate import estimate_bind
+    >>> e = estimate_bind(1728, 642, 1280)
+    >>> e.dense_bytes == 1728 * (10 * 642 + 7 * 1280) * 4, e.compressed
+    (True, False)
+    """
+    from .checks import ParameterError
+
+    entry = kind_entry(kind, "kind")
+    tolerance = check_tolerance(tolerance)
+    for name, value in (("n_cage_vertices", n_cage_vertices), ("n_cage_faces", n_cage_faces)):
+        if not _is_count(value) or value < 1:
+            raise ParameterError(name, f"must be a positive integer; got {value!r}")
+    several = not _is_count(n_points)
+    if several and not isinstance(n_points, (list, tuple, np.ndarray)):
+        raise ParameterError("n_points", f"must be an integer >= 0 or a sequence of them; "
+                                         f"got {n_points!r}")
+    counts = list(n_points) if several else [n_points]
+    for n in counts:
+        if not _is_count(n) or n < 0:
+            raise ParameterError("n_points", f"must be integers >= 0; got {n!r}")
+    plans = list(leaves) if several and leaves is not None else [leaves] * len(counts)
+    if len(plans) != len(counts):
+        raise ParameterError("leaves", f"must give one leaf plan per prim: {len(counts)} "
+                                       f"prims, {len(plans)} plans")
+    if threads is None:
+        import numba
+
+        threads = int(numba.config.NUMBA_NUM_THREADS)
+    threads = max(1, int(threads))
+    parts = [_one_prim(entry, int(n), int(n_cage_vertices), int(n_cage_faces), tolerance,
+                       min_ratio, plan, threads) for n, plan in zip(counts, plans)]
+    if not several:
+        return parts[0]
+    return _sum(parts)
+
+
+def _is_count(value) -> bool:
+    import numbers
+
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _one_prim(entry, n: int, V: int, F: int, tolerance, min_ratio, plan,
+              threads: int) -> BindEstimate:
+    nv, nf = entry.field_counts(3)
+    width = nv * V + nf * F
+    speed = CALIBRATION_CORES / threads
+    dense_bytes = 4 * n * width
+    dense_seconds = (n * F * PAIR_SECONDS[entry.name] + dense_bytes * STORE_BYTE_SECONDS) * speed
+    step = max(64, min(DEFAULT_CHUNK, CHUNK_BYTES // max(1, 8 * width)))
+    step = min(step, max(n, 1))
+    dense_peak = dense_bytes + _dense_working(step, width, F)
+    common = {"kind": entry.name, "n_points": n, "n_cage_vertices": V, "n_cage_faces": F,
+              "tolerance": tolerance, "dense_bytes": dense_bytes,
+              "dense_seconds": dense_seconds, "dense_peak_bytes": dense_peak}
+    if tolerance is None:
+        return BindEstimate(compressed=False, seconds=dense_seconds, peak_bytes=dense_peak,
+                            stored_bytes=dense_bytes, **common)
+    stored, seconds, peak = _compressed(entry, n, V, F, width, plan, threads, speed)
+    ratio = dense_bytes / max(1, stored)
+    reason = ""
+    if min_ratio is not None and n:
+        if ratio * RATIO_ERROR < min_ratio:
+            reason = (f"would not be {min_ratio:g}x smaller than dense (about {ratio:.1f}x, "
+                      f"estimated)")
+        elif (min_ratio >= MIN_RATIO and seconds > dense_seconds
+              and ratio < max(min_ratio, SLOW_MIN_RATIO)):
+            reason = (f"would be only about {ratio:.1f}x smaller than dense, and their bind "
+                      f"about {seconds / max(dense_seconds, 1e-9):.1f}x slower (a slower "
+                      f"compression is stored from {max(min_ratio, SLOW_MIN_RATIO):g}x "
+                      f"smaller, estimated)")
+    chosen = not reason
+    return BindEstimate(compressed=chosen, seconds=seconds if chosen else dense_seconds,
+                        peak_bytes=peak if chosen else dense_peak,
+                        stored_bytes=stored if chosen else dense_bytes,
+                        compressed_bytes=stored, compressed_seconds=seconds,
+                        compressed_peak_bytes=peak, reason=reason, **common)
+
+
+def _dense_working(step: int, width: int, F: int) -> int:
+    return int(FIXED_BYTES + CHUNK_COPIES * 8 * step * width + CHUNK_FACE_BYTES * step * F)
+
+
+def _compressed(entry, n: int, V: int, F: int, width: int, plan, threads: int,
+                speed: float) -> tuple[int, float, int]:
+    """(stored bytes, seconds, peak bytes) of a compressed bind of n points."""
+    if plan is None:
+        plan = _assumed_plan(entry, n, V, F, width)
+    m = plan.points.astype(np.float64)[:, None]                       # (L, 1)
+    cols = plan.columns.astype(np.float64)[None, :]                   # (1, G)
+    K, p, c = RANKS[entry.name]
+    rank = K * np.maximum(plan.separation, 1e-6) ** p * (1.0 + c * plan.flatness[:, None])
+    limit = m * cols / (m + cols)
+    stored = 4.0 * float(np.where(rank >= limit, m * cols, rank * (m + cols)).sum())
+    work = (m * cols * (np.minimum(rank, limit) + SKETCH_EXTRA)).sum(axis=1)    # (L,)
+    entries = plan.points * float(width)
+    whole = ~plan.sampled
+    seconds = PROBE_COLUMN_SECONDS[entry.name] * width + float(
+        (whole * (plan.points * F * PAIR_SECONDS[entry.name] + WHOLE_RANK_SECONDS * work
+                  + CHECK_SECONDS * PROBE_COLUMNS[entry.name] * entries)).sum()
+        + (plan.sampled * (SAMPLED_ENTRY_SECONDS * entries + SAMPLED_RANK_SECONDS * work))
+        .sum())
+    leaves, groups = len(plan.points), len(plan.columns)
+    indices = 4 * (n + leaves + 1 + width + groups + 1 + 2 * leaves * groups)
+    stored = int(stored + indices)
+    seconds = (seconds + stored * STORE_BYTE_SECONDS) * speed
+    probes = 4 * PROBE_COLUMNS[entry.name] * width
+    rows = 8 * int(plan.points.max(initial=0)) * width
+    working = FIXED_BYTES + probes + min(threads, leaves) * LEAF_WORKING * rows
+    peak = int(max(PROBE_BUILD_BYTES * width, stored + working))
+    return stored, seconds, peak
+
+
+def _assumed_plan(entry, n: int, V: int, F: int, width: int) -> LeafPlan:
+    """A leaf plan for points on a sphere at :data:`ASSUMED_DEPTH` of a round cage's
+    radius (no geometry given): leaves and groups as round patches of their share of the
+    spheres' areas, spread evenly (Fibonacci lattices), the leaves of
+    :data:`ASSUMED_FLATNESS`."""
+    nv, nf = entry.field_counts(3)
+    size = leaf_points(width)
+    count = -(-n // size) if n else 0
+    points = np.full(count, size, dtype=np.int64)
+    if count:
+        points[-1] = n - size * (count - 1)
+    centres, radii, columns = [], [], []
+    for elements, fields in ((V, nv), (F, nf)):
+        if fields:
+            cells = -(-elements // GROUP_ELEMENTS)
+            centres.append(_lattice(cells))
+            radii.append(np.full(cells, 2.0 / np.sqrt(cells)))      # 4 pi / cells = pi r^2
+            columns.append(np.full(cells, fields * elements // cells))
+    centres, radii = np.vstack(centres), np.concatenate(radii)
+    leaf_centres = ASSUMED_DEPTH * _lattice(count)
+    leaf_radii = 2.0 * ASSUMED_DEPTH * np.sqrt(points / max(n, 1))
+    gap = np.linalg.norm(leaf_centres[:, None] - centres[None], axis=2)
+    separation = (leaf_radii[:, None] + radii[None]) / np.maximum(gap, 1e-12)
+    share = min(1.0, NEAR_SURFACE * float(np.sqrt(size / max(n, 1))))
+    return LeafPlan(points=points, near_share=np.full(count, share),
+                    sampled=np.array([builds_from_samples(entry.name, int(k), share)
+                                      for k in points], dtype=bool),
+                    flatness=np.full(count, ASSUMED_FLATNESS),
+                    separation=separation.astype(np.float32),
+                    columns=np.concatenate(columns).astype(np.int64))
+
+
+def _lattice(count: int) -> np.ndarray:
+    """(count, 3) unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    i = np.arange(count) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / max(count, 1))
+    azim = np.pi * (1.0 + 5.0 ** 0.5) * i
+    return np.c_[np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)]
+
+
+def _sum(parts: list) -> BindEstimate:
+    """One estimate of several prims' binds, done one after another: times and sizes add;
+    the peak is every prim's arrays plus the largest working set."""
+    first = parts[0]
+
+    def total(name):
+        values = [getattr(p, name) for p in parts]
+        return None if any(v is None for v in values) else sum(values)
+
+    held = sum(p.stored_bytes for p in parts)
+    working = max(p.peak_bytes - p.stored_bytes for p in parts)
+    dense_working = max(p.dense_peak_bytes - p.dense_bytes for p in parts)
+    compressed_peak = None
+    if all(p.compressed_peak_bytes is not None for p in parts):
+        compressed_peak = total("compressed_bytes") + max(
+            p.compressed_peak_bytes - p.compressed_bytes for p in parts)
+    reasons = sorted({p.reason for p in parts if p.reason})
+    return BindEstimate(
+        kind=first.kind, n_points=sum(p.n_points for p in parts),
+        n_cage_vertices=first.n_cage_vertices, n_cage_faces=first.n_cage_faces,
+        tolerance=first.tolerance, compressed=any(p.compressed for p in parts),
+        seconds=total("seconds"), peak_bytes=held + working, stored_bytes=held,
+        dense_bytes=total("dense_bytes"), dense_seconds=total("dense_seconds"),
+        dense_peak_bytes=total("dense_bytes") + dense_working,
+        compressed_bytes=total("compressed_bytes"),
+        compressed_seconds=total("compressed_seconds"),
+        compressed_peak_bytes=compressed_peak,
+        reason="; ".join(reasons) if not any(p.compressed for p in parts) else "",
+        parts=tuple(parts))
+
+
+def check_free_memory(estimate: BindEstimate, force: bool = False,
+                      what: str = "this bind") -> None:
+    """Refuse a bind whose estimated peak exceeds the free memory, before it starts.
+
+    Raises
+    ------
+    ValueError
+        Unless ``force``, if :func:`free_memory` is known and below
+        ``estimate.peak_bytes``: one line naming the estimate, the free memory and
+        ``force=True`` (``--force`` on the command line).
+    """
+    if force:
+        return
+    free = free_memory()
+    if free is None or estimate.peak_bytes <= free:
+        return
+    raise ValueError(f"{what} is estimated to need {size_text(estimate.peak_bytes)} at its "
+                     f"peak ({estimate.describe()}), more than the "
+                     f"{size_text(free)} of free memory; bind fewer points or pass "
+                     f"force=True (--force) to bind anyway")
