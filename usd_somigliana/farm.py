@@ -534,7 +534,7 @@ def _own_leaf(leaf):
 
 def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | None = None,
                      scheduler: str | None = None, log: Callable[[str], None] | None = None,
-                     **options):
+                     force: bool = False, **options):
     """:func:`usd_somigliana.usd.bind_file` with the coordinate rows computed on a cluster.
 
     The points of every prim are cut into blocks of at most :data:`BIND_BLOCK_BYTES` of
@@ -553,6 +553,10 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
         As in :func:`deform_chunked`.
     log : callable(str), optional
         Receives one line when the rows are done.
+    force : bool, default False
+        As in :func:`usd_somigliana.usd.bind_file`: bind even where the estimated peak
+        memory of this process (the client, which holds the binding) exceeds its free
+        memory; otherwise such a bind is refused before any row is computed.
     **options
         The keywords of :func:`usd_somigliana.usd.bind_file` (``time``, ``coordinates``,
         ``poisson_ratio``, ``bulge``, ``blend``, ``progress``, ``outside``, ``tolerance``,
@@ -598,7 +602,7 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
 
         start = time.perf_counter()
         bound = bind_file(input_path, output_path, cage, meshes, rows_map=rows_map,
-                          batches_map=batches_map, **options)
+                          batches_map=batches_map, force=force, **options)
         n = len(client.scheduler_info(n_workers=-1)["workers"])
         log(f"bound {plural(len(bound), 'prim')} on {plural(n, 'worker')} in "
             f"{time.perf_counter() - start:.2f} s")

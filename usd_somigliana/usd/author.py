@@ -19,8 +19,9 @@ from .. import tolerances as tol
 from .._memory import release_free_memory
 from ..cage import thin_faces, validate_cage
 from ..checks import ParameterError, check_choice, check_chunk_size
-from ..compression import MIN_RATIO, check_tolerance, compress
+from ..compression import MIN_RATIO, check_tolerance, compress, leaf_plan
 from ..coordinates import coordinate_chunks, prepare_points
+from ..estimate import BindEstimate, check_free_memory, estimate_bind
 from ..extension import OUTSIDE_MODES
 from ..kinds import kind
 from ..mesh import polygon_shape_problems
@@ -52,7 +53,7 @@ from .schema import (
     extension_values,
     value_type,
 )
-from ..text import ratio_text, size_text
+from ..text import plural, ratio_text, size_text
 from .read import stored_bytes
 from .specs import set_value
 from .status import weight_values
@@ -91,7 +92,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          progress: bool | Callable[[int, int], None] | None = None,
          chunk_size: int | None = None, outside: str = "extend", rows_map=None,
          tolerance: float | None = None, min_ratio: float | None = MIN_RATIO,
-         batches_map=None) -> dict:
+         batches_map=None, force: bool = False) -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -156,14 +157,23 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         exact, formatVersion 1.
     min_ratio : float >= 1 or None, default 2
         With ``tolerance``: a prim whose compressed coordinates would not be at least this
-        many times smaller than dense ones is stored dense (exact) instead (judged on a
-        few leaves first, so hopeless compressions stop early; the result's ``storage``
-        says which); None compresses every prim.
+        many times smaller than dense ones is stored dense (exact) instead (judged by the
+        estimate, then on a few leaves first, so hopeless compressions stop early; the
+        result's ``storage`` says which). With ``min_ratio`` at least the default, so is a
+        prim whose compressed bind is estimated slower than the dense one unless it is
+        :data:`usd_somigliana.estimate.SLOW_MIN_RATIO` (4) times smaller. None compresses
+        every prim.
     batches_map : callable(kind name, cage points, cage triangles, tolerance, dtype, jobs), optional
         With ``tolerance``: compresses every prim's leaves elsewhere (a cluster: see
         :func:`usd_somigliana.farm.bind_distributed`), given the rest cage's (V, 3) points
         and (F, 3) triangles; ``jobs`` and what it yields are those of ``map_batches`` in
         :func:`usd_somigliana.compression.compress`.
+    force : bool, default False
+        Bind even where the estimated peak memory exceeds the free memory. Before it
+        computes anything, the bind estimates its time, peak memory and stored size from
+        the points, the cage and the tolerance (:func:`usd_somigliana.estimate.estimate_bind`,
+        summed over the prims; ``result.estimate``), and refuses to start where the peak
+        would exceed the memory the system has free (``MemAvailable``).
 
     Returns
     -------
@@ -180,8 +190,10 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         If an argument is out of range; the cage is missing, not a Mesh, not made of
         triangles, or not a closed outward 2-manifold in world space; a prim is missing,
         not point-based (CanApplyAPI fails), has no points, or has a point outside or on the
-        cage (the core error, prefixed with the prim path); or a stronger layer of the
-        stage holds bind data that would hide the new binding. Nothing is authored then.
+        cage (the core error, prefixed with the prim path); a stronger layer of the
+        stage holds bind data that would hide the new binding; or, unless ``force``, the
+        estimated peak memory exceeds the free memory (one line naming both and
+        ``force=True``). Nothing is authored then.
     usd_somigliana.usd.SchemaRegistrationError
         If the schema could not be registered in this process.
 
@@ -310,6 +322,9 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     if mode != "additive":
         notes += _animated_points_notes(prims)
 
+    estimate = _estimate(entry, rest_cage, pts, tolerance, min_ratio)
+    check_free_memory(estimate, force, f"binding {plural(len(prims), 'prim')} to {cage_path}")
+
     total = sum(len(x) for x in pts)
     prepared = []
     arrays = []
@@ -320,12 +335,14 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
             raise ValueError(f"{prim.GetPath()} (bound to cage {cage_path}): {exc}") from exc
     storage = {}
     done = 0
-    for prim, item in zip(prims, arrays):
+    for prim, item, part in zip(prims, arrays, estimate.parts):
         report = progress
         if callable(progress):
             def report(d, _t, _offset=done):
                 progress(_offset + d, total)
-        if tolerance is not None:
+        if tolerance is not None and not part.compressed:
+            storage[prim.GetPath()] = item.dense_note(prim.GetPath(), tolerance, part.reason)
+        elif tolerance is not None:
             storage[prim.GetPath()] = item.compress(prim.GetPath(), tolerance, min_ratio,
                                                     report, batches_map)
         if item.compressed is None and rows_map is None:
@@ -368,7 +385,18 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     result.time = time
     result.notes = notes
     result.storage = storage
+    result.estimate = estimate
     return result
+
+
+def _estimate(entry, cage, points: list, tolerance, min_ratio) -> BindEstimate:
+    """The estimate of binding each of ``points`` to ``cage`` (summed; one part per prim),
+    from the leaf plans of the points where the bind may compress."""
+    leaves = None
+    if tolerance is not None:
+        leaves = [leaf_plan(entry.name, cage, x) for x in points]
+    return estimate_bind([len(x) for x in points], cage.n_vertices, cage.n_faces,
+                         entry.name, tolerance, min_ratio=min_ratio, leaves=leaves)
 
 
 def _animated_points_notes(prims) -> list:
@@ -409,13 +437,17 @@ def _polygon_notes(cage: Usd.Prim, time, points: np.ndarray) -> list:
 
 class BindResult(dict):
     """What :func:`bind` returns: a dict of prim path to binding, plus :attr:`time` (the
-    time code bound at), :attr:`notes` (what the user should know, as ``str``) and, with
+    time code bound at), :attr:`notes` (what the user should know, as ``str``), with
     ``tolerance``, :attr:`storage` (prim path -> how its coordinates were stored: compressed
-    and how much smaller, or dense because compression would save too little)."""
+    and how much smaller, or dense because compression would save too little or cost more
+    time than it saves), and :attr:`estimate`, the
+    :class:`usd_somigliana.estimate.BindEstimate` the bind made before it started
+    (``estimate.describe()`` is one line)."""
 
     time: Usd.TimeCode
     notes: list
     storage: dict
+    estimate: BindEstimate
 
 
 def resolve_bind_time(stage: Usd.Stage, cage: Usd.Prim, time) -> tuple[Usd.TimeCode, str | None]:
@@ -499,6 +531,12 @@ class _CoordinateArrays:
             self.fill(a, b, rows)
         if self.vertex is None:     # no points
             self.fill(0, 0, np.zeros((0, self.width)))
+
+    def dense_note(self, path, tolerance: float, reason: str) -> str:
+        """The note of a prim the estimate stores dense: why (``reason``, a clause of
+        :class:`usd_somigliana.estimate.BindEstimate`)."""
+        return (f"{path}: compressed within {tolerance:g}, its coordinates {reason} "
+                f"({self.n} points): stored dense and exact (formatVersion {DENSE_FORMAT})")
 
     def compress(self, path, tolerance: float, min_ratio, progress, batches_map) -> str:
         """Compress the rows (float32 blocks); the note that says how it went."""

@@ -263,7 +263,8 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
               mode: str | None = None,
               progress: bool | Callable[[int, int], None] | None = None,
               outside: str = "extend", rows_map=None, tolerance: float | None = None,
-              min_ratio: float | None = MIN_RATIO, batches_map=None) -> list:
+              min_ratio: float | None = MIN_RATIO, batches_map=None,
+              force: bool = False) -> list:
     """Bind prims of a USD file to a cage, into a new file that sublayers the input.
 
     Parameters
@@ -296,12 +297,17 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
     min_ratio : float >= 1 or None, default 2
         As in :func:`usd_somigliana.usd.bind`: prims that compression would not make this
         many times smaller are stored dense.
+    force : bool, default False
+        As in :func:`usd_somigliana.usd.bind`: bind even where the estimated peak memory
+        exceeds the free memory (``--force``); otherwise such a bind is refused before it
+        computes anything, and nothing is left at ``output_path``.
 
     Returns
     -------
     BoundPrims: list of Sdf.Path
         The bound prims, in the order of ``meshes``, with ``.time`` and ``.notes`` (for
-        example the time a time-sampled-only cage was bound at).
+        example the time a time-sampled-only cage was bound at), ``.storage`` and
+        ``.estimate`` (as :class:`usd_somigliana.usd.BindResult`).
 
     Raises
     ------
@@ -326,21 +332,24 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
                           weight_primvar=weight_primvar, mode=mode, progress=progress,
                           outside=outside,
                           rows_map=rows_map, tolerance=tolerance, min_ratio=min_ratio,
-                          batches_map=batches_map)
+                          batches_map=batches_map, force=force)
         finally:
             del stage
     bound = BoundPrims(result)
     bound.time, bound.notes, bound.storage = result.time, result.notes, result.storage
+    bound.estimate = result.estimate
     return bound
 
 
 class BoundPrims(list):
     """What :func:`bind_file` returns: the bound prim paths, plus :attr:`time` (the time code
-    bound at), :attr:`notes` and :attr:`storage` (as :class:`usd_somigliana.usd.BindResult`)."""
+    bound at), :attr:`notes`, :attr:`storage` and :attr:`estimate` (as
+    :class:`usd_somigliana.usd.BindResult`)."""
 
     time: Usd.TimeCode
     notes: list
     storage: dict
+    estimate: object
 
 
 class StitchReport:
