@@ -106,9 +106,10 @@ class CliReference(Directive):
         # The parser is built from the package's tables (parameters, kinds, ...): rebuild
         # this page whenever a module of the package changes, not only on a clean build.
         package = os.path.dirname(usd_somigliana.__file__)
-        for name in sorted(os.listdir(package)):
-            if name.endswith(".py"):
-                document.settings.env.note_dependency(os.path.join(package, name))
+        for folder, _, names in sorted(os.walk(package)):
+            for name in sorted(names):
+                if name.endswith(".py"):
+                    document.settings.env.note_dependency(os.path.join(folder, name))
         parser = build_parser()
         columns = os.environ.get("COLUMNS")
         os.environ["COLUMNS"] = str(_WIDTH + 2)
