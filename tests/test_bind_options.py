@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdGeom, Vt
 
+import usd_somigliana.usd  # noqa: F401  (registers the schema before any stage opens)
 from usd_somigliana import demo
 from usd_somigliana.parameters import BIND_OPTIONS, OVERRIDABLE, PARAMETERS
 
@@ -92,3 +93,23 @@ def test_deform_has_no_bind_only_options(run_cli, tmp_path):
     result = run_cli("deform", "x.usda", "--frames", "1:2", "--mode", "additive", "-o",
                      "o.usdc", cwd=tmp_path)
     assert result.returncode == 2 and "unrecognized arguments: --mode" in result.stderr
+
+
+def test_bind_refuses_an_estimate_over_the_free_memory_unless_forced(
+        tmp_path, small_demo_scene, monkeypatch, capsys):
+    """In process (the free memory is patched): exit 1 naming --force, no output; --force
+    binds; -v prints the estimate before the bind."""
+    from usd_somigliana import estimate
+    from usd_somigliana.cli import main
+
+    monkeypatch.setattr(estimate, "free_memory", lambda: 1024)
+    out = tmp_path / "bind.usdc"
+    args = ["bind", str(small_demo_scene), "--cage", CAGE, "--meshes", LIMB, "-o", str(out)]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "--force" in err and "free memory" in err, err
+    assert not out.exists()
+    assert main([*args, "--force", "-v"]) == 0
+    err = capsys.readouterr().err
+    assert err.index("note: estimated: somigliana bind of 86 points") < err.index("bound ")
+    assert out.exists()

@@ -56,6 +56,10 @@ def add_parser(sub, common) -> None:
     add_parameters(p, "stored on the binding", stored=False)
     add_cluster(p, "compute (and compress) the coordinate rows block by block",
                  "(the bind layer is written here)")
+    p.add_argument("--force", action="store_true",
+                   help="bind even where the estimated peak memory exceeds the free memory "
+                        "(the estimate, printed with -v, comes from N, V, F, the kind and the "
+                        "tolerance before anything is computed)")
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT",
                    help="the binding layer to write")
     p.set_defaults(func=run, usage_error=p.error)
@@ -69,7 +73,7 @@ def run(args) -> int:
     tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
     options = dict(time=args.time, coordinates=args.coordinates, progress=progress(),
                    outside=args.outside, tolerance=tolerance, min_ratio=args.min_ratio,
-                   **parameters(args))
+                   force=args.force, on_estimate=_announce(args), **parameters(args))
     if args.workers is not None or args.scheduler is not None:
         from ..farm import bind_distributed
         bound = bind_distributed(args.input, args.out, args.cage, args.meshes,
@@ -87,3 +91,19 @@ def run(args) -> int:
         else:
             say(args, line)
     return 0
+
+
+#: A bind estimated to take at least this long, or to need at least this much memory at its
+#: peak, is announced before it starts even without -v: a user should know before waiting.
+LONG_SECONDS = 30.0
+LARGE_BYTES = 2 ** 30
+
+
+def _announce(args):
+    """What bind calls with its estimate before it computes anything: a note on stderr
+    with -v, or when the bind is long or large."""
+    def announce(estimate) -> None:
+        if args.verbose or estimate.seconds >= LONG_SECONDS or \
+                estimate.peak_bytes >= LARGE_BYTES:
+            print(f"note: estimated: {estimate.describe()}", file=sys.stderr, flush=True)
+    return announce

@@ -92,7 +92,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          progress: bool | Callable[[int, int], None] | None = None,
          chunk_size: int | None = None, outside: str = "extend", rows_map=None,
          tolerance: float | None = None, min_ratio: float | None = MIN_RATIO,
-         batches_map=None, force: bool = False) -> dict:
+         batches_map=None, force: bool = False,
+         on_estimate: Callable[[BindEstimate], None] | None = None) -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -174,6 +175,9 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         the points, the cage and the tolerance (:func:`usd_somigliana.estimate.estimate_bind`,
         summed over the prims; ``result.estimate``), and refuses to start where the peak
         would exceed the memory the system has free (``MemAvailable``).
+    on_estimate : callable(BindEstimate), optional
+        Called with the estimate once it is made and accepted, before anything is computed
+        (the command line prints it with ``-v``).
 
     Returns
     -------
@@ -324,6 +328,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
 
     estimate = _estimate(entry, rest_cage, pts, tolerance, min_ratio)
     check_free_memory(estimate, force, f"binding {plural(len(prims), 'prim')} to {cage_path}")
+    if on_estimate is not None:
+        on_estimate(estimate)
 
     total = sum(len(x) for x in pts)
     prepared = []

@@ -264,7 +264,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
               progress: bool | Callable[[int, int], None] | None = None,
               outside: str = "extend", rows_map=None, tolerance: float | None = None,
               min_ratio: float | None = MIN_RATIO, batches_map=None,
-              force: bool = False) -> list:
+              force: bool = False, on_estimate=None) -> list:
     """Bind prims of a USD file to a cage, into a new file that sublayers the input.
 
     Parameters
@@ -301,6 +301,8 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
         As in :func:`usd_somigliana.usd.bind`: bind even where the estimated peak memory
         exceeds the free memory (``--force``); otherwise such a bind is refused before it
         computes anything, and nothing is left at ``output_path``.
+    on_estimate : callable(BindEstimate), optional
+        As in :func:`usd_somigliana.usd.bind`.
 
     Returns
     -------
@@ -332,7 +334,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
                           weight_primvar=weight_primvar, mode=mode, progress=progress,
                           outside=outside,
                           rows_map=rows_map, tolerance=tolerance, min_ratio=min_ratio,
-                          batches_map=batches_map, force=force)
+                          batches_map=batches_map, force=force, on_estimate=on_estimate)
         finally:
             del stage
     bound = BoundPrims(result)
