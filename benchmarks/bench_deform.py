@@ -32,10 +32,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scene import N_POINTS, paper_cage, paper_points
 
 from usd_somigliana import deform, somigliana_coordinates, validate_cage
-from usd_somigliana.bindings import SomiglianaBinding
-from usd_somigliana.cage_motion import frame_quantities
-from usd_somigliana.evaluation import coefficient_matrix
-from usd_somigliana.rotations import exp_rotation
+from usd_somigliana.binding.objects import SomiglianaBinding
+from usd_somigliana.deformation.cage_motion import frame_quantities
+from usd_somigliana.deformation.evaluation import coefficient_matrix
+from usd_somigliana.geometry.rotations import exp_rotation
 
 
 def animated_cage(v: np.ndarray, n_frames: int) -> np.ndarray:

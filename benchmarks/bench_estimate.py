@@ -115,7 +115,7 @@ def child(case: str, points: int) -> dict:
 
     import usd_somigliana.usd as su
     from usd_somigliana import demo
-    from usd_somigliana._memory import release_free_memory
+    from usd_somigliana.util.memory import release_free_memory
 
     name, kind, tolerance, ratio = case.split(":")
     options = {"coordinates": kind, "tolerance": float(tolerance) or None}

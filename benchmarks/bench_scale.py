@@ -43,7 +43,7 @@ class _count_sampled_leaves:
     ``_sampled.SampledLeaves.leaf``, which returns None for a leaf it leaves whole)."""
 
     def __init__(self):
-        from usd_somigliana import _sampled
+        from usd_somigliana.compression import sampled as _sampled
 
         self.count, self._cls, self._original = 0, _sampled.SampledLeaves, \
             _sampled.SampledLeaves.leaf

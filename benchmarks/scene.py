@@ -45,7 +45,7 @@ def paper_cage() -> tuple[np.ndarray, np.ndarray]:
 
 def paper_points(cage_points, cage_faces, n: int = N_POINTS, seed: int = 0) -> np.ndarray:
     """(n, 3) seeded points strictly inside the cage."""
-    from usd_somigliana._kernels3d import winding_numbers
+    from usd_somigliana.kernels.rows3d import winding_numbers
 
     rng = np.random.default_rng(seed)
     lo, hi = cage_points.min(axis=0), cage_points.max(axis=0)

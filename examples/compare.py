@@ -22,13 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from usd_somigliana import (
-    deform,
-    green_coordinates,
-    mean_value_coordinates,
-    somigliana_coordinates,
-)
-from usd_somigliana.atomic import write_atomically
+from usd_somigliana import deform, green_coordinates, mean_value_coordinates, somigliana_coordinates
+from usd_somigliana.util.atomic import write_atomically
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _scenes import load_scene

@@ -39,7 +39,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana.usd as su  # registers the schema: import before opening any stage
-from usd_somigliana.atomic import write_atomically
+from usd_somigliana.util.atomic import write_atomically
 
 log = logging.getLogger("usd_somigliana.pipeline_hook")
 

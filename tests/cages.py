@@ -155,7 +155,7 @@ def inside_points_3d(v, f, n: int, rng, near: bool = True):
     points pushed inward from face centroids, edge midpoints and vertices by 1e-6 to 1e-2 of
     the cage size (for points on extended edge lines see dented_cube_edge_line_points)."""
     from usd_somigliana import green_coordinates  # noqa: F401  (winding test below)
-    from usd_somigliana._kernels3d import winding_numbers
+    from usd_somigliana.kernels.rows3d import winding_numbers
 
     lo, hi = v.min(0), v.max(0)
     size = np.linalg.norm(hi - lo)

@@ -13,8 +13,8 @@ from pxr import Gf, Usd, UsdGeom
 
 import usd_somigliana.usd as su
 from usd_somigliana import validate_cage
-from usd_somigliana.cage_checks import cage_problems, self_intersections
 from usd_somigliana.demo import limb_cage
+from usd_somigliana.geometry.cage_checks import cage_problems, self_intersections
 from usd_somigliana.usd.validation import validate
 
 # --- hand-made cages ----------------------------------------------------------------------
@@ -145,7 +145,7 @@ def test_reports_a_face_too_thin_for_float32():
 
 
 def test_reports_interpenetrating_boxes_and_agrees_with_the_winding_test():
-    from usd_somigliana.extension import overlapping_faces
+    from usd_somigliana.binding.extension import overlapping_faces
 
     v, f = two_boxes(0.5)
     problems = cage_problems(v, f)
@@ -410,7 +410,7 @@ def test_validate_reports_an_open_cage_that_nothing_is_bound_to():
 
 
 def test_validate_reports_a_bound_cage_problem_once_on_the_cage(monkeypatch):
-    from usd_somigliana import tolerances
+    from usd_somigliana.util import tolerances
 
     stage = _stage(*sliver_box())
     _name_cage(stage)

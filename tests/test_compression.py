@@ -197,7 +197,7 @@ def test_negligible_blocks_of_rank_zero_multiply_to_zero():
         parts = [(0, np.zeros((len(r), 0)), np.zeros((0, len(g0))))]
         parts += [(g, rows[np.ix_(r, cols)], None)
                   for g, cols in enumerate(small.column_groups) if g]
-        from usd_somigliana.compression import _pack
+        from usd_somigliana.compression.layout import pack_leaf as _pack
 
         leaves.append(_pack(parts, np.float64))
     zeroed = CompressedBinding("somigliana", dense.cage, dense.points, TOLERANCE, np.float64,
@@ -296,7 +296,7 @@ def _clusters(v: np.ndarray, n: int, rng) -> np.ndarray:
 def _sampled_outcomes():
     """Yield a list that records, for every leaf the compressor tried to build from samples,
     whether it did (True) or left it to be computed whole (False)."""
-    from usd_somigliana import _sampled
+    from usd_somigliana.compression import sampled as _sampled
 
     built, original = [], _sampled.SampledLeaves.leaf
 
@@ -344,21 +344,22 @@ def test_a_few_far_faces_span_the_far_field_and_a_few_points_fit_it(sampled_scen
     terms at every point: over a leaf small against the cage, the terms of one far face per
     cell span the far part of every binding column, and the basis fitted at its pivot rows
     (and a few random points) reproduces that far part at every point."""
-    from usd_somigliana import _sampled
-    from usd_somigliana._compressed_kernels import add_columns
+    from usd_somigliana.compression import leaves
+    from usd_somigliana.compression import sampled as _sampled
     from usd_somigliana.coordinates import prepare_points
+    from usd_somigliana.kernels.compressed import add_columns
     from usd_somigliana.kinds import kind
 
     v, f, x, _, _ = sampled_scene
     prepared = prepare_points(v, f, x)
-    compressor = compression._Compressor(kind("somigliana"), prepared.cage, TOLERANCE,
+    compressor = compression.build._Compressor(kind("somigliana"), prepared.cage, TOLERANCE,
                                          np.float64, prepared.geometry)
     S = compressor.sampled
     tried = 0
-    for leaf in compression._kd_leaves(prepared.evaluated, compression.LEAF_POINTS):
+    for leaf in compression.leaves.kd_leaves(prepared.evaluated, compression.LEAF_POINTS):
         pts = prepared.evaluated[leaf]
         near, gap = S.near(pts)
-        if near.mean() > _sampled.NEAR_SHARE or len(pts) < _sampled.MIN_POINTS:
+        if near.mean() > leaves.NEAR_SHARE or len(pts) < leaves.MIN_POINTS:
             continue
         rows = S.rows(pts)
         far = np.zeros_like(rows)                   # every far face's terms, 128 at a time
@@ -388,7 +389,7 @@ def test_sampled_and_whole_leaves_store_about_the_same(sampled_scene, monkeypatc
     """Building leaves from samples changes how the blocks are found, not what is kept:
     the stored size is within a fifth of the one from every entry."""
     v, f, x, small, _ = sampled_scene
-    monkeypatch.setattr(compression, "SAMPLED", False)
+    monkeypatch.setattr(compression.leaves, "SAMPLED", False)
     whole = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE)
     assert abs(small["somigliana"].nbytes / whole.nbytes - 1.0) <= 0.2
 
@@ -396,7 +397,7 @@ def test_sampled_and_whole_leaves_store_about_the_same(sampled_scene, monkeypatc
 def test_a_sampled_leaf_that_fails_its_check_is_computed_whole(monkeypatch):
     """Skeletons cut far too short interpolate badly: the check on the samples catches every
     such leaf, and the leaves computed whole instead keep the bound."""
-    from usd_somigliana import _sampled
+    from usd_somigliana.compression import sampled as _sampled
 
     v, f = _ellipsoid(3)
     x = _clusters(v, 1200, np.random.default_rng(5))
@@ -416,7 +417,7 @@ def test_batches_built_from_samples_on_a_worker_match_the_local_bind(sampled_sce
     from usd_somigliana.kinds import kind
 
     v, f, x, small, _ = sampled_scene
-    compression._WORKER_COMPRESSOR.clear()
+    compression.build._WORKER_COMPRESSOR.clear()
 
     def elsewhere(jobs):
         for indices, points in jobs:

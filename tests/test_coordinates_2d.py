@@ -16,14 +16,14 @@ import tolerances as tol
 from cages import POLYGONS_2D
 from numpy.testing import assert_allclose
 
-from usd_somigliana import _kernels2d as k2
 from usd_somigliana import (
     green_coordinates_2d,
     mean_value_coordinates_2d,
     somigliana_coordinates_2d,
     validate_polygon,
 )
-from usd_somigliana.bindings import SomiglianaBinding
+from usd_somigliana.binding.objects import SomiglianaBinding
+from usd_somigliana.kernels import rows2d as k2
 from usd_somigliana.reference2d import (
     reference_fields_2d,
     reference_green_2d,
@@ -278,7 +278,7 @@ def test_large_nu_vertex_matrices_tend_to_green(case):
 
 
 def test_large_nu_somigliana_deformation_is_green_deformation(case):
-    _, v, poly, x, b = case
+    _, v, _poly, x, b = case
     rng = np.random.default_rng(13)
     g = green_coordinates_2d(v, x)
     for _ in range(3):
@@ -375,7 +375,7 @@ def test_chunking_and_progress(fn):
 
 def test_import_compiles_nothing():
     code = ("import sys, usd_somigliana; "
-            "print('usd_somigliana._kernels2d' in sys.modules, 'numba' in sys.modules)")
+            "print('usd_somigliana.kernels.rows2d' in sys.modules, 'numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.split()[0] == "False"

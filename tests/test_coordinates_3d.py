@@ -7,11 +7,7 @@ import pytest
 import tolerances as tol
 from numpy.testing import assert_allclose
 
-from usd_somigliana import (
-    green_coordinates,
-    somigliana_coordinates,
-    validate_cage,
-)
+from usd_somigliana import green_coordinates, somigliana_coordinates, validate_cage
 
 NUS = (-0.5, 0.0, 0.3, 0.45, 0.499)
 
@@ -104,7 +100,7 @@ def test_green_coordinates_reproduce_linear_functions(bound):
 
 def test_outside_points_sum_to_zero():
     """Outside the cage sum_i T_i = 0 (the kernel itself, without the inside check)."""
-    from usd_somigliana import _kernels3d as k3
+    from usd_somigliana.kernels import rows3d as k3
 
     v, f = cages.icosphere(1)
     cage = validate_cage(v, f)
@@ -113,7 +109,7 @@ def test_outside_points_sum_to_zero():
     x = d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(1.05, 4.0, (40, 1))
     out = np.empty((len(x), 10 * len(v) + 7 * len(f)))
     k3.somigliana_chunk(cage, k3.face_geometry(cage), x, out)
-    from usd_somigliana.bindings import SomiglianaBinding
+    from usd_somigliana.binding.objects import SomiglianaBinding
 
     T = SomiglianaBinding(cage=cage, points=x, data=out).vertex_matrices(0.3)
     assert_allclose(T.sum(axis=1), 0.0, rtol=0, atol=tol.IDENTITY_RTOL)
@@ -292,7 +288,7 @@ def test_face_terms_sum_to_the_rows_and_subsets_are_exact(name):
     """Each face's own kernel terms (per corner, then per face) summed into the corners'
     vertices are the full rows, and a subset of the faces gives the same numbers bit for bit
     (what a compressed bind computes for only the faces it needs)."""
-    from usd_somigliana import _kernels3d as k3
+    from usd_somigliana.kernels import rows3d as k3
     from usd_somigliana.kinds import kind
 
     v, f = cages.icosphere(1)

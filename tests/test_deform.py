@@ -20,11 +20,11 @@ from numpy.testing import assert_allclose
 
 import usd_somigliana as us
 from usd_somigliana import deform
-from usd_somigliana.bindings import SomiglianaBinding
-from usd_somigliana.cage_motion import frame_quantities, swept_volumes, umeyama
+from usd_somigliana.binding.objects import SomiglianaBinding
 from usd_somigliana.deform import _evaluate
-from usd_somigliana.evaluation import coefficient_matrix
-from usd_somigliana.rotations import (
+from usd_somigliana.deformation.cage_motion import frame_quantities, swept_volumes, umeyama
+from usd_somigliana.deformation.evaluation import coefficient_matrix
+from usd_somigliana.geometry.rotations import (
     exp_rotation,
     from_gibbs_vector,
     gibbs_vector,
@@ -60,7 +60,7 @@ def bound_3d(name: str):
 
 
 def inside_points_2d(poly: np.ndarray, n: int, rng) -> np.ndarray:
-    from usd_somigliana._kernels2d import classify
+    from usd_somigliana.kernels.rows2d import classify
 
     p = us.validate_polygon(poly)
     cand = rng.uniform(poly.min(axis=0), poly.max(axis=0), size=(40 * n, 2))
@@ -706,7 +706,7 @@ def test_green_stretch_factor_of_lipman():
     """s_t = sqrt(|u~|^2|v|^2 - 2(u~.v~)(u.v) + |v~|^2|u|^2) / (sqrt(8) A): 1 at rest, the
     scale under a similarity, and sqrt((a^2 + b^2)/2) for a stretch of a right triangle's legs
     by a and b (the mean of the squared singular values)."""
-    from usd_somigliana.cage_motion import green_face_terms as _green_face_terms
+    from usd_somigliana.deformation.cage_motion import green_face_terms as _green_face_terms
 
     v, f = CAGES_3D["tetrahedron"]()
     cage = us.validate_cage(v, f)

@@ -19,11 +19,12 @@ from cages import icosphere
 from pxr import Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana.usd as su
-from usd_somigliana import _memory, compression, estimate
-from usd_somigliana.cage import validate_cage
+from usd_somigliana import compression, estimate
 from usd_somigliana.estimate import SLOW_MIN_RATIO, estimate_bind
+from usd_somigliana.geometry.cage import validate_cage
 from usd_somigliana.kinds import KINDS
 from usd_somigliana.usd import schema
+from usd_somigliana.util import memory
 
 CAGE, BODY = "/Cage", "/Body"
 
@@ -105,12 +106,12 @@ def test_bad_arguments_are_refused_naming_them(bad, name):
 def test_free_memory_reads_memavailable(tmp_path, monkeypatch):
     info = tmp_path / "meminfo"
     info.write_text("MemTotal:       24000000 kB\nMemAvailable:    1234 kB\n")
-    monkeypatch.setattr(_memory, "MEMINFO", str(info))
-    assert _memory.free_memory() == 1234 * 1024
+    monkeypatch.setattr(memory, "MEMINFO", str(info))
+    assert memory.free_memory() == 1234 * 1024
     info.write_text("MemTotal:       24000000 kB\n")
-    assert _memory.free_memory() is None
-    monkeypatch.setattr(_memory, "MEMINFO", str(tmp_path / "absent"))
-    assert _memory.free_memory() is None
+    assert memory.free_memory() is None
+    monkeypatch.setattr(memory, "MEMINFO", str(tmp_path / "absent"))
+    assert memory.free_memory() is None
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from cages import CAGES_3D, cube
 from numpy.testing import assert_allclose
 
 import usd_somigliana as us
-from usd_somigliana.rotations import exp_rotation
+from usd_somigliana.geometry.rotations import exp_rotation
 
 KINDS = [us.somigliana_coordinates, us.green_coordinates, us.mean_value_coordinates]
 VARIANTS = [{"blend": 0.0}, {"blend": 1.0, "bulge": 1.0, "poisson_ratio": 0.3},
@@ -116,7 +116,7 @@ def test_check_names_the_faces_of_a_cage_that_intersects_itself():
     from pxr import Usd, UsdGeom
 
     import usd_somigliana.usd as su
-    from usd_somigliana.extension import overlapping_faces
+    from usd_somigliana.binding.extension import overlapping_faces
     from usd_somigliana.usd.validation import validate
 
     v1, f1 = cube()
@@ -145,7 +145,7 @@ def test_the_garment_with_points_pushed_out_binds_and_deforms():
     its cage by small and large distances, and some put on the cage."""
     from cages import clothing_asset
 
-    from usd_somigliana.extension import closest_points
+    from usd_somigliana.binding.extension import closest_points
 
     cv, cf, dv, mv = clothing_asset()[:4]
     cage = us.validate_cage(cv, cf)

@@ -271,8 +271,8 @@ def test_distributed_compressed_bind_has_the_local_blocks_within_the_tolerance(
 
     bind_path, _ = bound
     shot_path = bind_path.parent / "shot.usda"
-    monkeypatch.setattr(compression, "LEAF_POINTS", 32)
-    monkeypatch.setattr(compression, "LEAF_BATCH", 2)
+    monkeypatch.setattr(compression.leaves, "LEAF_POINTS", 32)
+    monkeypatch.setattr(compression.build, "LEAF_BATCH", 2)
     options = {"time": 1, "bulge": 0.5, "tolerance": 1e-5, "min_ratio": None}
     spread, local = tmp_path / "spread.usdc", tmp_path / "local.usdc"
     farm.bind_distributed(shot_path, spread, CAGE, [BODY, DOTS], scheduler=scheduler,

@@ -13,14 +13,14 @@ from cages import CAGES_3D, POLYGONS_2D
 from numpy.testing import assert_allclose
 
 import usd_somigliana as us
-from usd_somigliana.atomic import atomic_output, write_atomically
-from usd_somigliana.mesh import (
+from usd_somigliana.geometry.mesh import (
     normal_solid_angles,
     polygon_topology,
     vertex_face_average,
     vertex_normals,
 )
-from usd_somigliana.text import join_words, plural
+from usd_somigliana.util.atomic import atomic_output, write_atomically
+from usd_somigliana.util.text import join_words, plural
 
 # --- atomic output -----------------------------------------------------------------------
 
@@ -127,7 +127,7 @@ def test_the_stale_sweep_removes_usd_save_temporaries_of_a_killed_writer(tmp_pat
     """A writer killed while USD saved its temporary leaves ours and USD's own (ours with
     6 random characters in place of the extension); the next writer removes both, and
     nothing of another output's."""
-    from usd_somigliana.atomic import remove_stale
+    from usd_somigliana.util.atomic import remove_stale
 
     target = tmp_path / "farm.25-48.usdc"
     left = [tmp_path / ".farm.25-48.tmp-40a04639.usdc",

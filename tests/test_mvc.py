@@ -10,7 +10,7 @@ import tolerances as tol
 from numpy.testing import assert_allclose
 
 from usd_somigliana import mean_value_coordinates, validate_cage
-from usd_somigliana._mvc import mean_value_chunk_3d
+from usd_somigliana.kernels.mean_value import mean_value_chunk_3d
 from usd_somigliana.reference import triangle_rule
 
 CONVEX = ("tetrahedron", "cube", "icosphere")

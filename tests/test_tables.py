@@ -16,7 +16,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 import usd_somigliana as us
 import usd_somigliana.usd as su
-from usd_somigliana.bindings import SomiglianaBinding
+from usd_somigliana.binding.objects import SomiglianaBinding
 from usd_somigliana.cli import build_parser
 from usd_somigliana.kinds import KIND_NAMES, KINDS, kind, kind_of
 from usd_somigliana.parameters import DEFORM_PARAMETERS, OVERRIDABLE, PARAMETERS
@@ -99,16 +99,28 @@ def test_command_line_options_come_from_the_table():
 
 # --- the kind table ----------------------------------------------------------------------
 
+#: The public coordinate functions of each kind (3D, 2D).
+COORDINATES = {
+    "somigliana": (us.somigliana_coordinates, us.somigliana_coordinates_2d),
+    "green": (us.green_coordinates, us.green_coordinates_2d),
+    "meanValue": (us.mean_value_coordinates, us.mean_value_coordinates_2d),
+}
+
+
+def test_every_kind_has_public_coordinate_functions():
+    assert sorted(COORDINATES) == sorted(k.name for k in KINDS)
+
+
 @pytest.mark.parametrize("entry", KINDS, ids=lambda k: k.name)
 @pytest.mark.parametrize("dim", [3, 2])
 def test_each_kind_stores_the_fields_the_table_says(entry, dim):
     if dim == 3:
         v, f = CAGES_3D["cube"]()
         pts = inside_points_3d(v, f, 5, np.random.default_rng(0))
-        binding = entry.compute(v, f, pts)
+        binding = COORDINATES[entry.name][0](v, f, pts)
     else:
         poly = POLYGONS_2D["square"]()
-        binding = entry.compute_2d(poly, [[0.3, 0.4], [0.6, 0.5]])
+        binding = COORDINATES[entry.name][1](poly, [[0.3, 0.4], [0.6, 0.5]])
     assert kind_of(binding) is entry and binding.kind == entry.name
     vertex, face = binding.fields()
     n, V, F = binding.n_points, binding.cage.n_vertices, binding.cage.n_faces

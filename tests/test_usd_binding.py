@@ -595,7 +595,7 @@ def test_bind_refuses_a_face_too_thin_for_float32_and_check_reports_it(monkeypat
     assert not stage.GetPrimAtPath("/Body").HasAPI(su.SCHEMA_NAME)   # nothing authored
     # A binding made before the check (threshold off) reads and deforms, and check says why
     # it should be rebound.
-    from usd_somigliana import tolerances
+    from usd_somigliana.util import tolerances
 
     monkeypatch.setattr(tolerances, "THIN_FACE", 0.0)
     su.bind(stage, "/Cage", "/Body")

@@ -853,7 +853,7 @@ def test_stretch_primvars_are_baked_on_request(tmp_path):
     """For look development: per-point area and principal stretch, time sampled with the
     points, from the binding attribute or the deform option; 1 at the rest pose."""
     from usd_somigliana import demo
-    from usd_somigliana.mesh import polygon_topology, stretch_measures
+    from usd_somigliana.geometry.mesh import polygon_topology, stretch_measures
 
     scene = demo.write_demo_scene(tmp_path / "scene.usda", n_around=12, n_rows=8, n_rings=4,
                                   frames=8)

@@ -5,10 +5,7 @@ arrays and never imports pxr. Importing the package compiles nothing: the numba 
 compile (or load from their on-disk cache) on first use.
 """
 
-from ._plugin_path import schema_plugin_path
-from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
-from .cage import validate_cage, validate_polygon
-from .checks import ParameterError
+from .binding.objects import GreenBinding, MeanValueBinding, SomiglianaBinding
 from .compression import CompressedBinding
 from .coordinates import green_coordinates, mean_value_coordinates, somigliana_coordinates
 from .coordinates2d import (
@@ -17,6 +14,9 @@ from .coordinates2d import (
     somigliana_coordinates_2d,
 )
 from .deform import deform
+from .geometry.cage import validate_cage, validate_polygon
+from .util.checks import ParameterError
+from .util.plugin_path import schema_plugin_path
 
 __version__ = "0.1.0"
 

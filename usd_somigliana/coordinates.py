@@ -2,7 +2,7 @@
 
 :func:`somigliana_coordinates`, :func:`green_coordinates` and :func:`mean_value_coordinates`
 validate a closed triangle cage and the query points, refuse points that are not strictly
-inside, and fill a binding (:mod:`usd_somigliana.bindings`) chunk by chunk with the compiled
+inside, and fill a binding (:mod:`usd_somigliana.binding.objects`) chunk by chunk with the compiled
 closed-form kernels, so that the working set stays bounded whatever the number of points.
 The 2D counterparts live in :mod:`usd_somigliana.coordinates2d` and share
 :func:`fill_chunks` and :func:`refuse_outside`.
@@ -15,13 +15,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import tolerances as tol
-from ._progress import make_progress
-from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
-from .cage import as_query_points, validate_cage
-from .checks import check_choice, check_chunk_size, check_dtype
-from .compression import check_tolerance
-from .signals import check_terminated
+from .binding.extension import OUTSIDE_MODES, anchor_points, closest_points
+from .binding.objects import GreenBinding, MeanValueBinding, SomiglianaBinding
+from .compression import compress
+from .geometry.cage import as_query_points, validate_cage
+from .kinds import kind
+from .parameters import check_tolerance
+from .util import tolerances as tol
+from .util.checks import check_choice, check_chunk_size, check_dtype
+from .util.progress import make_progress
+from .util.signals import check_terminated
 
 __all__ = [
     "DEFAULT_CHUNK",
@@ -34,13 +37,10 @@ __all__ = [
     "coordinate_chunks",
     "fill_chunks",
     "green_coordinates",
-    "green_rows",
     "mean_value_coordinates",
-    "mean_value_rows",
     "prepare_points",
     "refuse_outside",
     "somigliana_coordinates",
-    "somigliana_rows",
 ]
 
 #: Default number of points computed per chunk, at most: bounds the working set (the kernels
@@ -93,8 +93,7 @@ def _prepare_3d(cage_points, cage_faces, points, chunk_size, outside: str = "err
 
     Returns (cage, face geometry, points, the points the kernels evaluate, extension or None).
     """
-    from . import _kernels3d as k3
-    from .extension import OUTSIDE_MODES, anchor_points, closest_points
+    from .kernels import rows3d as k3
 
     check_choice(outside, "outside", OUTSIDE_MODES)
     cage = validate_cage(cage_points, cage_faces)
@@ -117,8 +116,6 @@ def _prepare_3d(cage_points, cage_faces, points, chunk_size, outside: str = "err
 def _compressed(kind_name, cage_points, cage_faces, points, chunk_size, outside, tolerance,
                 dtype, progress):
     """The compressed binding of a kind (:mod:`usd_somigliana.compression`)."""
-    from .compression import compress
-    from .kinds import kind
 
     prepared = prepare_points(cage_points, cage_faces, points, chunk_size=chunk_size,
                               outside=outside)
@@ -127,33 +124,9 @@ def _compressed(kind_name, cage_points, cage_faces, points, chunk_size, outside,
 
 
 def _extended(binding, extension):
-    """The binding with its :class:`usd_somigliana.extension.Extension` (or None)."""
+    """The binding with its :class:`usd_somigliana.binding.extension.Extension` (or None)."""
     binding.extension = extension
     return binding
-
-
-def somigliana_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
-    """Write the (m, 10 V + 7 F) float64 Somigliana rows of ``points`` into ``out``."""
-    from . import _kernels3d as k3
-
-    k3.somigliana_chunk(cage, geo, points, out)
-
-
-def green_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
-    """Write the (m, V + F) float64 Green rows (phi then psi) of ``points`` into ``out``."""
-    from . import _kernels3d as k3
-
-    V = cage.n_vertices
-    phi, psi = np.empty((len(points), V)), np.empty((len(points), cage.n_faces))
-    k3.green_chunk(cage, geo, points, phi, psi)
-    out[:, :V], out[:, V:] = phi, psi
-
-
-def mean_value_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
-    """Write the (m, V) float64 mean value rows of ``points`` into ``out``."""
-    from . import _mvc
-
-    _mvc.mean_value_chunk_3d(cage.points, cage.faces, points, out)
 
 
 @dataclass
@@ -239,8 +212,7 @@ def block_rows(kind_name: str, cage_points, cage_faces, points, *,
     (m, B) float32 array
         B = 10 V + 7 F (somigliana), V + F (green) or V (meanValue).
     """
-    from . import _kernels3d as k3
-    from .kinds import kind
+    from .kernels import rows3d as k3
 
     entry = kind(kind_name)
     cage = validate_cage(cage_points, cage_faces)
@@ -266,7 +238,7 @@ def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel)
     (one C-contiguous float64 array per width). For float64 storage those are slices of the
     results; for float32 they are one reused float64 chunk buffer each, rounded into the
     results, so the working set stays O(chunk) and the results take half the memory.
-    Progress (see :func:`usd_somigliana._progress.make_progress`) is reported after every
+    Progress (see :func:`usd_somigliana.util.progress.make_progress`) is reported after every
     chunk.
     """
     outs = [np.empty((n, w), dtype=dtype) for w in widths]
@@ -317,7 +289,7 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         in an overlap of a cage that intersects itself). "error" refuses them, counting each
         category and giving the farthest distance. "extend" (the default) binds them too: each gets an
         anchor just inside its closest face, whose coordinates are stored, and is carried by
-        that face's deformation gradient at every frame (:mod:`usd_somigliana.extension`;
+        that face's deformation gradient at every frame (:mod:`usd_somigliana.binding.extension`;
         docs/theory.md section 10); ``binding.extension`` says which points and how far.
     tolerance : float in [0, 0.1), optional
         None (or 0): the dense binding, exact to float64 round-off. A number: a
@@ -368,7 +340,7 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     >>> bool(np.allclose(T.sum(axis=1), np.eye(3)))
     True
     """
-    from . import _kernels3d as k3
+    from .kernels import rows3d as k3
 
     dtype = check_dtype(dtype)
     tolerance = check_tolerance(tolerance)
@@ -422,7 +394,7 @@ def green_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None
     >>> bool(np.allclose(x, [[0.2, 0.2, 0.2]]))
     True
     """
-    from . import _kernels3d as k3
+    from .kernels import rows3d as k3
 
     dtype = check_dtype(dtype)
     tolerance = check_tolerance(tolerance)
@@ -471,7 +443,7 @@ def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     Uses the per-triangle half-angle formulation of Ju, Schaefer and Warren (2005), which
     stays accurate for points close to a face or a vertex.
     """
-    from . import _mvc
+    from .kernels import mean_value
 
     dtype = check_dtype(dtype)
     tolerance = check_tolerance(tolerance)
@@ -481,6 +453,6 @@ def mean_value_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     cage, _, pts, at, ext = _prepare_3d(cage_points, cage_faces, points, chunk_size, outside)
     (w,) = fill_chunks(pts.shape[0], [cage.n_vertices], dtype, chunk_size, progress,
                        "mean value bind",
-                       lambda a, b, out: _mvc.mean_value_chunk_3d(cage.points, cage.faces,
+                       lambda a, b, out: mean_value.mean_value_chunk_3d(cage.points, cage.faces,
                                                                   at[a:b], out))
     return _extended(MeanValueBinding(cage=cage, points=pts, vertex_weights=w), ext)

@@ -4,9 +4,9 @@ The 2D counterparts of :func:`usd_somigliana.somigliana_coordinates`,
 :func:`usd_somigliana.green_coordinates` and :func:`usd_somigliana.mean_value_coordinates`.
 A polygon cage is a (V, 2) array of counter-clockwise vertices; edge k runs from vertex k to
 vertex k + 1 (mod V) and plays the role of a 3D face (so F = V). The bindings are the same
-objects as in 3D, with the 2D stored layout of :mod:`usd_somigliana.bindings` (per vertex
+objects as in 3D, with the 2D stored layout of :mod:`usd_somigliana.binding.objects` (per vertex
 phi, w, S_xx, S_yy, S_xy; per edge psi, H_xx, H_yy, H_xy). Every segment integral is
-evaluated exactly (see :mod:`usd_somigliana._kernels2d`), so the coordinates stay accurate to
+evaluated exactly (see :mod:`usd_somigliana.kernels.rows2d`), so the coordinates stay accurate to
 float64 round-off for points arbitrarily close to the cage.
 """
 
@@ -16,11 +16,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import tolerances as tol
-from .bindings import GreenBinding, MeanValueBinding, SomiglianaBinding
-from .cage import Polygon, as_query_points, validate_polygon
-from .checks import check_chunk_size, check_dtype
+from .binding.objects import GreenBinding, MeanValueBinding, SomiglianaBinding
 from .coordinates import fill_chunks, refuse_outside
+from .geometry.cage import Polygon, as_query_points, validate_polygon
+from .util import tolerances as tol
+from .util.checks import check_chunk_size, check_dtype
 
 __all__ = ["green_coordinates_2d", "mean_value_coordinates_2d", "somigliana_coordinates_2d"]
 
@@ -29,7 +29,7 @@ Progress = bool | Callable[[int, int], None] | None
 
 def _prepare(cage_points, points, chunk_size) -> tuple[Polygon, np.ndarray]:
     """Validate the inputs and refuse points that are not strictly inside the polygon."""
-    from . import _kernels2d as k2
+    from .kernels import rows2d as k2
 
     poly = validate_polygon(cage_points)
     pts = as_query_points(points, 2)
@@ -95,7 +95,7 @@ def somigliana_coordinates_2d(cage_points, points, *, chunk_size: int | None = N
     >>> bool(np.allclose(T.sum(axis=1), np.eye(2)))
     True
     """
-    from . import _kernels2d as k2
+    from .kernels import rows2d as k2
 
     dtype = check_dtype(dtype)
     poly, pts = _prepare(cage_points, points, chunk_size)
@@ -145,7 +145,7 @@ def green_coordinates_2d(cage_points, points, *, chunk_size: int | None = None,
     >>> bool(np.allclose(x, [[0.2, 0.3]]))
     True
     """
-    from . import _kernels2d as k2
+    from .kernels import rows2d as k2
 
     dtype = check_dtype(dtype)
     poly, pts = _prepare(cage_points, points, chunk_size)
@@ -196,7 +196,7 @@ def mean_value_coordinates_2d(cage_points, points, *, chunk_size: int | None = N
     >>> m.vertex_weights.round(6).tolist()
     [[0.25, 0.25, 0.25, 0.25]]
     """
-    from . import _kernels2d as k2
+    from .kernels import rows2d as k2
 
     dtype = check_dtype(dtype)
     poly, pts = _prepare(cage_points, points, chunk_size)

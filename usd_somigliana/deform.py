@@ -3,8 +3,8 @@
 :func:`deform` checks a binding, the deformed cage (one frame or a batch) and the evaluation
 parameters (:mod:`usd_somigliana.parameters`), then evaluates the binding's kind
 (:mod:`usd_somigliana.kinds`): the Somigliana deformation analyses each frame of the cage
-(:mod:`usd_somigliana.cage_motion`) and evaluates the points with one matrix product per batch
-of frames (:mod:`usd_somigliana.evaluation`); Green and mean value bindings are linear in
+(:mod:`usd_somigliana.deformation.cage_motion`) and evaluates the points with one matrix product per batch
+of frames (:mod:`usd_somigliana.deformation.evaluation`); Green and mean value bindings are linear in
 the cage.
 """
 
@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .checks import ParameterError, check_dtype
-from .evaluation import PRODUCT_BYTES
+from .binding.extension import face_gradients
+from .deformation.evaluation import PRODUCT_BYTES
 from .kinds import kind_of
 from .parameters import DEFORM_PARAMETERS
+from .util.checks import ParameterError, check_dtype
 
 __all__ = ["deform"]
 
@@ -197,7 +198,6 @@ def _evaluate_kind(entry, binding, frames, values: dict, dtype: np.dtype,
     extension = getattr(binding, "extension", None)
     if extension is not None:
         # x~ = f(anchor) + G_k (x - anchor): the anchors' rows gave f(anchor)
-        from .extension import face_gradients
 
         G = face_gradients(binding.cage, frames, extension.face)
         out[:, extension.index] += np.einsum("fkab,kb->fka", G, extension.offset)

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_atomically
-from .mesh import polygon_topology, vertex_normals
+from .geometry.mesh import polygon_topology, vertex_normals
+from .util.atomic import write_atomically
 
 __all__ = [
     "DemoResult",

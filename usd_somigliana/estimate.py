@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._memory import free_memory
 from .compression import (
     GROUP_ELEMENTS,
     MIN_RATIO,
@@ -45,8 +44,11 @@ from .compression import (
     leaf_points,
 )
 from .coordinates import CHUNK_BYTES, DEFAULT_CHUNK
+from .kernels import thread_count
 from .kinds import kind as kind_entry
-from .text import size_text
+from .util.checks import ParameterError
+from .util.memory import free_memory
+from .util.text import size_text
 
 __all__ = [
     "SLOW_MIN_RATIO",
@@ -277,7 +279,6 @@ def estimate_bind(n_points, n_cage_vertices: int, n_cage_faces: int,
     >>> e.dense_bytes == 1728 * (10 * 642 + 7 * 1280) * 4, e.compressed
     (True, False)
     """
-    from .checks import ParameterError
 
     entry = kind_entry(kind, "kind")
     tolerance = check_tolerance(tolerance)
@@ -297,9 +298,7 @@ def estimate_bind(n_points, n_cage_vertices: int, n_cage_faces: int,
         raise ParameterError("leaves", f"must give one leaf plan per prim: {len(counts)} "
                                        f"prims, {len(plans)} plans")
     if threads is None:
-        import numba
-
-        threads = int(numba.config.NUMBA_NUM_THREADS)
+        threads = thread_count()
     threads = max(1, int(threads))
     parts = [_one_prim(entry, int(n), int(n_cage_vertices), int(n_cage_faces), tolerance,
                        min_ratio, plan, threads) for n, plan in zip(counts, plans)]

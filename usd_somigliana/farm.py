@@ -38,12 +38,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._progress import make_progress
-from .atomic import remove_stale
-from .checks import ParameterError
 from .compression import compress_batch
-from .signals import check_terminated
-from .text import plural
+from .coordinates import block_rows
+from .util.atomic import remove_stale
+from .util.checks import ParameterError
+from .util.progress import make_progress
+from .util.signals import check_terminated
+from .util.text import plural
 
 __all__ = ["Chunk", "FarmError", "FarmReport", "bake_chunk", "bind_distributed", "cluster",
            "deform_chunked", "plan_chunks"]
@@ -388,7 +389,7 @@ def deform_chunked(input_path, output_path, frames, chunk: int, *,
     Notes
     -----
     No partial file is left: each chunk and the output are written to a temporary file
-    and moved into place when complete (:mod:`usd_somigliana.atomic`); the temporary
+    and moved into place when complete (:mod:`usd_somigliana.util.atomic`); the temporary
     files of attempts lost with their worker are removed by the rerun and at the end.
     """
     from .usd.evaluate import plan_deform
@@ -498,7 +499,6 @@ def _bake(report: FarmReport, todo: list, source: str, within: str, options: dic
 def _bind_rows(kind_name: str, cage_points: np.ndarray, cage_faces: np.ndarray,
                points: np.ndarray) -> np.ndarray:
     """The float32 coordinate rows of points the kernels evaluate (a bind task)."""
-    from .coordinates import block_rows
 
     return block_rows(kind_name, cage_points, cage_faces, points)
 

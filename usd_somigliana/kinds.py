@@ -2,8 +2,8 @@
 
 A coordinate kind (Somigliana, Green, mean value) is defined once in :data:`KINDS`: its name
 (the ``somigliana:coordinates`` token, the ``--coordinates`` choice and ``binding.kind``), its
-binding class, its 3D and 2D coordinate functions, how many numbers it stores per cage vertex
-and per cage face, which evaluation parameters of :mod:`usd_somigliana.parameters` it reads,
+binding class, its row kernels, how many numbers it stores per cage vertex and per cage
+face, which evaluation parameters of :mod:`usd_somigliana.parameters` it reads,
 and how it deforms. :func:`usd_somigliana.deform` dispatches through it, the USD layer binds,
 stores, reads and checks through it, and the command line lists it. Adding a kind means
 adding its binding class, its functions and one entry here. This module imports nothing of
@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from .bindings import (
+from .binding.objects import (
     FACE_FIELDS_2D,
     FACE_FIELDS_3D,
     VERTEX_FIELDS_2D,
@@ -24,22 +24,16 @@ from .bindings import (
     MeanValueBinding,
     SomiglianaBinding,
 )
-from .checks import ParameterError
-from .coordinates import (
-    green_coordinates,
+from .binding.rows import (
+    green_face_terms,
     green_rows,
-    mean_value_coordinates,
     mean_value_rows,
-    somigliana_coordinates,
+    somigliana_face_terms,
     somigliana_rows,
 )
-from .coordinates2d import (
-    green_coordinates_2d,
-    mean_value_coordinates_2d,
-    somigliana_coordinates_2d,
-)
-from .evaluation import evaluate_green, evaluate_mean_value, evaluate_somigliana
+from .deformation.evaluation import evaluate_green, evaluate_mean_value, evaluate_somigliana
 from .parameters import DEFORM_PARAMETERS, Parameter
+from .util.checks import ParameterError
 
 __all__ = ["KINDS", "KIND_NAMES", "CoordinateKind", "kind", "kind_of"]
 
@@ -54,13 +48,14 @@ class CoordinateKind:
         ``"somigliana"``, ``"green"`` or ``"meanValue"``: the USD token, the command-line
         choice and ``binding.kind``.
     binding : type
-        Its binding class (:mod:`usd_somigliana.bindings`).
-    compute, compute_2d : callable
-        The coordinate functions, ``compute(cage_points, cage_faces, points, **options)``
-        and ``compute_2d(cage_points, points, **options)``.
+        Its binding class (:mod:`usd_somigliana.binding.objects`).
     rows : callable
         The 3D row kernel, ``rows(cage, geometry, points, out)``: the float64 rows in the
         stored layout (for :func:`usd_somigliana.coordinates.coordinate_chunks`).
+    face_terms : callable or None
+        ``face_terms(cage, geometry, points, faces)``: the per-face terms whose sums are the
+        rows (:mod:`usd_somigliana.binding.rows`), from which a compression builds leaves
+        out of samples; None for a kind whose rows are not such sums.
     fields_3d, fields_2d : (int, int)
         Numbers stored per (point, cage vertex) and per (point, cage face).
     parameters : tuple of str
@@ -68,16 +63,15 @@ class CoordinateKind:
         validated and ignored.
     evaluate : callable
         ``evaluate(binding, frames, *, dtype, product_bytes, **parameters)``: the deformation
-        of validated (f, V, d) frames (:mod:`usd_somigliana.evaluation`).
+        of validated (f, V, d) frames (:mod:`usd_somigliana.deformation.evaluation`).
     doc : str
         One line: what the coordinates are.
     """
 
     name: str
     binding: type
-    compute: Callable
-    compute_2d: Callable
     rows: Callable
+    face_terms: Callable | None
     fields_3d: tuple[int, int]
     fields_2d: tuple[int, int]
     parameters: tuple[str, ...]
@@ -97,21 +91,19 @@ class CoordinateKind:
 #: Every coordinate kind, in the order the command line and the schema list them.
 KINDS: tuple[CoordinateKind, ...] = (
     CoordinateKind(
-        "somigliana", SomiglianaBinding, somigliana_coordinates, somigliana_coordinates_2d,
-        somigliana_rows,
+        "somigliana", SomiglianaBinding, somigliana_rows, somigliana_face_terms,
         (len(VERTEX_FIELDS_3D), len(FACE_FIELDS_3D)),
         (len(VERTEX_FIELDS_2D), len(FACE_FIELDS_2D)),
         tuple(p.name for p in DEFORM_PARAMETERS), evaluate_somigliana,
         "Somigliana coordinates: 3x3 matrix weights from linear elasticity "
         "(Chen, de Goes, Desbrun 2023)"),
     CoordinateKind(
-        "green", GreenBinding, green_coordinates, green_coordinates_2d, green_rows,
+        "green", GreenBinding, green_rows, green_face_terms,
         (1, 1), (1, 1), (),
         evaluate_green,
         "Green coordinates: vertex weights and face-normal weights (Lipman et al. 2008)"),
     CoordinateKind(
-        "meanValue", MeanValueBinding, mean_value_coordinates, mean_value_coordinates_2d,
-        mean_value_rows, (1, 0), (1, 0), (), evaluate_mean_value,
+        "meanValue", MeanValueBinding, mean_value_rows, None, (1, 0), (1, 0), (), evaluate_mean_value,
         "mean value coordinates: vertex weights, linear in the cage (Ju et al. 2005)"),
 )
 
@@ -138,11 +130,8 @@ def kind_of(binding) -> CoordinateKind:
         If ``binding`` is not one of the binding classes (the message names ``binding``).
     """
     entry = _BY_CLASS.get(type(binding))
-    if entry is None:
-        from .compression import CompressedBinding
-
-        if isinstance(binding, CompressedBinding):
-            return kind(binding.kind)
+    if entry is None and getattr(type(binding), "is_compressed", False):
+        return kind(binding.kind)       # a CompressedBinding (of the layer above this one)
     if entry is None:
         names = ", ".join(k.binding.__name__ for k in KINDS[:-1])
         raise ParameterError("binding", f"must be a {names} or {KINDS[-1].binding.__name__}; "

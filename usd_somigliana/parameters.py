@@ -18,15 +18,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import ParameterError, check_bool, check_choice, check_real, interval_text
+from .util.checks import ParameterError, check_bool, check_choice, check_real, interval_text
 
 __all__ = [
     "BIND_OPTIONS",
+    "DEFAULT_TOLERANCE",
     "DEFORM_PARAMETERS",
+    "MAX_TOLERANCE",
     "NAMESPACE",
     "OVERRIDABLE",
     "PARAMETERS",
     "Parameter",
+    "check_tolerance",
     "parameter",
 ]
 
@@ -278,3 +281,27 @@ DEFORM_PARAMETERS: tuple[Parameter, ...] = tuple(p for p in PARAMETERS if p.scop
 def parameter(name: str) -> Parameter:
     """The entry of a parameter by its Python name."""
     return _BY_NAME[name]
+
+
+# --- the compression tolerance of a bind ---------------------------------------------------
+
+#: Tolerances at or above this are refused (a tenth of the cage is no longer a deformer).
+MAX_TOLERANCE = 0.1
+
+#: The tolerance ``usdsomigliana bind`` compresses with unless told (``--tolerance``).
+DEFAULT_TOLERANCE = 1e-5
+
+
+def check_tolerance(tolerance, name: str = "tolerance") -> float | None:
+    """None (dense, exact), or a real number in (0, :data:`MAX_TOLERANCE`); 0 means None."""
+    if tolerance is None:
+        return None
+    if isinstance(tolerance, (bool, np.bool_)) or not isinstance(
+            tolerance, (int, float, np.integer, np.floating)):
+        raise ParameterError(name, f"must be None or a number in [0, {MAX_TOLERANCE:g}); got "
+                                   f"{tolerance!r}")
+    value = float(tolerance)
+    if not (math.isfinite(value) and 0.0 <= value < MAX_TOLERANCE):
+        raise ParameterError(name, f"must be None or a number in [0, {MAX_TOLERANCE:g}) (a "
+                                   f"fraction of the cage's extent); got {tolerance!r}")
+    return value or None

@@ -3,7 +3,7 @@
 This module evaluates the 2D Somigliana matrices T_i and K_k, the stored nu-independent
 fields of the 2D binding layout and the 2D Green coordinates by brute-force composite
 Gauss-Legendre quadrature of their *defining* integrals (docs/theory.md sections 2-3, the
-module docstring of :mod:`usd_somigliana.bindings`), with no closed-form step in between.
+module docstring of :mod:`usd_somigliana.binding.objects`), with no closed-form step in between.
 It exists to check the closed form of :mod:`usd_somigliana.coordinates2d`: the kernels are
 smooth on every edge for a point away from the cage, so the rule converges exponentially
 there; it has no near-singular treatment and is not meant for points close to the cage.
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cage import as_query_points, validate_polygon
+from .geometry.cage import as_query_points, validate_polygon
 from .parameters import parameter
 
 __all__ = ["reference_fields_2d", "reference_green_2d", "reference_somigliana_2d"]
@@ -81,7 +81,7 @@ def reference_somigliana_2d(cage_points, points, poisson_ratio: float, *, order:
         K_k = int over edge k of K(y - x) ds (mu = 1).
     """
     nu = parameter("poisson_ratio").check(poisson_ratio)
-    poly, x, r, wt, t = _prepare(cage_points, points, order, subdivisions)
+    poly, _x, r, wt, t = _prepare(cage_points, points, order, subdivisions)
     a = 1.0 / (2.0 * np.pi)
     b = a / (4.0 * (1.0 - nu))
     rr = np.einsum("...i,...i->...", r, r)
@@ -112,7 +112,7 @@ def reference_fields_2d(cage_points, points, *, order: int = 24, subdivisions: i
     w J = (1/2pi) sum_e (n a^T - a n^T), a = int_e N_i r/|r|^2 ds (J the +90 degree rotation);
     S = (1/pi) sum_e d_e int_e N_i r r^T/|r|^4 ds with d_e = (x - y).n. Per edge:
     psi = -(1/2pi) int log|r| ds and H = (1/4pi) int r r^T/|r|^2 ds. Symmetric entries in the
-    order xx, yy, xy (see :mod:`usd_somigliana.bindings`).
+    order xx, yy, xy (see :mod:`usd_somigliana.binding.objects`).
 
     Parameters
     ----------
@@ -167,7 +167,7 @@ def reference_green_2d(cage_points, points, *, order: int = 24, subdivisions: in
     psi : (N, V) float64 array
         -(1/2pi) int_k log|r| ds, multiplying the outward unit normal of edge k.
     """
-    poly, x, r, wt, t = _prepare(cage_points, points, order, subdivisions)
+    poly, _x, r, wt, t = _prepare(cage_points, points, order, subdivisions)
     rr = np.einsum("...i,...i->...", r, r)
     rn = np.einsum("...i,...i->...", r, poly.normals[None, :, None, :])
     phi = _to_vertices(np.einsum("vq,nvq->nv", wt * (1.0 - t), rn / rr),

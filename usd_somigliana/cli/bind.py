@@ -5,8 +5,9 @@ from __future__ import annotations
 import sys
 import time
 
+from ..binding.extension import OUTSIDE_MODES
 from ..compression import DEFAULT_TOLERANCE, MAX_TOLERANCE, MIN_RATIO
-from ..extension import OUTSIDE_MODES
+from ..farm import bind_distributed
 from ..kinds import KIND_NAMES
 from .common import existing_file, log_lines, progress, say
 from .options import (
@@ -75,7 +76,6 @@ def run(args) -> int:
                    outside=args.outside, tolerance=tolerance, min_ratio=args.min_ratio,
                    force=args.force, on_estimate=_announce(args), **parameters(args))
     if args.workers is not None or args.scheduler is not None:
-        from ..farm import bind_distributed
         bound = bind_distributed(args.input, args.out, args.cage, args.meshes,
                                  workers=args.workers, scheduler=args.scheduler,
                                  log=log_lines(), **options)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..text import plural
+from ..util.text import plural
 from .common import open_stage
 from .options import prim_path, time_code
 

@@ -8,8 +8,9 @@ import os
 import sys
 import time
 
+from ..farm import chunk_folder, deform_chunked, plan_chunks
 from ..parameters import OVERRIDABLE
-from ..text import plural
+from ..util.text import plural
 from .common import existing_file, log_lines, masked_prims, progress, say
 from .options import PROG, add_cluster, add_parameters, frames, parameters, positive_int, prim_paths
 
@@ -86,11 +87,9 @@ def run(args) -> int:
 
 
 def _deform_chunked(args, prims, start: float) -> int:
-    from ..farm import chunk_folder, plan_chunks
 
     if args.plan:
         return _print_plan(args, plan_chunks(args.out, args.frames, args.chunk), prims)
-    from ..farm import deform_chunked
 
     report = deform_chunked(args.input, args.out, args.frames, args.chunk,
                             workers=args.workers, scheduler=args.scheduler, prims=prims,
@@ -108,7 +107,6 @@ def _deform_chunked(args, prims, start: float) -> int:
 def _print_plan(args, chunks, prims) -> int:
     """The farm plan as JSON on stdout: each chunk's command, then the stitch command. The
     chunk folder is created, so that the commands run as printed."""
-    from ..farm import chunk_folder
     from ..usd import plan_deform
     from ..usd.files import check_paths, open_input
 

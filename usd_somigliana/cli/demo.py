@@ -5,7 +5,9 @@ from __future__ import annotations
 import os
 import sys
 
-from ..text import size_text
+from .. import schema_plugin_path
+from ..demo import run_demo
+from ..util.text import size_text
 from .common import progress, say
 from .options import PROG
 
@@ -23,8 +25,6 @@ def add_parser(sub, common) -> None:
 
 
 def run(args) -> int:
-    from .. import schema_plugin_path
-    from ..demo import run_demo
 
     result = run_demo(args.outdir, progress=progress())
     def rel(path) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from ..text import plural, ratio_text, size_text
+from ..util.text import plural, ratio_text, size_text
 from .common import fmt, open_stage
 from .options import PROG
 

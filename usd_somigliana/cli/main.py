@@ -9,9 +9,11 @@ import os
 import re
 import sys
 
-from ..checks import ParameterError
+from .. import __version__
+from ..farm import FarmError
 from ..parameters import BIND_OPTIONS
-from ..signals import Terminated, terminate_on_signals
+from ..util.checks import ParameterError
+from ..util.signals import Terminated, terminate_on_signals
 from . import bind, check, deform, demo, info, stitch
 from .common import DataError
 from .options import PROG, joined_frame_specs
@@ -31,7 +33,6 @@ To view the results in usdview, register the schema first:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of ``usdsomigliana`` (subcommands bind, deform, info, check, demo)."""
-    from .. import __version__
 
     parser = argparse.ArgumentParser(
         prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
@@ -111,7 +112,6 @@ def is_data_error(exc: BaseException) -> bool:
 
     if isinstance(exc, SchemaRegistrationError):
         return True
-    from ..farm import FarmError
 
     if isinstance(exc, FarmError):
         return True

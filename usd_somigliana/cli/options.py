@@ -11,9 +11,9 @@ import math
 import re
 import sys
 
-from ..checks import ParameterError
-from ..compression import MAX_TOLERANCE
+from ..compression import MAX_TOLERANCE, check_tolerance
 from ..parameters import BIND_OPTIONS, OVERRIDABLE
+from ..util.checks import ParameterError
 
 PROG = "usdsomigliana"
 
@@ -67,7 +67,6 @@ def positive_int(option: str):
 
 def tolerance(text: str) -> float:
     """--tolerance: a number in [0, MAX_TOLERANCE) (0: dense and exact)."""
-    from ..compression import check_tolerance
 
     try:
         value = float(text)

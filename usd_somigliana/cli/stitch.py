@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from ..text import plural
+from ..util.text import plural
 from .common import existing_file, say
 
 

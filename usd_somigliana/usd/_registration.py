@@ -14,7 +14,7 @@ import threading
 
 from pxr import Plug, Usd
 
-from .._plugin_path import schema_plugin_path
+from ..util.plugin_path import schema_plugin_path
 
 __all__ = [
     "PLUGIN_NAME",

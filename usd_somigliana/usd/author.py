@@ -15,18 +15,21 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
-from .. import tolerances as tol
-from .._memory import release_free_memory
-from ..cage import thin_faces, validate_cage
-from ..checks import ParameterError, check_choice, check_chunk_size
+from ..binding.extension import OUTSIDE_MODES
 from ..compression import MIN_RATIO, check_tolerance, compress, leaf_plan
 from ..coordinates import coordinate_chunks, prepare_points
 from ..estimate import BindEstimate, check_free_memory, estimate_bind
-from ..extension import OUTSIDE_MODES
+from ..geometry.cage import thin_faces, validate_cage
+from ..geometry.mesh import polygon_shape_problems
 from ..kinds import kind
-from ..mesh import polygon_shape_problems
 from ..parameters import BIND_OPTIONS
+from ..util import tolerances as tol
+from ..util.checks import ParameterError, check_choice, check_chunk_size
+from ..util.memory import release_free_memory
+from ..util.progress import make_progress
+from ..util.text import plural, ratio_text, size_text
 from ._registration import SCHEMA_NAME, require_schema
+from .read import stored_bytes
 from .schema import (
     BIND_DATA,
     BIND_TIME,
@@ -53,10 +56,7 @@ from .schema import (
     extension_values,
     value_type,
 )
-from ..text import plural, ratio_text, size_text
-from .read import stored_bytes
 from .specs import set_value
-from .status import weight_values
 from .stage_geometry import (
     DEFAULT_TIME,
     as_prim_path,
@@ -69,6 +69,7 @@ from .stage_geometry import (
     world_points,
     world_transform,
 )
+from .status import weight_values
 
 __all__ = ["BindResult", "bind", "resolve_bind_time"]
 
@@ -615,7 +616,7 @@ class _CoordinateArrays:
 
 
 #: Bytes of released compressed leaves after which the freed heap is handed back (see
-#: :func:`usd_somigliana._memory.release_free_memory`) while they move into the layer's
+#: :func:`usd_somigliana.util.memory.release_free_memory`) while they move into the layer's
 #: arrays: the many small leaf arrays otherwise stay in the process as free heap.
 _TRIM_BYTES = 64 << 20
 
@@ -623,7 +624,6 @@ _TRIM_BYTES = 64 << 20
 def _map_rows(rows_map, entry, cage, arrays: list, progress, total: int) -> None:
     """Fill every prim's arrays from ``rows_map`` (see :func:`bind`), checking that each row
     comes once with the right shape."""
-    from .._progress import make_progress
 
     jobs = [(entry.name, cage.points, cage.faces, item.prepared.evaluated) for item in arrays]
     missing = [np.ones(item.n, dtype=bool) for item in arrays]

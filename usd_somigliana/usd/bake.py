@@ -7,7 +7,7 @@ deformers for USD pipelines (docs/usd.md):
 - ``points`` in the prim's local space and ``extent`` (padded by half the largest width for
   prims with ``widths``);
 - ``normals`` and ``primvars:normals`` recomputed from the deformed points (vertex, varying
-  and faceVarying interpolation, :mod:`usd_somigliana.mesh`), or blocked by a value block
+  and faceVarying interpolation, :mod:`usd_somigliana.geometry.mesh`), or blocked by a value block
   when they cannot be recomputed; ``accelerations`` blocked (they go stale);
 - ``velocities`` in units per second from neighbouring output samples.
 
@@ -23,8 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, Vt
 
-from .. import tolerances as tol
-from ..mesh import (
+from ..geometry.mesh import (
     PolygonTopology,
     corner_groups,
     face_varying_normals,
@@ -32,7 +31,8 @@ from ..mesh import (
     stretch_measures,
     vertex_normals,
 )
-from ..signals import check_terminated
+from ..util import tolerances as tol
+from ..util.signals import check_terminated
 from .specs import attribute_spec, block_value
 
 __all__ = [

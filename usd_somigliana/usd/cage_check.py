@@ -4,7 +4,7 @@ of one, read the way :func:`usd_somigliana.usd.bind` reads it.
 :func:`check_cage` reads a cage Mesh at a time code (its world points and its faces, quads
 and convex n-gons split into fans), reports what stops the reading as problems naming the
 prim (:data:`STAGE_KINDS`), and then every problem of the triangles
-(:func:`usd_somigliana.cage_checks.cage_problems`). :func:`named_cages` lists the prims that
+(:func:`usd_somigliana.geometry.cage_checks.cage_problems`). :func:`named_cages` lists the prims that
 ``somigliana:cage`` relationships target, bound or not, so that a check sees a cage before
 its first bind.
 """
@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from .. import tolerances as tol
-from ..cage_checks import CageProblem, cage_problems
-from ..checks import ParameterError
-from ..mesh import polygon_shape_problems
+from ..geometry.cage_checks import CageProblem, cage_problems
+from ..geometry.mesh import polygon_shape_problems
+from ..util import tolerances as tol
+from ..util.checks import ParameterError
 from .author import resolve_bind_time
 from .schema import CAGE
 from .stage_geometry import (
@@ -119,7 +119,7 @@ def check_cage(stage: Usd.Stage, cage_path, time=None) -> list[CageProblem]:
         Empty for a cage that binds cleanly. First what stops reading it
         (:data:`STAGE_KINDS`); then, on its world-space triangles (faces reversed for a
         ``leftHanded`` cage or a mirroring transform, quads and convex n-gons split into
-        fans), every kind :func:`usd_somigliana.cage_checks.cage_problems` finds. Every
+        fans), every kind :func:`usd_somigliana.geometry.cage_checks.cage_problems` finds. Every
         message names the prim, those of the triangles also the time
         (``"cage /World/Cage (in world space at the default time): cage is not closed:
         ..."``); their face indices are triangle indices.

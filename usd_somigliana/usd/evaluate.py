@@ -30,16 +30,16 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from .. import tolerances as tol
-from .._progress import make_progress
-from ..checks import ParameterError, check_bool
+from ..binding.extension import Extension
 from ..compression import CompressedBinding
 from ..deform import deform
-from ..extension import Extension
 from ..kinds import kind
 from ..parameters import OVERRIDABLE
-from ..signals import check_terminated
-from ..text import join_words
+from ..util import tolerances as tol
+from ..util.checks import ParameterError, check_bool
+from ..util.progress import make_progress
+from ..util.signals import check_terminated
+from ..util.text import join_words
 from .bake import (
     Outputs,
     Velocities,

@@ -22,10 +22,11 @@ from contextlib import contextmanager
 
 from pxr import Sdf, Tf, Usd, UsdUtils, Vt
 
-from ..atomic import atomic_output
-from ..checks import ParameterError
+from .. import __version__
 from ..compression import MIN_RATIO
 from ..parameters import OVERRIDABLE
+from ..util.atomic import atomic_output
+from ..util.checks import ParameterError
 from .author import bind
 from .clips import author_clips, clip_roots, copy_specs, manifest_layer
 from .composition import refuse_composed_folder, refuse_composed_output, require_resolved
@@ -65,7 +66,6 @@ _WRITABLE = ("usda", "usdc", "usd")
 
 
 def _version() -> str:
-    from .. import __version__
 
     return __version__
 
@@ -118,7 +118,7 @@ def _new_layer(source_layer: Sdf.Layer, source: str, target: str, *, sublayer: b
     """A new layer in a temporary file next to ``target``, moved into place on success.
 
     Yields the layer (metadata copied, input sublayered, comment stamped); on a clean exit
-    saves it and replaces ``target`` with it (:func:`usd_somigliana.atomic.atomic_output`);
+    saves it and replaces ``target`` with it (:func:`usd_somigliana.util.atomic.atomic_output`);
     on any exception the temporary file is removed.
     """
     with atomic_output(target) as temp:

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from pxr import Tf, UsdUtils
 
-from ..checks import ParameterError
+from ..util.checks import ParameterError
 
 __all__ = ["FRAME_DECIMALS", "MAX_FRAMES", "as_frames", "frame_stride", "frame_text",
            "frames_spec", "parse_frames", "velocity_neighbours"]

@@ -16,9 +16,11 @@ from dataclasses import dataclass, make_dataclass
 import numpy as np
 from pxr import Sdf, Usd
 
-from ..checks import ParameterError, check_dtype
+from ..binding.extension import ON_CAGE, OUTSIDE, OVERLAP, Extension
+from ..compression import CompressedBinding
 from ..kinds import kind
 from ..parameters import PARAMETERS, parameter
+from ..util.checks import ParameterError, check_dtype
 from .schema import (
     BIND_TIME,
     CAGE,
@@ -259,7 +261,6 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64):
     dtype = check_dtype(dtype)
     info, stored = _read_info(prim)
     if info.compressed:
-        from ..compression import CompressedBinding
 
         binding = CompressedBinding.from_layout(
             info.coordinates, stored.rest_cage, info.rest_points, info.tolerance,
@@ -276,8 +277,7 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64):
 
 
 def _extension(values: dict):
-    """The stored :class:`usd_somigliana.extension.Extension`, or None."""
-    from ..extension import Extension
+    """The stored :class:`usd_somigliana.binding.extension.Extension`, or None."""
 
     index = np.asarray(values.get(EXTENDED_POINTS, []), dtype=np.int64)
     if not index.size:
@@ -405,7 +405,6 @@ def binding_summary(prim: Usd.Prim) -> dict:
 def extended_summary(prim: Usd.Prim) -> dict | None:
     """Counts of the points bound outside, on, or in an overlap of the cage, and the farthest
     distance relative to the cage size (None when the binding has no such points)."""
-    from ..extension import ON_CAGE, OUTSIDE, OVERLAP
 
     attr = prim.GetAttribute(EXTENDED_CATEGORIES)
     categories = np.asarray(attr.Get() if attr and attr.Get() is not None else [])

@@ -103,7 +103,7 @@ EXTENDED_CATEGORIES = f"{NAMESPACE}:extendedCategories"
 EXTENDED_DISTANCES = f"{NAMESPACE}:extendedDistances"
 
 #: Bind data of points bound outside, on, or in an overlap of the cage (``outside="extend"``,
-#: :mod:`usd_somigliana.extension`): written by every bind (empty when there are none), read
+#: :mod:`usd_somigliana.binding.extension`): written by every bind (empty when there are none), read
 #: when present (bindings made before they existed have none).
 OPTIONAL_BIND_DATA = {
     EXTENDED_POINTS: _T.IntArray,

@@ -17,8 +17,8 @@ import math
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from ..checks import ParameterError
-from ..mesh import fan_triangles
+from ..geometry.mesh import fan_triangles
+from ..util.checks import ParameterError
 
 __all__ = [
     "DEFAULT_TIME",
@@ -132,7 +132,7 @@ def cage_triangles(cage: Usd.Prim, time=DEFAULT_TIME, *,
     """The triangles of a cage Mesh, counter-clockwise seen from outside in world space.
 
     Quads and n-gons are triangulated by fans from their first vertex
-    (:func:`usd_somigliana.mesh.fan_triangles`), a rule of the topology alone, so the animated
+    (:func:`usd_somigliana.geometry.mesh.fan_triangles`), a rule of the topology alone, so the animated
     cage is read the same way at every frame.
 
     Parameters

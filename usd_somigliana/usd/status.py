@@ -18,11 +18,12 @@ from typing import Self
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from .. import tolerances as tol
-from ..cage import thin_faces, validate_cage
-from ..checks import ParameterError
+from ..compression import MAX_TOLERANCE, factor_problems, layout_problems
+from ..geometry.cage import thin_faces, validate_cage
 from ..kinds import kind
 from ..parameters import parameter
+from ..util import tolerances as tol
+from ..util.checks import ParameterError
 from .schema import (
     BIND_DATA,
     BIND_TIME,
@@ -331,7 +332,6 @@ class CompressedStructure(Checker):
                    "tolerance in (0, 0.1)")
 
     def check(self, stored):
-        from ..compression import MAX_TOLERANCE, layout_problems
 
         if not stored.compressed:
             return []
@@ -464,7 +464,6 @@ class NonFiniteCoordinates(Checker):
     SLICE = 1 << 24
 
     def check(self, stored):
-        from ..compression import factor_problems
 
         problems = []
         if stored.compressed:

@@ -65,8 +65,8 @@ import os
 import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdValidation
 
-from .. import tolerances as tol
-from ..text import plural
+from ..util import tolerances as tol
+from ..util.text import plural
 from .cage_check import cage_users, check_cage
 from .evaluate import binding_fingerprint
 from .files import CHUNK_DATA, recorded_chunk_data

@@ -64,7 +64,7 @@ import math
 import numba as nb
 import numpy as np
 
-from . import tolerances as tol
+from ..util import tolerances as tol
 
 __all__ = ["mean_value_chunk_3d"]
 

@@ -6,7 +6,7 @@ closed, consistently oriented 2-manifold (at every edge and at every vertex) who
 orientation is outward, and the derived topology (unique edges, the edges of every face,
 normals, areas, volume, size). :class:`CageSurvey` computes each of these once and names
 every problem it finds; :func:`validate_cage` refuses the first, and
-:mod:`usd_somigliana.cage_checks` reports them all.
+:mod:`usd_somigliana.geometry.cage_checks` reports them all.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from functools import cached_property
 
 import numpy as np
 
+from ..util import tolerances as tol
+from ..util.text import plural
 from . import mesh
-from . import tolerances as tol
-from .text import plural
 
 __all__ = ["NOT_A_SURFACE", "SURVEY_KINDS", "Cage", "CageSurvey", "Polygon", "thin_faces",
            "validate_cage", "validate_polygon"]
@@ -84,7 +84,7 @@ class Cage:
     @cached_property
     def rest_normal_angles(self) -> np.ndarray:
         """(F,) solid angles of the faces' vertex-normal triangles at rest (the bulge's
-        reference, :func:`usd_somigliana.mesh.normal_solid_angles`)."""
+        reference, :func:`usd_somigliana.geometry.mesh.normal_solid_angles`)."""
         return mesh.normal_solid_angles(self.faces, self.vertex_face_measures,
                                         self.points[None])[0]
 
@@ -151,7 +151,7 @@ class Polygon:
     @cached_property
     def rest_normal_angles(self) -> np.ndarray:
         """(V,) signed angles between each edge's endpoint normals at rest (the bulge's
-        reference, :func:`usd_somigliana.mesh.normal_angles_2d`)."""
+        reference, :func:`usd_somigliana.geometry.mesh.normal_angles_2d`)."""
         return mesh.normal_angles_2d(self.faces, self.vertex_face_measures,
                                      self.points[None])[0]
 
@@ -235,7 +235,7 @@ class CageSurvey:
     kind of problem it finds there.
 
     :func:`validate_cage` refuses the first finding; the reporting checks
-    (:func:`usd_somigliana.cage_checks.cage_problems`) keep them all. Constructing a survey
+    (:func:`usd_somigliana.geometry.cage_checks.cage_problems`) keep them all. Constructing a survey
     checks only the shapes and dtypes; every other problem is a finding.
 
     Parameters
@@ -523,12 +523,12 @@ def validate_cage(cage_points, cage_faces) -> Cage:
         flipped: flipping would silently change what the face data of a stored binding
         mean. Reverse the winding of every face (for example ``cage_faces[:, ::-1]``) to
         fix it. Each message names the first instance and how many there are;
-        :func:`usd_somigliana.cage_checks.cage_problems` reports every kind at once.
+        :func:`usd_somigliana.geometry.cage_checks.cage_problems` reports every kind at once.
 
     Notes
     -----
     Self-intersections and faces too thin for float32 points are not refused here (see
-    :func:`usd_somigliana.cage_checks.cage_problems` and :func:`thin_faces`).
+    :func:`usd_somigliana.geometry.cage_checks.cage_problems` and :func:`thin_faces`).
 
     Examples
     --------

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import tolerances as tol
+from ..util import tolerances as tol
+from ..util.text import plural
 from .cage import NOT_A_SURFACE, CageSurvey
-from .text import plural
 
 __all__ = ["SEVERITY", "CageProblem", "cage_problems", "self_intersections"]
 

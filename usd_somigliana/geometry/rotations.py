@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import tolerances as tol
+from ..util import tolerances as tol
 from .mesh import dot, unit
 
 __all__ = [

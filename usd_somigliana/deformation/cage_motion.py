@@ -7,7 +7,7 @@ averaged around each vertex, the tangent stretches, the bulge measures (solid an
 swept volume) and normal stretches, the traction magnitudes and their force balance; and
 the face normals and stretches of the Green deformation. Everything is vectorized over
 frames, faces and vertices; the rest-shape quantities it reuses are cached properties of
-the cage (:class:`usd_somigliana.cage.Cage`).
+the cage (:class:`usd_somigliana.geometry.cage.Cage`).
 """
 
 from __future__ import annotations
@@ -16,9 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import tolerances as tol
-from .mesh import apply_per_face, dot, normal_angles_2d, normal_solid_angles, unit
-from .rotations import (
+from ..geometry.mesh import apply_per_face, dot, normal_angles_2d, normal_solid_angles, unit
+from ..geometry.rotations import (
     edge_frames,
     exp_rotation,
     from_gibbs_vector,
@@ -29,6 +28,7 @@ from .rotations import (
     rotation_2d,
     wrap_angle,
 )
+from ..util import tolerances as tol
 
 __all__ = [
     "FrameQuantities",

@@ -1,7 +1,7 @@
 """Compressed leaves computed from a sample of their entries (Somigliana and Green kinds).
 
 A leaf's rows are sums of each cage face's own terms (its three corners' vertex terms and
-its face terms; :func:`usd_somigliana._kernels3d.somigliana_face_terms`). The terms of a
+its face terms; :func:`usd_somigliana.kernels.rows3d.somigliana_face_terms`). The terms of a
 face far from the leaf, compared with the leaf's size, are smooth over the leaf, and the
 far terms of all faces span nearly the same few functions of the point there: a few far
 faces' terms span them all, and their values at a few well-chosen points determine them
@@ -31,16 +31,9 @@ A leaf that fails the check (or is too small to gain) is computed whole instead.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg as sl
 
-from ._compressed_kernels import add_columns
-
-#: Kinds whose rows are sums of per-face terms the kernels give for any subset of the faces.
-KINDS = ("somigliana", "green")
-
-#: A face is near a leaf when its centroid is closer than (its radius + NEAR leaf radii) to
-#: the leaf's box centre.
-NEAR = 3.0
+from .leaves import MIN_POINTS, face_spheres, from_samples, kd_leaves, near_faces
+from .low_rank import DENSE, checked_blocks, low_rank, remember, truncation
 
 #: Points per stratum of the check sample: one point of every other kd cell of at most
 #: this many.
@@ -70,43 +63,9 @@ FIT_EXTRA = 0.5
 #: leaf's).
 SKETCH_EXTRA = 10
 
-#: Leaves with more than this share of the faces near are computed whole (measured per
-#: leaf of 1,024 points in a 1,000-face cage, one core: near shares of 0.12-0.29 built
-#: 1.5-1.9x faster from samples than whole, 0.36-0.44 from 1.2x faster to 1.2x slower,
-#: 0.48-0.55 1.6-1.7x slower).
-NEAR_SHARE = 0.3
-
-#: Leaves with fewer points are computed whole (the samples would be most of them).
-MIN_POINTS = 256
-
-
 #: 13 directions (axes, face and body diagonals): a leaf's points furthest along each, both
 #: ways, join the check sample (a fit is worst at the leaf's rim).
 _DIRECTIONS = np.array([d for d in np.ndindex(3, 3, 3) if d > (1, 1, 1)], dtype=float) - 1.0
-
-
-def face_spheres(cage) -> tuple[np.ndarray, np.ndarray]:
-    """(F, 3) centroids and (F,) radii (their largest corner distance) of the cage's faces."""
-    corners = cage.points[cage.faces]                                      # (F, 3, 3)
-    centroids = corners.mean(axis=1)
-    return centroids, np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
-
-
-def near_faces(centroids: np.ndarray, radii: np.ndarray,
-               x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(F,) bool: the faces near the leaf at ``x`` (centroid within its radius + NEAR leaf
-    radii of the leaf's box centre), and (F,) the faces' gaps (centroid distance less
-    radius) to that centre."""
-    lo, hi = x.min(axis=0), x.max(axis=0)
-    centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
-    gap = np.linalg.norm(centroids - centre, axis=1) - radii
-    return gap < NEAR * radius, gap
-
-
-def from_samples(n_points: int, near_share: float) -> bool:
-    """Whether a leaf of ``n_points`` with this share of the faces near it is built from
-    samples (before its check: one that fails it is computed whole)."""
-    return n_points >= MIN_POINTS and near_share <= NEAR_SHARE and near_share < 1.0
 
 
 class SampledLeaves:
@@ -124,9 +83,7 @@ class SampledLeaves:
         face_cols = (nv * V + nf * np.arange(F)[:, None] + np.arange(nf)).reshape(-1)
         self.assemble = np.concatenate([corner_cols, face_cols]).astype(np.int64)
         # the cells that each give the leaf its proxies: kd cells of the face centroids
-        from .compression import _kd_leaves
-
-        self.face_cells = [np.sort(c) for c in _kd_leaves(self.centroids, PROXY_CELL_FACES)]
+        self.face_cells = [np.sort(c) for c in kd_leaves(self.centroids, PROXY_CELL_FACES)]
         self.n_terms = self.per_face * F
         self.width = nv * V + nf * F
 
@@ -139,25 +96,13 @@ class SampledLeaves:
 
     def compute_terms(self, x: np.ndarray, faces: np.ndarray) -> np.ndarray:
         """(m, per_face len(faces)) terms of sorted ``faces`` at ``x`` (terms_of order)."""
-        from . import _kernels3d as k3
-
-        n = len(faces)
-        if self.entry.name == "somigliana":
-            out = np.empty((len(x), 37 * n))
-            with self.lock:
-                k3.somigliana_face_terms(self.cage, self.geometry, x, faces, out)
-            return out
-        phi, psi = np.empty((len(x), 3 * n)), np.empty((len(x), n))
         with self.lock:
-            k3.green_face_terms(self.cage, self.geometry, x, faces, phi, psi)
-        return np.hstack([phi, psi])
+            return self.entry.face_terms(self.cage, self.geometry, x, faces)
 
     def check_sample(self, x: np.ndarray, rng) -> np.ndarray:
         """Sorted indices of the check sample: one point of every other kd cell of at most
         STRATUM points, and the leaf's outermost points along ``_DIRECTIONS``."""
-        from .compression import _kd_leaves
-
-        picks = [rng.choice(cell) for c, cell in enumerate(_kd_leaves(x, STRATUM))
+        picks = [rng.choice(cell) for c, cell in enumerate(kd_leaves(x, STRATUM))
                  if c % 2 == 0]
         reach = (x - x.mean(axis=0)) @ _DIRECTIONS.T
         outer = np.concatenate([reach.argmax(axis=0), reach.argmin(axis=0)])
@@ -188,6 +133,8 @@ class SampledLeaves:
         picks (where Q is best determined) and FIT_EXTRA x r more at random, not from
         ``check`` (a pivot may be a check point)."""
         m, r = Q.shape
+        import scipy.linalg as sl  # loaded on first use, as the kernels are
+
         pivots = sl.qr(Q.T, mode="r", pivoting=True, check_finite=False)[1][:r]
         chosen = np.zeros(m, dtype=bool)
         chosen[pivots] = True
@@ -206,8 +153,6 @@ class SampledLeaves:
         product errors; the block threshold is ``threshold_scale`` x the largest entry seen
         (the check sample's rows and the near part). ``guesses`` carries ranks from leaf to
         leaf of a batch."""
-        from .compression import _checked_blocks
-
         m, groups = len(x), self.groups
         if m < MIN_POINTS:
             return None
@@ -226,6 +171,8 @@ class SampledLeaves:
         near_terms = self.terms_of(near_faces)
         near_cols, inverse = np.unique(self.assemble[near_terms], return_inverse=True)
         near_sum = np.empty((m, len(near_cols)))
+        from ..kernels.compressed import add_columns
+
         add_columns(values, column[near_terms], inverse.astype(np.int64), near_sum)
         scale = max(float(np.abs(exact_check).max(initial=0.0)),
                     float(np.abs(near_sum).max(initial=0.0))) or 1.0
@@ -266,13 +213,15 @@ class SampledLeaves:
         def block(g, threshold):
             return _recompress(*parts[g], m, len(groups[g]), threshold, rng, ranks[g], cache, g)
 
-        return _checked_blocks(block, len(groups), threshold, probes, sampled, target,
+        return checked_blocks(block, len(groups), threshold, probes, sampled, target,
                                allowed, dtype, ranks, refinements)
 
 
 def _fit(Q_fit: np.ndarray, values: np.ndarray) -> np.ndarray:
     """C (r, n): the least-squares fit Q_fit @ C ~ values of the far basis' rows at the fit
     points (a QR: the pivoted rows make it well posed)."""
+    import scipy.linalg as sl
+
     Qf, Rf = np.linalg.qr(Q_fit)
     return sl.solve_triangular(Rf, Qf.T @ values, check_finite=False)
 
@@ -308,9 +257,8 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int
     part alone, on the factors for a sum, or on the block built dense where the factors
     are as wide as it. ``cache[key]`` keeps the decomposition for a later call with a smaller
     threshold where it can serve it (None for a block stored dense, as
-    :func:`compression._low_rank` keeps it; ``compression._remember``)."""
-    from .compression import _DENSE, _low_rank, _remember, _truncation
-
+    :func:`usd_somigliana.compression.low_rank.low_rank` keeps it;
+    :func:`usd_somigliana.compression.low_rank.remember`)."""
     limit = (m * width) // (m + width)
 
     def build():
@@ -320,17 +268,17 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int
         return dense
 
     def finish(out, svd):
-        if out is _DENSE:
-            cache[key] = None                        # dense (as _low_rank keeps it)
+        if out is DENSE:
+            cache[key] = None                        # dense (as low_rank keeps it)
             return build(), None
-        _remember(cache, key, svd, threshold, limit)
+        remember(cache, key, svd, threshold, limit)
         return out
 
     if key in cache:
         held = cache[key]
         if held is None:                             # a dense block stays dense
             return build(), None
-        out = _truncation(held, threshold, limit)
+        out = truncation(held, threshold, limit)
         if out is not None:
             return finish(out, held)
     if near is None and far is None:
@@ -347,7 +295,7 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int
                 Ub, s, Vt = np.linalg.svd(Qc.T @ C, full_matrices=False)
                 Ub = Qc @ Ub
             svd = (Q, Ub, s, Vt, sample >= r)
-            out = _truncation(svd, threshold, limit)
+            out = truncation(svd, threshold, limit)
             if out is not None:
                 return finish(out, svd)
             sample = min(r, 2 * sample)
@@ -356,7 +304,7 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int
     r = 0 if far is None else far[0].shape[1]
     if a + r >= width:                               # as wide as the block: build it
         dense = build()
-        low = _low_rank(dense, threshold, rng, min(limit, guess), cache, key)
+        low = low_rank(dense, threshold, rng, min(limit, guess), cache, key)
         return (dense, None) if low is None else low
     U = N if far is None else np.hstack([N, far[0]])
 
@@ -380,7 +328,7 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int
             Q, _ = np.linalg.qr(Y)
             Ub, s, Vt = np.linalg.svd(times_w(Q.T @ U), full_matrices=False)
         svd = (Q, Ub, s, Vt, sample >= a + r)
-        out = _truncation(svd, threshold, limit)
+        out = truncation(svd, threshold, limit)
         if out is not None:
             return finish(out, svd)
         sample = min(a + r, 2 * sample)

@@ -1,7 +1,7 @@
 """Per-frame evaluation of each binding kind: one matrix product per batch of frames.
 
 Every sum of the deformation formulas (docs/theory.md section 6) is linear in the stored,
-Poisson-ratio-independent binding numbers (the layout of :mod:`usd_somigliana.bindings`),
+Poisson-ratio-independent binding numbers (the layout of :mod:`usd_somigliana.binding.objects`),
 with coefficients that depend only on the frame. So a frame is a (B, 12) coefficient matrix
 (B = 10 V + 7 F in 3D, 5 V + 4 F in 2D; 9 entries of the 3x3 system matrix
 sum_i R_i T_i R_i^T and 3 of the right-hand side), a batch of frames is (B, 12 frames), the
@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry.rotations import skew
+from ..util.signals import check_terminated
 from .cage_motion import FrameQuantities, frame_quantities, green_face_terms
-from .rotations import skew
-from .signals import check_terminated
 
 __all__ = [
     "PRODUCT_BYTES",
@@ -43,11 +43,11 @@ def evaluate_somigliana(binding, frames: np.ndarray, *,
     """Somigliana deformation of (f, V, d) frames with validated inputs; (f, N, d) float64.
 
     Per batch of frames (at most ``product_bytes`` of product result or coefficient scratch):
-    the cage analysis (:func:`usd_somigliana.cage_motion.frame_quantities`), the coefficient
+    the cage analysis (:func:`usd_somigliana.deformation.cage_motion.frame_quantities`), the coefficient
     matrix, one ``(N, B) @ (B, ncol frames)`` product in ``dtype``, and the compiled
     rotations (global) or 3x3 / 2x2 solves (local) about the deformed cage centroid.
     """
-    from . import _deform_kernels as dk  # numba: imported on first use, as the kernels
+    from ..kernels import deform as dk  # numba: imported on first use, as the kernels
 
     n_frames = frames.shape[0]
     out = np.empty((n_frames, binding.n_points, binding.dim))
@@ -108,7 +108,7 @@ def _linear_products(binding, coefs, center, dtype, product_bytes) -> np.ndarray
     """center + the binding's rows times the stacked coefficients, batched over frames:
     (frames, N, d). ``coefs`` are (f, V, d) vertex and (f, F, d) face coefficients, in the
     order of the stored fields."""
-    from . import _deform_kernels as dk
+    from ..kernels import deform as dk
 
     n_frames, d = center.shape
     n = binding.n_points
@@ -129,7 +129,7 @@ def field_bases(dim: int, poisson_ratio: float) -> tuple[np.ndarray, np.ndarray]
     """The constant matrices that turn the stored fields into T_i and K_k.
 
     T_i = sum_j data_vertex[i, j] Gv[j] and K_k = sum_j data_face[k, j] Gf[j] for the stored
-    layout of :mod:`usd_somigliana.bindings`.
+    layout of :mod:`usd_somigliana.binding.objects`.
 
     Returns
     -------

@@ -44,7 +44,7 @@ NONPLANAR_FACE = 0.05
 #: on the cage (round-off, a touching vertex) are not. Points in an overlap always warn.
 OUTSIDE_WARN = 0.01
 
-# --- mean value coordinates (_mvc.py) -----------------------------------------------------
+# --- mean value coordinates (kernels/mean_value.py) -----------------------------------------------------
 
 #: A query point closer than this fraction of the cage size to a cage vertex gets that
 #: vertex's indicator as its mean value coordinates. Closer than that, u = (p - x)/|p - x|
@@ -61,11 +61,11 @@ MVC_ON_CAGE = 1e-14
 #: A face seen under a solid angle below this is skipped: the point is in the face's plane
 #: outside it, or on the line of one of its edges, where the triple product of the formula
 #: vanishes (0/0). The face's exact weights are O(solid angle), so skipping costs ~1e-15
-#: relative; above it the cancellation-free formulation of _mvc.py stays at round-off
+#: relative; above it the cancellation-free formulation of kernels/mean_value.py stays at round-off
 #: (measured against 40-digit arithmetic down to 1e-14 of the size from such planes/lines).
 MVC_SKIP_SOLID_ANGLE = 1e-15
 
-# --- rotations (rotations.py, cage_motion.py) ---------------------------------------------
+# --- rotations (geometry/rotations.py, deformation/cage_motion.py) ---------------------------------------------
 
 #: rotation_blend="cayley" refuses a face whose rotation relative to the global one has
 #: 1 + tr(R) = 4 cos^2(theta/2) below this, i.e. within ~1e-6 rad of 180 degrees: there the

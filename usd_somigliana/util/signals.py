@@ -5,7 +5,7 @@ default for both is to die on the spot, leaving temporary files behind. Inside
 :func:`terminate_on_signals` the long loops raise :class:`Terminated` at their next check
 point (:func:`check_terminated`) instead, a ``BaseException`` like ``KeyboardInterrupt``, so
 the ``finally`` and ``except BaseException`` blocks of the writers
-(:func:`usd_somigliana.atomic.atomic_output`) remove what they started; the command line then
+(:func:`usd_somigliana.util.atomic.atomic_output`) remove what they started; the command line then
 exits with 128 + the signal number (143 for SIGTERM, 129 for SIGHUP), as shells do.
 """
 

@@ -3,7 +3,7 @@
 Every file the package writes (bind and deform layers, the demo scene, the examples' pictures)
 goes through :func:`atomic_output`, so that
 
-- a failure, an interrupt or a termination signal (see :mod:`usd_somigliana.signals`) never
+- a failure, an interrupt or a termination signal (see :mod:`usd_somigliana.util.signals`) never
   leaves a half-written file at the output path, nor the temporary file, and an existing file
   there stays as it was until the new one is complete;
 - a second writer of the same output, while the first runs, is refused with
@@ -124,7 +124,7 @@ def atomic_output(path) -> Iterator[str]:
     of ``path`` that killed runs left. On a clean exit the temporary file (which the body
     must have written) gets the usual mode of a new file (0666 minus the umask) and replaces
     ``path`` with ``os.replace``; on any exception, KeyboardInterrupt and
-    :class:`usd_somigliana.signals.Terminated` included, it is removed and ``path`` is left
+    :class:`usd_somigliana.util.signals.Terminated` included, it is removed and ``path`` is left
     alone.
 
     Examples

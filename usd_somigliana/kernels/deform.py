@@ -1,6 +1,6 @@
 """Compiled per-point finishing steps of the deformer (numba, compiled on first use).
 
-After the one (N, B) x (B, ncol * frames) product of :mod:`usd_somigliana.evaluation`, every
+After the one (N, B) x (B, ncol * frames) product of :mod:`usd_somigliana.deformation.evaluation`, every
 point needs a tiny amount of work per frame: a 3x3 (2x2) solve for the local variant, a
 rotation for the global one, plus the evaluation origin. In numpy those steps cost more than
 the product itself (temporaries of size N x frames x 12 in float64); here they read the product

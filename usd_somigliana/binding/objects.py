@@ -39,8 +39,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cage import Cage, Polygon
-from .parameters import parameter
+from ..geometry.cage import Cage, Polygon
+from ..parameters import parameter
 
 __all__ = [
     "FACE_FIELDS_2D",
@@ -99,7 +99,7 @@ class _BindingBase:
     cage: Cage | Polygon
     points: np.ndarray
     #: The points bound outside, on or in an overlap of the cage
-    #: (:class:`usd_somigliana.extension.Extension`), or None.
+    #: (:class:`usd_somigliana.binding.extension.Extension`), or None.
     extension = None
 
     @property
@@ -138,7 +138,7 @@ class _BindingBase:
         """The binding rows times coefficients: (N, B) @ (B, k) -> (N, k) in ``dtype``.
 
         ``coefficients`` follow the stored layout: per vertex its fields, then per face its
-        fields. This is the one product of a batch of frames (:mod:`usd_somigliana.evaluation`).
+        fields. This is the one product of a batch of frames (:mod:`usd_somigliana.deformation.evaluation`).
         """
         raise NotImplementedError
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from . import tolerances as tol
-from .cage import Cage
+from ..geometry.cage import Cage, as_query_points, validate_cage
+from ..util import tolerances as tol
 
 FM = {"contract"}
 INV_4PI = 1.0 / (4.0 * np.pi)
@@ -516,7 +516,6 @@ def classify(cage: Cage, geo: FaceGeometry, points: np.ndarray):
 def winding_numbers(cage_points, cage_faces, points) -> np.ndarray:
     """Generalized winding numbers (N,) of points with respect to a cage (no validation
     of the points: 1 inside, 0 outside, in between on the cage)."""
-    from .cage import as_query_points, validate_cage
 
     cage = validate_cage(cage_points, cage_faces)
     pts = as_query_points(points, 3)      # (N, 3) finite: the kernel reads 3 columns blindly

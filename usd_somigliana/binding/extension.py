@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mesh import dot
+from ..geometry.mesh import dot
 
 __all__ = ["ANCHOR_STEP", "OUTSIDE_MODES", "Extension", "anchor_points", "closest_points",
            "face_gradients", "overlapping_faces"]
@@ -165,7 +165,7 @@ def anchor_points(cage, geo, points: np.ndarray, winding: np.ndarray, on_cage: n
         If no anchor with winding number 1 is found next to a point's closest face (a cage
         folded on itself at that spot); the message gives the point and the face.
     """
-    from . import _kernels3d as k3
+    from ..kernels import rows3d as k3
 
     bad = on_cage | (np.abs(winding - 1.0) >= inside_tolerance)
     index = np.flatnonzero(bad)
@@ -237,7 +237,7 @@ def overlapping_faces(cage) -> np.ndarray:
     (k,) int64 array
         The faces, in index order.
     """
-    from . import _kernels3d as k3
+    from ..kernels import rows3d as k3
 
     bary = np.array([[1, 1, 1], [8, 1, 1], [1, 8, 1], [1, 1, 8], [4.5, 4.5, 1],
                      [1, 4.5, 4.5], [4.5, 1, 4.5]], float)
