@@ -189,8 +189,27 @@ def load_obj(path: Path):
     return np.array(verts), faces
 
 
-def clothing_asset():
-    """The shared garment asset (cage, posed cage, mesh points); skips when it is absent."""
+#: The real meshes of ../shared/data/hugging, each in its hand-made cage.
+HUGGING = ("armadilloman", "beast", "horse")
+
+
+def hugging_asset(name: str):
+    """(name, cage points, cage triangles, mesh points) of a mesh of ../shared/data/hugging;
+    skips the test where it is absent. Its cage is triangulated by fans (they are
+    triangles already)."""
+    d = SHARED_DATA / "hugging" / name
+    if not (d / "cage.obj").exists():
+        pytest.skip(f"../shared/data/hugging/{name} is not available")
+    cv, cf = load_obj(d / "cage.obj")
+    mv, _ = load_obj(d / "mesh.obj")
+    triangles = np.array([[face[0], face[k], face[k + 1]] for face in cf
+                          for k in range(1, len(face) - 1)])
+    return name, cv, triangles, mv
+
+
+def shared_garment():
+    """The shared garment asset (cage, triangles, posed cage, mesh points, mesh faces);
+    skips the test where it is absent (the ``garment`` fixture of conftest.py)."""
     d = SHARED_DATA / "clothing"
     if not (d / "cage.obj").exists():
         pytest.skip("../shared/data/clothing is not available")

@@ -1,5 +1,6 @@
-"""Shared test fixtures: the command-line runner and a small demo scene (plain helpers are
-in helpers.py, shared scenes in scenes.py and cages.py)."""
+"""Shared test fixtures: the command-line runner, a small demo scene and the shared real
+assets with their skip (plain helpers are in helpers.py, shared scenes in scenes.py and
+cages.py)."""
 
 import sys
 from pathlib import Path
@@ -10,6 +11,7 @@ import pytest
 # invocation directory.
 sys.path.insert(0, str(Path(__file__).parent))
 
+from cages import HUGGING, hugging_asset, shared_garment
 from helpers import run_cli
 
 
@@ -26,3 +28,17 @@ def small_demo_scene(tmp_path_factory) -> Path:
 
     path = tmp_path_factory.mktemp("scene") / "scene.usda"
     return demo.write_demo_scene(path, n_around=12, n_rows=8, n_rings=4, frames=6)
+
+
+@pytest.fixture(scope="session")
+def garment():
+    """The shared garment asset: (cage points, triangles, posed cage points, mesh points,
+    mesh faces); the test skips where ../shared/data/clothing is absent."""
+    return shared_garment()
+
+
+@pytest.fixture(scope="session", params=HUGGING)
+def hugging(request):
+    """Each real mesh of ../shared/data/hugging in its hand-made cage: (name, cage points,
+    cage triangles, mesh points); the test skips where the folder is absent."""
+    return hugging_asset(request.param)

@@ -225,3 +225,40 @@ def test_importing_the_core_loads_no_heavy_library(module):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert out == [], f"import {module} loaded {', '.join(out)}"
+
+
+#: Lines of code (not blank, comment or docstring) a function may have, outside the compiled
+#: kernels: about one screen.
+MAX_FUNCTION_LINES = 80
+
+
+def _code_lines(source: list[str], node) -> int:
+    body = node.body
+    doc = set()
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+            and isinstance(body[0].value.value, str):
+        doc = set(range(body[0].lineno, body[0].end_lineno + 1))
+    return sum(1 for n in range(node.lineno, node.end_lineno + 1)
+               if n not in doc and source[n - 1].strip()
+               and not source[n - 1].strip().startswith("#"))
+
+
+def test_functions_read_in_one_screen():
+    long = []
+    for module, path in MODULES.items():
+        if _top(module) == "kernels":
+            continue
+        source = path.read_text().splitlines()
+        for node in ast.walk(ast.parse("\n".join(source))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                count = _code_lines(source, node)
+                if count > MAX_FUNCTION_LINES:
+                    long.append(f"{module}.{node.name}: {count} lines of code")
+    assert not long, "; ".join(long)
+
+
+def test_docs_architecture_lists_every_module():
+    text = (PACKAGE.parent / "docs" / "architecture.md").read_text()
+    missing = [str(path.relative_to(PACKAGE)) for path in MODULES.values()
+               if f"`{path.relative_to(PACKAGE).as_posix()}`" not in text]
+    assert not missing, f"docs/architecture.md does not list {', '.join(missing)}"

@@ -512,15 +512,14 @@ def test_info_into_a_closed_pipe_is_quiet(tmp_path):
                                                 (["--tolerance", "1e-5", "--min-ratio", "1"],
                                                  1e-5)], ids=["dense", "compressed"])
 def test_cli_bakes_the_real_garment_asset_like_the_numpy_deformer(tmp_path, storage,
-                                                                   tolerance):
+                                                                   tolerance, garment):
     """End to end on the shared garment (5,021 points, 32-triangle cage posed by up to 39% of
     its size, points down to 0.4% of the size from it): the USD file built from the OBJ
     files, bound and baked by the CLI, gives the numpy deformation of the same inputs;
     bound compressed, within the tolerance of it."""
-    from cages import clothing_asset
     from pxr import Vt
 
-    cv, cf, dv, mv, mf = clothing_asset()
+    cv, cf, dv, mv, mf = garment
     stage = Usd.Stage.CreateNew(str(tmp_path / "garment.usda"))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     cage = UsdGeom.Mesh.Define(stage, "/Garment/Cage")

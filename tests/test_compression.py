@@ -15,7 +15,7 @@ import re
 import numpy as np
 import pytest
 import tolerances as tol
-from cages import clothing_asset, icosphere, inside_points_3d
+from cages import icosphere, inside_points_3d
 
 import usd_somigliana as us
 from usd_somigliana import compression
@@ -138,12 +138,25 @@ def test_float32_storage_and_points_bound_outside(scene):
     assert _error(dense, small, _unprobed_motions(v), blend=1.0, bulge=0.7) <= TOLERANCE
 
 
-def test_the_garment_asset(tmp_path):
-    cv, cf, dv, mv, _ = clothing_asset()
+def test_the_garment_asset(garment):
+    cv, cf, dv, mv, _ = garment
     dense = us.somigliana_coordinates(cv, cf, mv)
     small = us.somigliana_coordinates(cv, cf, mv, tolerance=TOLERANCE)
     for o in SOMIGLIANA_VARIANTS[::3]:
         assert _error(dense, small, dv[None], **o) <= TOLERANCE
+
+
+def test_real_meshes_hugging_their_cages(hugging):
+    """The shared real meshes in their hand-made cages (points at a median 2.8-4% of the
+    cage size from it): every fourth point, compressed with the default settings, deforms
+    within the tolerance of the dense binding under motions the compressor never probed."""
+    name, v, f, x = hugging
+    pts = x[::4]
+    dense = us.somigliana_coordinates(v, f, pts)
+    small = us.somigliana_coordinates(v, f, pts, tolerance=TOLERANCE)
+    frames = _unprobed_motions(v)
+    for o in SOMIGLIANA_VARIANTS[::4]:
+        assert _error(dense, small, frames, **o) <= TOLERANCE, (name, o)
 
 
 def test_another_cage_and_volume_points():

@@ -162,8 +162,8 @@ def test_chunking_and_progress_do_not_change_results():
     assert calls[-1] == (len(x), len(x)) and len(calls) == -(-len(x) // 7)
 
 
-def test_clothing_asset_identities():
-    cv, cf, _, mv, _ = cages.clothing_asset()
+def test_clothing_asset_identities(garment):
+    cv, cf, _, mv, _ = garment
     x = mv[::25]
     b = somigliana_coordinates(cv, cf, x)
     nu = 0.3
@@ -174,6 +174,22 @@ def test_clothing_asset_identities():
     y = np.einsum("nvij,vj->ni", T, cv) + np.einsum("nfij,fj->ni", b.face_matrices(nu),
                                                     c * b.cage.normals)
     assert_allclose(y, x, rtol=0, atol=tol.IDENTITY_RTOL * b.cage.size)
+
+
+def test_real_meshes_hugging_their_cages_are_reproduced(hugging):
+    """The shared real meshes in their hand-made cages: the vertex matrices sum to the
+    identity and the rest cage gives every sampled point back."""
+    _, v, f, x = hugging
+    pts = x[::10]
+    b = somigliana_coordinates(v, f, pts)
+    for nu in (0.0, 0.45):
+        T = b.vertex_matrices(nu)
+        assert_allclose(T.sum(axis=1), np.broadcast_to(np.eye(3), T.shape[:1] + (3, 3)),
+                        rtol=0, atol=tol.IDENTITY_RTOL)
+        c = 2.0 * (1.0 + nu) / (1.0 - 2.0 * nu)
+        y = np.einsum("nvij,vj->ni", T, v) + np.einsum("nfij,fj->ni", b.face_matrices(nu),
+                                                        c * b.cage.normals)
+        assert_allclose(y, pts, rtol=0, atol=tol.IDENTITY_RTOL * b.cage.size)
 
 
 # --- refusals -----------------------------------------------------------------------------

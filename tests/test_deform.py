@@ -760,12 +760,10 @@ def test_rejects_bad_cage_points_and_bindings():
         deform(b.data, v)
 
 
-def test_garment_asset_deforms_in_float32_like_float64():
+def test_garment_asset_deforms_in_float32_like_float64(garment):
     """The real garment in its hand-made cage (points down to 0.4% of the cage size from it),
     posed: finite, and the float32 product within FLOAT32_EVAL of float64."""
-    from cages import clothing_asset
-
-    cv, cf, dv, mv, _ = clothing_asset()
+    cv, cf, dv, mv, _ = garment
     b = us.somigliana_coordinates(cv, cf, mv[::4])
     assert_allclose(deform(b, cv, bulge=1.0, dtype=np.float64), b.points, rtol=0,
                     atol=tol.FLOAT64_EVAL * b.cage.size)

@@ -140,14 +140,13 @@ def test_check_names_the_faces_of_a_cage_that_intersects_itself():
     assert "intersecting pairs of 12 faces" in errors[0].GetMessage()
 
 
-def test_the_garment_with_points_pushed_out_binds_and_deforms():
+def test_the_garment_with_points_pushed_out_binds_and_deforms(garment):
     """The shared garment asset (skips without ../shared): some of its points pushed outside
     its cage by small and large distances, and some put on the cage."""
-    from cages import clothing_asset
 
     from usd_somigliana.binding.extension import closest_points
 
-    cv, cf, dv, mv = clothing_asset()[:4]
+    cv, cf, dv, mv = garment[:4]
     cage = us.validate_cage(cv, cf)
     rng = np.random.default_rng(3)
     pick = rng.choice(len(mv), 30, replace=False)

@@ -322,10 +322,10 @@ def test_kernel_rejects_a_wrong_output_array():
         mean_value_chunk_3d(v, f, np.full((2, 3), 0.5), np.empty((8, 2)).T)
 
 
-def test_real_garment_asset():
+def test_real_garment_asset(garment):
     # 5,021 garment vertices in an 18-vertex hand-made cage, the closest 0.4% of its size
     # from it
-    cv, cf, _, mv, _ = cages.clothing_asset()
+    cv, cf, _, mv, _ = garment
     w = mean_value_coordinates(cv, cf, mv).vertex_weights
     assert_allclose(w.sum(axis=1), 1.0, rtol=0, atol=tol.MVC_ROUNDOFF)
     assert_allclose(w @ cv, mv, rtol=0, atol=tol.MVC_ROUNDOFF * validate_cage(cv, cf).size)

@@ -226,3 +226,54 @@ def test_bind_and_read_keep_the_stored_arrays_without_copies():
     # the coordinates of the points the layer holds (float32 inputs), rounded once to float32
     exact = us.somigliana_coordinates(bound.cage.points, bound.cage.faces, bound.points)
     assert_allclose(bound.data, exact.data, rtol=tol.FLOAT32_STORAGE, atol=0)
+
+
+# --- signature defaults against the table -------------------------------------------------
+
+def _package_functions():
+    """Every function and method defined in the package's modules (not re-exports)."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    seen = set()
+    for info in pkgutil.walk_packages(us.__path__, "usd_somigliana."):
+        if info.name.endswith("__main__"):
+            continue
+        module = importlib.import_module(info.name)
+        for _, value in inspect.getmembers(module):
+            if inspect.isclass(value) and value.__module__ == module.__name__:
+                members = [v for _, v in inspect.getmembers(value, inspect.isfunction)]
+            elif inspect.isfunction(value) and value.__module__ == module.__name__:
+                members = [value]
+            else:
+                continue
+            for fn in members:
+                if fn.__module__ == module.__name__ and fn not in seen:
+                    seen.add(fn)
+                    yield fn
+
+
+#: Defaults that differ from the table on purpose, with the reason.
+DELIBERATE_DEFAULTS = {
+    ("usd_somigliana.demo.run_demo", "bulge"): "the demo binds with a visible bulge",
+}
+
+
+def test_every_signature_default_of_a_table_parameter_is_its_fallback():
+    import inspect
+
+    names = {p.name: p for p in PARAMETERS}
+    checked, wrong = 0, []
+    for fn in _package_functions():
+        for arg in inspect.signature(fn).parameters.values():
+            entry = names.get(arg.name)
+            if entry is None or arg.default in (inspect.Parameter.empty, None) or (
+                    f"{fn.__module__}.{fn.__qualname__}", arg.name) in DELIBERATE_DEFAULTS:
+                continue
+            checked += 1
+            if arg.default != entry.fallback:
+                wrong.append(f"{fn.__module__}.{fn.__qualname__}({arg.name}={arg.default!r}) "
+                             f"where the table's fallback is {entry.fallback!r}")
+    assert not wrong, "; ".join(wrong)
+    assert checked >= 7      # deform's own defaults at least

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tolerances as tol
-from cages import clothing_asset, cube
+from cages import cube
 from numpy.testing import assert_allclose, assert_array_equal
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
@@ -542,8 +542,8 @@ def test_golden_baseline_of_a_tiny_bound_scene():
     _float32_close(binding.vertex_weights, ref.vertex_weights)
 
 
-def test_clothing_asset_round_trip_through_a_crate_file(tmp_path):
-    cage_points, cage_faces, _, garment, garment_faces = clothing_asset()
+def test_clothing_asset_round_trip_through_a_crate_file(tmp_path, garment):
+    cage_points, cage_faces, _, garment, garment_faces = garment
     stage = Usd.Stage.CreateInMemory()
     _mesh(stage, "/Cage", cage_points, cage_faces)
     body = _mesh(stage, "/Garment", garment, np.concatenate(garment_faces),

@@ -74,8 +74,8 @@ def deform(binding, deformed_cage_points, *, poisson_ratio: float = 0.0, bulge: 
         Precision of the (N, B) x (B, 12) product; by default the binding's own storage
         precision (numpy's convention: a float64 binding is evaluated in float64, a float32
         binding, as USD stores them, in float32); the solves are always float64. float64
-        doubles the memory traffic, which is the per-frame cost (measured on the paper's
-        scene, 39,000 points: 94-97 ms against 42-44 ms per frame), and is exact to float64
+        doubles the memory traffic, which is the per-frame cost (``benchmarks/bench_deform.py``
+        prints both), and is exact to float64
         round-off; float32 results agree with float64 to about 1e-5 times the cage size at
         nu = 0.3 (``FLOAT32_EVAL`` of tests/tolerances.py; the error grows like
         1/(1 - 2 nu): the traction terms cancel more as nu -> 0.5). A precision other than the binding's makes one

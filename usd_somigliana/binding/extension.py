@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry.mesh import dot
+from ..geometry.mesh import dot, triangle_normals
 
 __all__ = ["ANCHOR_STEP", "OUTSIDE_MODES", "Extension", "anchor_points", "closest_points",
            "face_gradients", "overlapping_faces"]
@@ -215,9 +215,7 @@ def face_gradients(cage, frames: np.ndarray, faces: np.ndarray) -> np.ndarray:
     f = cage.faces[faces]
     e1 = frames[:, f[:, 1]] - frames[:, f[:, 0]]
     e2 = frames[:, f[:, 2]] - frames[:, f[:, 0]]
-    cr = np.cross(e1, e2)
-    dbl = np.linalg.norm(cr, axis=-1)
-    n = cr / np.where(dbl > 0.0, dbl, 1.0)[..., None]
+    n, dbl = triangle_normals(e1, e2)
     lam = np.sqrt(dbl / (2.0 * cage.areas[faces]))
     G = np.stack([e1, e2, lam[..., None] * n], axis=-1)
     return G @ cage.rest_frame_inverse[faces]

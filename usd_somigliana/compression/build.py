@@ -148,8 +148,7 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
 def _local_batches(compressor, jobs):
     """Yield (leaf indices, packed leaves) of the jobs' batches, compressed by one thread per
     core. The small QR and SVD factorizations of the blocks run much faster on one BLAS
-    thread each (measured: 2.0-2.4x for 1024 x 64 and 64 x 640 on 2 cores) than on all of
-    them, so BLAS is held to one thread meanwhile and the batches run side by side; the
+    thread each than on all of them (``benchmarks/bench_bind.py``), so BLAS is held to one thread meanwhile and the batches run side by side; the
     compiled kernels take turns (they use every core themselves). The blocks do not depend
     on the threads: each batch is computed as it would be alone."""
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait

@@ -130,8 +130,8 @@ class CompressedBinding:
         product with the leaf's stored columns. One compiled pass over the stored numbers
         (:func:`usd_somigliana.kernels.compressed.leaf_products`), split between one
         thread per core, with BLAS held to one thread meanwhile: the blocks' products are
-        small, and BLAS's own threads cost more than they give there (measured 1.4x on a
-        100,000-point binding)."""
+        small, and BLAS's own threads cost more than they give there
+        (``benchmarks/bench_deform.py``)."""
         from ..kernels.compressed import leaf_products, typed_arrays
 
         dt = self._dtype

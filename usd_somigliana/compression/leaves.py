@@ -17,8 +17,7 @@ LEAF_POINTS = 1024
 #: LEAF_POINTS, so that a leaf's working set (its rows, the blocks' factorizations kept for
 #: its refinements, its stored blocks) does not grow with the cage. 1,024 rows of a
 #: 1,000-face Somigliana cage are 94 MiB (their leaves keep 1,024 points); of a 20,480-face
-#: cage 1.9 GiB, which made the compressed bind of 1,728 points there peak at 6.5 GiB with
-#: two threads (68 points a leaf now).
+#: cage 1.9 GiB a leaf, held once per thread (68 points a leaf now).
 LEAF_BYTES = 128 << 20
 
 
@@ -41,10 +40,9 @@ SAMPLED = True
 NEAR = 3.0
 
 
-#: Leaves with more than this share of the faces near are computed whole (measured per
-#: leaf of 1,024 points in a 1,000-face cage, one core: near shares of 0.12-0.29 built
-#: 1.5-1.9x faster from samples than whole, 0.36-0.44 from 1.2x faster to 1.2x slower,
-#: 0.48-0.55 1.6-1.7x slower).
+#: Leaves with more than this share of the faces near are computed whole: near a third
+#: of the faces, building from samples stops being faster than computing the leaf whole
+#: (``benchmarks/bench_scale.py`` counts the sampled leaves and times the bind).
 NEAR_SHARE = 0.3
 
 

@@ -17,6 +17,26 @@ DENSE = "dense"
 REFINE_FACTOR = 10.0
 
 
+def doubling(start: int, stop: int):
+    """The sample sizes of a randomized range finder: ``start``, twice that, and so on,
+    capped at and ending with ``stop`` (nothing when ``stop`` is 0)."""
+    sample = min(start, stop)
+    while sample > 0:
+        yield sample
+        if sample >= stop:
+            return
+        sample = min(stop, 2 * sample)
+
+
+def range_basis(times, n: int, sample: int, rng) -> np.ndarray:
+    """An orthonormal basis of the range of a matrix A from ``sample`` random products:
+    ``Q`` of the QR of ``times(omega)`` = A @ omega, omega (n, sample) standard normal drawn
+    from ``rng``. The one sketch of every low-rank step of the package (each caller keeps
+    its own sample sizes and stopping rule)."""
+    Q, _ = np.linalg.qr(times(rng.standard_normal((n, sample))))
+    return Q
+
+
 def remember(cache: dict, key, svd: tuple, threshold: float, limit: int) -> None:
     """Keep in ``cache[key]`` what the leaf's next refinement (a :data:`REFINE_FACTOR`
     smaller threshold) can reuse of a range finder's ``svd`` made at ``threshold``: None
@@ -71,10 +91,8 @@ def low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48, cache=No
         if out is not None:
             remember(cache, key, held, threshold, limit)
             return out
-    sample = min(limit, max(16, guess + 16))
-    while sample > 0:
-        omega = rng.standard_normal((n, min(n, sample + 8)))
-        Q, _ = np.linalg.qr(block @ omega)
+    for sample in doubling(max(16, guess + 16), limit):
+        Q = range_basis(block.__matmul__, n, min(n, sample + 8), rng)
         Ub, s, Vt = np.linalg.svd(Q.T @ block, full_matrices=False)
         svd = (Q, Ub, s, Vt, len(s) >= n)
         out = truncation(svd, threshold, limit)
@@ -84,9 +102,6 @@ def low_rank(block: np.ndarray, threshold: float, rng, guess: int = 48, cache=No
             if cache is not None:
                 remember(cache, key, svd, threshold, limit)
             return out
-        if sample >= limit:
-            break
-        sample = min(limit, 2 * sample)
     if cache is not None:
         cache[key] = None
     return None

@@ -81,9 +81,9 @@ def probe_coefficients(kind: str, cage, groups: list) -> list[np.ndarray]:
     at its columns (:func:`probe_variants`). Columns that repeat (variants that share them:
     102 of 300 for Somigliana) are kept once, in the order they first come: the check takes
     the largest error over them. Repeats are found by a 128-bit hash of each float64 column
-    (-0.0 taken as 0.0), not by sorting the (B, 300) matrix: in a 20,480-face cage
-    ``numpy.unique(axis=1)`` took 25 of the probes' 40 s, and they peaked at 2.8 GB
-    (now 6 s and 0.39 GB, 0.19 GB of it kept)."""
+    (-0.0 taken as 0.0), not by sorting the (B, 300) matrix, whose sort and copies grow
+    with the cage (``numpy.unique(axis=1)`` was most of the probes' time and memory in a
+    20,480-face cage)."""
     seen, kept = set(), []
     for C in probe_variants(kind, cage):
         for j in range(C.shape[1]):

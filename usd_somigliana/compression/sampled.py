@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from .leaves import MIN_POINTS, face_spheres, from_samples, kd_leaves, near_faces
-from .low_rank import DENSE, checked_blocks, low_rank, remember, truncation
+from .low_rank import DENSE, checked_blocks, doubling, low_rank, range_basis, remember, truncation
 
 #: Points per stratum of the check sample: one point of every other kd cell of at most
 #: this many.
@@ -231,18 +231,19 @@ def _basis(P: np.ndarray, threshold: float, rng, guesses: dict) -> np.ndarray:
     randomized range finder of the last leaf's rank + SKETCH_EXTRA samples (doubled until
     the values fall below it; the whole P where that is as wide)."""
     n = P.shape[1]
-    sample = min(n, max(16, guesses.get("far", 64) + SKETCH_EXTRA))
-    while True:
+    if n == 0:                                       # no proxy: an empty basis
+        guesses["far"] = 0
+        return np.zeros((P.shape[0], 0))
+    for sample in doubling(max(16, guesses.get("far", 64) + SKETCH_EXTRA), n):
         if sample >= n:
             Q, R = np.linalg.qr(P)
             Ub, s, _ = np.linalg.svd(R, full_matrices=False)
         else:
-            Q, _ = np.linalg.qr(P @ rng.standard_normal((n, sample)))
+            Q = range_basis(P.__matmul__, n, sample, rng)
             Ub, s, _ = np.linalg.svd(Q.T @ P, full_matrices=False)
         k = int(np.sum(s > threshold))
-        if sample >= n or k < len(s) - 4:
+        if k < len(s) - 4:
             break
-        sample = min(n, 2 * sample)
     guesses["far"] = k
     return Q @ Ub[:, :k]
 
@@ -286,19 +287,17 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int
     if near is None:                                 # Q C: the range of C on Q
         Q, C = far
         r = C.shape[0]
-        sample = min(r, max(16, guess + SKETCH_EXTRA))
-        while True:
+        for sample in doubling(max(16, guess + SKETCH_EXTRA), r):
             if sample >= r:
                 Ub, s, Vt = np.linalg.svd(C, full_matrices=False)
             else:
-                Qc, _ = np.linalg.qr(C @ rng.standard_normal((width, sample)))
+                Qc = range_basis(C.__matmul__, width, sample, rng)
                 Ub, s, Vt = np.linalg.svd(Qc.T @ C, full_matrices=False)
                 Ub = Qc @ Ub
             svd = (Q, Ub, s, Vt, sample >= r)
             out = truncation(svd, threshold, limit)
             if out is not None:
                 return finish(out, svd)
-            sample = min(r, 2 * sample)
     N, pos = near
     a = N.shape[1]
     r = 0 if far is None else far[0].shape[1]
@@ -315,20 +314,21 @@ def _recompress(near, far, m: int, width: int, threshold: float, rng, guess: int
             out += M[:, a:] @ far[1]
         return out
 
-    sample = min(a + r, max(16, guess + SKETCH_EXTRA))
-    while True:
+    def block_times(omega):                          # the block @ omega, from its factors
+        Y = N @ omega[pos]
+        if r:
+            Y += far[0] @ (far[1] @ omega)
+        return Y
+
+    for sample in doubling(max(16, guess + SKETCH_EXTRA), a + r):
         if sample >= a + r:
             Q, R = np.linalg.qr(U)
             Ub, s, Vt = np.linalg.svd(times_w(R), full_matrices=False)
         else:
-            omega = rng.standard_normal((width, sample))
-            Y = N @ omega[pos]
-            if r:
-                Y += far[0] @ (far[1] @ omega)
-            Q, _ = np.linalg.qr(Y)
+            Q = range_basis(block_times, width, sample, rng)
             Ub, s, Vt = np.linalg.svd(times_w(Q.T @ U), full_matrices=False)
         svd = (Q, Ub, s, Vt, sample >= a + r)
         out = truncation(svd, threshold, limit)
         if out is not None:
             return finish(out, svd)
-        sample = min(a + r, 2 * sample)
+    raise AssertionError("the range finder ends with the whole block, which truncation takes")

@@ -16,7 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry.mesh import apply_per_face, dot, normal_angles_2d, normal_solid_angles, unit
+from ..geometry.mesh import (
+    apply_per_face,
+    dot,
+    normal_angles_2d,
+    normal_solid_angles,
+    perpendicular,
+    triangle_normals,
+    unit,
+)
 from ..geometry.rotations import (
     edge_frames,
     exp_rotation,
@@ -184,11 +192,10 @@ def _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend):
     E2 = rest[faces[:, 2]] - rest[faces[:, 0]]
     e1 = frames[:, faces[:, 1]] - frames[:, faces[:, 0]]
     e2 = frames[:, faces[:, 2]] - frames[:, faces[:, 0]]
-    cr = np.cross(e1, e2)
-    dbl = np.linalg.norm(cr, axis=-1)
+    normals, dbl = triangle_normals(e1, e2)
     # A face collapsed to zero area has no normal: keep the globally rotated rest normal.
     fallback = np.einsum("fab,kb->fka", Rg, n0)
-    n = np.where(dbl[..., None] > 0.0, cr / np.where(dbl > 0.0, dbl, 1.0)[..., None], fallback)
+    n = np.where(dbl[..., None] > 0.0, normals, fallback)
     ratio = dbl / (2.0 * cage.areas)                       # A / A0
     if face_rotation == "polar":
         G = np.stack([e1, e2, n], axis=-1) @ cage.rest_frame_inverse
@@ -330,14 +337,13 @@ def green_face_terms(cage, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         v = frames[:, faces[:, 2]] - frames[:, faces[:, 0]]
         U = rest[faces[:, 1]] - rest[faces[:, 0]]
         W = rest[faces[:, 2]] - rest[faces[:, 0]]
-        cr = np.cross(u, v)
-        normals = unit(cr)
+        normals, _ = triangle_normals(u, v)
         num = (dot(u, u) * dot(W, W) - 2.0 * dot(u, v) * dot(U, W)
                + dot(v, v) * dot(U, U))
         stretch = np.sqrt(np.maximum(num, 0.0)) / (np.sqrt(8.0) * cage.areas)
     else:
         e = frames[:, faces[:, 1]] - frames[:, faces[:, 0]]
         length = np.linalg.norm(e, axis=-1)
-        normals = unit(np.stack([e[..., 1], -e[..., 0]], axis=-1))
+        normals = unit(perpendicular(e))
         stretch = length / cage.lengths
     return normals, stretch

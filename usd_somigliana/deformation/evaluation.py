@@ -32,7 +32,7 @@ __all__ = [
 #: Upper bound on the size of one product's result (N x columns x itemsize): frames are
 #: batched into products of at most this many bytes (at least one frame per product). 64 MB
 #: holds ~34 frames of the paper's scene (39k points) in float32, where the product is already
-#: compute bound (wider batches gain less than 5% per frame, measured).
+#: compute bound (``benchmarks/bench_deform.py`` prints the time per frame).
 PRODUCT_BYTES = 64 * 2 ** 20
 
 

@@ -589,7 +589,7 @@ def validate_polygon(cage_points) -> Polygon:
         raise ValueError(f"cage polygon is clockwise (signed area {area:.6g}); the vertices "
                          f"must run counter-clockwise")
     faces = np.stack([np.arange(n), (np.arange(n) + 1) % n], axis=1).astype(np.int64)
-    normals = np.stack([edge[:, 1], -edge[:, 0]], axis=1) / lengths[:, None]
+    normals = mesh.perpendicular(edge) / lengths[:, None]
     return Polygon(points=points, faces=faces, normals=normals, lengths=lengths, area=area,
                    size=size)
 

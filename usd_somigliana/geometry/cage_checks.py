@@ -19,6 +19,7 @@ import numpy as np
 from ..util import tolerances as tol
 from ..util.text import plural
 from .cage import NOT_A_SURFACE, CageSurvey
+from .mesh import triangle_normals
 
 __all__ = ["SEVERITY", "CageProblem", "cage_problems", "self_intersections"]
 
@@ -282,8 +283,8 @@ def _intersecting_pairs(points: np.ndarray, faces: np.ndarray, usable: np.ndarra
 
 
 def _unit_normals(t: np.ndarray) -> np.ndarray:
-    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    return n / np.linalg.norm(n, axis=1, keepdims=True)
+    """(P, 3) unit normals of triangles t (P, 3, 3)."""
+    return triangle_normals(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])[0]
 
 
 def _cross(A: np.ndarray, B: np.ndarray, eps: float, one_shared: bool) -> np.ndarray:

@@ -46,6 +46,20 @@ def unit(x: np.ndarray) -> np.ndarray:
     return x / np.where(norm > 0.0, norm, 1.0)
 
 
+def triangle_normals(e1: np.ndarray, e2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(unit normals, twice the areas) of triangles with edge vectors ``e1`` and ``e2``
+    (..., 3) from their first corner: ``unit(e1 x e2)`` (zero for a collapsed triangle) and
+    ``|e1 x e2|``."""
+    cross = np.cross(e1, e2)
+    return unit(cross), np.linalg.norm(cross, axis=-1)
+
+
+def perpendicular(e: np.ndarray) -> np.ndarray:
+    """2D vectors (..., 2) turned a quarter turn clockwise: ``(e_y, -e_x)``, the outward
+    normal (of length ``|e|``) of an edge of a counter-clockwise polygon."""
+    return np.stack([e[..., 1], -e[..., 0]], axis=-1)
+
+
 # --- vertex-face incidence ---------------------------------------------------------------
 
 def vertex_face_matrix(faces: np.ndarray, weights: np.ndarray, n_vertices: int):
@@ -116,7 +130,7 @@ def normal_angles_2d(faces: np.ndarray, inc, X: np.ndarray) -> np.ndarray:
     |e|) around each vertex, for polygon points ``X`` (f, V, 2).
     """
     e = X[:, faces[:, 1]] - X[:, faces[:, 0]]
-    perp = np.stack([e[..., 1], -e[..., 0]], axis=-1)  # outward, length |e|
+    perp = perpendicular(e)                               # outward, length |e|
     nv = unit(apply_per_face(inc, perp))
     a, b = nv[:, faces[:, 0]], nv[:, faces[:, 1]]
     return np.arctan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], dot(a, b))

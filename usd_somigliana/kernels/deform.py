@@ -6,10 +6,9 @@ rotation for the global one, plus the evaluation origin. In numpy those steps co
 the product itself (temporaries of size N x frames x 12 in float64); here they read the product
 once, in its own dtype, and write the (frames, N, d) float64 result directly.
 
-The kernels are serial: at 10-25 ns per point and frame (measured) they cost a few percent of
-the product they follow, and on a machine shared with other work a parallel region's thread start-up and
-synchronisation cost more than that (measured: 14 ms parallel against 0.5 ms serial for
-39,000 points under load).
+The kernels are serial: they do a few dozen operations per point and frame, a few percent of
+the product they follow, and on a machine shared with other work a parallel region's thread
+start-up and synchronisation would cost more than that (``benchmarks/bench_deform.py``).
 
 Nothing here is compiled at import: importing this module defines the functions, numba
 compiles them (or loads them from its on-disk cache) on first call.

@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..geometry.cage import Cage, as_query_points, validate_cage
+from ..geometry.mesh import perpendicular
 from ..util import tolerances as tol
 
 FM = {"contract"}
@@ -70,7 +71,7 @@ def face_geometry(cage: Cage) -> FaceGeometry:
     edge = np.roll(loc, -1, axis=1) - loc                      # edge j: vertex j -> j+1
     elen = np.linalg.norm(edge, axis=2)
     etau = edge / elen[..., None]
-    em = np.stack([etau[..., 1], -etau[..., 0]], axis=2)      # right of the edge = outward
+    em = perpendicular(etau)                                   # right of the edge = outward
     dbl_area = 2.0 * cage.areas
     opp = np.roll(edge, -1, axis=1)                            # edge opposite vertex j
     grad = np.stack([-opp[..., 1], opp[..., 0]], axis=2) / dbl_area[:, None, None]

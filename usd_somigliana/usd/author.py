@@ -26,7 +26,7 @@ from ..parameters import BIND_OPTIONS
 from ..util import tolerances as tol
 from ..util.checks import ParameterError, check_choice, check_chunk_size
 from ..util.memory import release_free_memory
-from ..util.progress import make_progress
+from ..util.progress import check_progress, make_progress
 from ..util.text import plural, ratio_text, size_text
 from ._registration import SCHEMA_NAME, require_schema
 from .read import stored_bytes
@@ -235,32 +235,95 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         raise ParameterError("stage", f"must be a Usd.Stage; got {type(stage).__name__}")
     time = as_time(time)
     entry = kind(coordinates)
-    if isinstance(weight_primvar, str):
-        weight_primvar = weight_primvar.removeprefix("primvars:")
-    given = {"poisson_ratio": poisson_ratio, "bulge": bulge, "blend": blend,
-             "envelope": envelope, "weight_primvar": weight_primvar, "mode": mode}
-    explicit = {p.attribute: p.to_usd(p.check(given[p.name])) for p in BIND_OPTIONS
-                if given[p.name] is not None}
+    weight_primvar = (weight_primvar.removeprefix("primvars:")
+                      if isinstance(weight_primvar, str) else weight_primvar)
+    explicit = _explicit_options({"poisson_ratio": poisson_ratio, "bulge": bulge,
+                                  "blend": blend, "envelope": envelope,
+                                  "weight_primvar": weight_primvar, "mode": mode})
     check_chunk_size(chunk_size)
     check_choice(outside, "outside", OUTSIDE_MODES)
     tolerance = check_tolerance(tolerance)
+    _check_min_ratio(min_ratio)
+    check_progress(progress)
+    layer, map_path = _target_layer(stage, layer)
+    cage_path, paths = _prim_paths(cage_path, mesh_paths)
+
+    cage = _read_cage(stage, cage_path, time)
+    prims = _bound_prims(stage, paths, layer)
+    matrices = [world_transform(prim, cage.time) for prim in prims]
+    pts = [world_points(prim, cage.time) for prim in prims]
+    if weight_primvar:
+        for prim, x in zip(prims, pts):
+            weight_values(prim, weight_primvar, len(x), cage.time)
+    notes = list(cage.notes)
+    if mode != "additive":
+        notes += _animated_points_notes(prims)
+
+    estimate = _estimate(entry, cage.rest, pts, tolerance, min_ratio)
+    check_free_memory(estimate, force, f"binding {plural(len(prims), 'prim')} to {cage_path}")
+    if on_estimate is not None:
+        on_estimate(estimate)
+
+    arrays, storage = _compute(entry, cage, prims, pts, estimate, chunk_size=chunk_size,
+                               outside=outside, tolerance=tolerance, min_ratio=min_ratio,
+                               progress=progress, rows_map=rows_map, batches_map=batches_map)
+    prepared = []
+    for prim, matrix, x, item in zip(prims, matrices, pts, arrays):
+        binding = item.binding()
+        if binding.extension is not None:
+            notes.append(_extension_note(prim, binding.extension, len(x), cage))
+        prepared.append(_Prepared(prim=prim, spec_path=map_path(prim.GetPath()),
+                                  matrix=matrix, rest=x, binding=binding,
+                                  arrays=item.arrays(), authored=_authored_parameters(prim)))
+    _author_all(layer, prepared, entry, cage, map_path(cage_path), explicit)
+    result = BindResult((item.prim.GetPath(), item.binding) for item in prepared)
+    result.time = cage.time
+    result.notes = notes
+    result.storage = storage
+    result.estimate = estimate
+    return result
+
+
+# --- the steps of a bind ------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _BindCage:
+    """The cage of a bind as read at the bind time: its path, the time, its world transform,
+    the validated world-space rest cage and the notes its reading made."""
+
+    path: Sdf.Path
+    time: Usd.TimeCode
+    matrix: np.ndarray
+    rest: object
+    notes: tuple
+
+
+def _explicit_options(given: dict) -> dict:
+    """{attribute: USD value} of the bind options given (not None), each checked by its
+    parameter table entry."""
+    return {p.attribute: p.to_usd(p.check(given[p.name])) for p in BIND_OPTIONS
+            if given[p.name] is not None}
+
+
+def _check_min_ratio(min_ratio) -> None:
     if min_ratio is not None and (isinstance(min_ratio, bool)
                                   or not isinstance(min_ratio, (int, float, np.number))
                                   or not min_ratio >= 1.0 or not np.isfinite(min_ratio)):
         raise ParameterError("min_ratio", f"must be None or a number >= 1; got {min_ratio!r}")
-    if not (progress is None or isinstance(progress, bool) or callable(progress)):
-        raise ParameterError("progress", f"must be a bool, a callable(done, total) or None; "
-                                         f"got {progress!r}")
+
+
+def _target_layer(stage: Usd.Stage, layer):
+    """(the layer to author, the map from stage paths to its spec paths)."""
     if layer is None:
         target = stage.GetEditTarget()
-        layer = target.GetLayer()
-        map_path = target.MapToSpecPath
-    elif isinstance(layer, Sdf.Layer):
-        def map_path(p):
-            return p
-    else:
-        raise ParameterError("layer", f"must be an Sdf.Layer or None; got {layer!r}")
+        return target.GetLayer(), target.MapToSpecPath
+    if isinstance(layer, Sdf.Layer):
+        return layer, lambda p: p
+    raise ParameterError("layer", f"must be an Sdf.Layer or None; got {layer!r}")
 
+
+def _prim_paths(cage_path, mesh_paths) -> tuple[Sdf.Path, list]:
+    """The cage's path and the bound prims' paths: distinct, at least one, not the cage."""
     cage_path = as_prim_path(cage_path, "cage_path")
     if isinstance(mesh_paths, (str, Sdf.Path, Usd.Prim)):
         mesh_paths = [mesh_paths]
@@ -274,32 +337,40 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         if p == cage_path:
             raise ParameterError("mesh_paths", f"lists the cage {p} itself")
         seen.add(p)
+    return cage_path, paths
 
-    # Cage: topology, world points, world transform, all at `time`.
+
+def _read_cage(stage: Usd.Stage, cage_path: Sdf.Path, time) -> _BindCage:
+    """The cage's topology, world points and transform at the bind time, validated (closed,
+    outward, faces thick enough for float32 points)."""
     cage = stage.GetPrimAtPath(cage_path)
     if not cage:
         raise ValueError(f"cage {cage_path} does not exist on the stage")
     if not cage.IsA(UsdGeom.Mesh):
         raise ValueError(f"cage {cage_path} is not a Mesh (type {cage.GetTypeName()!r})")
     time, time_note = resolve_bind_time(stage, cage, time)
-    cage_matrix = world_transform(cage, time)
-    faces = cage_triangles(cage, time, mirrored=is_mirror(cage_matrix))
-    cage_points = world_points(cage, time)
-    notes = [time_note] if time_note else []
-    notes += _polygon_notes(cage, time, cage_points)
+    matrix = world_transform(cage, time)
+    faces = cage_triangles(cage, time, mirrored=is_mirror(matrix))
+    points = world_points(cage, time)
+    notes = ([time_note] if time_note else []) + _polygon_notes(cage, time, points)
     try:
-        rest_cage = validate_cage(cage_points, faces)
+        rest = validate_cage(points, faces)
     except ValueError as exc:
         raise ValueError(f"cage {cage_path} (in world space at {describe_time(time)}): "
                          f"{exc}") from exc
-    thin, heights = thin_faces(rest_cage, tol.THIN_FACE)
+    thin, heights = thin_faces(rest, tol.THIN_FACE)
     if thin.size:
         k = int(thin[0])
         raise ValueError(f"cage {cage_path} has {thin.size} faces too thin for float32 points "
                          f"(face {k} {faces[k].tolist()}: height {heights[0]:.3g}, "
-                         f"{heights[0] / rest_cage.size:.2g} of the cage size; the least "
+                         f"{heights[0] / rest.size:.2g} of the cage size; the least "
                          f"accepted is {tol.THIN_FACE:g}); merge or move their vertices")
+    return _BindCage(cage_path, time, matrix, rest, tuple(notes))
 
+
+def _bound_prims(stage: Usd.Stage, paths: list, layer: Sdf.Layer) -> list:
+    """The prims to bind: present, editable, able to take the schema, and not hidden by a
+    stronger layer's bind data."""
     prims = []
     for p in paths:
         prim = stage.GetPrimAtPath(p)
@@ -315,33 +386,21 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
                              f"{prim.GetTypeName()!r}): {why}")
         prims.append(prim)
     _refuse_stronger_opinions(stage, prims, layer)
+    return prims
 
-    pts = []
-    matrices = []
-    for prim in prims:
-        matrices.append(world_transform(prim, time))
-        pts.append(world_points(prim, time))
-    if weight_primvar:
-        for prim, x in zip(prims, pts):
-            weight_values(prim, weight_primvar, len(x), time)
-    if mode != "additive":
-        notes += _animated_points_notes(prims)
 
-    estimate = _estimate(entry, rest_cage, pts, tolerance, min_ratio)
-    check_free_memory(estimate, force, f"binding {plural(len(prims), 'prim')} to {cage_path}")
-    if on_estimate is not None:
-        on_estimate(estimate)
-
-    total = sum(len(x) for x in pts)
-    prepared = []
+def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_size,
+             outside, tolerance, min_ratio, progress, rows_map, batches_map):
+    """Compute (or compress) every prim's coordinates: ([_CoordinateArrays], {prim path:
+    storage note}). Dense rows are computed here chunk by chunk, or by ``rows_map``."""
     arrays = []
     for prim, x in zip(prims, pts):
         try:
-            arrays.append(_CoordinateArrays(entry, rest_cage, x, chunk_size, outside))
+            arrays.append(_CoordinateArrays(entry, cage.rest, x, chunk_size, outside))
         except ValueError as exc:
-            raise ValueError(f"{prim.GetPath()} (bound to cage {cage_path}): {exc}") from exc
-    storage = {}
-    done = 0
+            raise ValueError(f"{prim.GetPath()} (bound to cage {cage.path}): {exc}") from exc
+    total = sum(len(x) for x in pts)
+    storage, done = {}, 0
     for prim, item, part in zip(prims, arrays, estimate.parts):
         report = progress
         if callable(progress):
@@ -357,43 +416,41 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         done += item.n
     dense = [item for item in arrays if item.compressed is None]
     if rows_map is not None and dense:
-        _map_rows(rows_map, entry, rest_cage, dense, progress, sum(item.n for item in dense))
-    for prim, matrix, x, item in zip(prims, matrices, pts, arrays):
-        binding = item.binding()
-        if binding.extension is not None:
-            e = binding.extension.summary(rest_cage.size)
-            notes.append(f"{prim.GetPath()}: {binding.extension.index.size} of {len(x)} points "
-                         f"are not strictly inside cage {cage_path} ({e['outside']} outside, "
-                         f"{e['onCage']} on it, {e['overlap']} in an overlap; farthest "
-                         f"{e['farthest']:.2g} of the cage size): bound to anchors on their "
-                         f"closest faces (--outside error refuses them)")
-        authored = frozenset(name for name in PARAMETERS_BY_ATTRIBUTE
-                             if prim.GetAttribute(name)
-                             and prim.GetAttribute(name).HasAuthoredValue())
-        prepared.append(_Prepared(prim=prim, spec_path=map_path(prim.GetPath()),
-                                  matrix=matrix, rest=x, binding=binding,
-                                  arrays=item.arrays(), authored=authored))
+        _map_rows(rows_map, entry, cage.rest, dense, progress, sum(item.n for item in dense))
+    return arrays, storage
 
+
+def _extension_note(prim: Usd.Prim, extension, n_points: int, cage: _BindCage) -> str:
+    e = extension.summary(cage.rest.size)
+    return (f"{prim.GetPath()}: {extension.index.size} of {n_points} points are not "
+            f"strictly inside cage {cage.path} ({e['outside']} outside, {e['onCage']} on it, "
+            f"{e['overlap']} in an overlap; farthest {e['farthest']:.2g} of the cage size): "
+            f"bound to anchors on their closest faces (--outside error refuses them)")
+
+
+def _authored_parameters(prim: Usd.Prim) -> frozenset:
+    """The evaluation parameters that already have a value on the stage for ``prim``."""
+    return frozenset(name for name in PARAMETERS_BY_ATTRIBUTE
+                     if prim.GetAttribute(name) and prim.GetAttribute(name).HasAuthoredValue())
+
+
+def _author_all(layer: Sdf.Layer, prepared: list, entry, cage: _BindCage,
+                cage_target: Sdf.Path, explicit: dict) -> None:
+    """Author every prepared prim's binding into ``layer``, in one Sdf change block."""
+    rest = cage.rest
     common = {
         COORDINATES: entry.name,
-        BIND_TIME: time.GetValue(),
+        BIND_TIME: cage.time.GetValue(),
         CAGE_REST_POINTS: Vt.Vec3fArray.FromNumpy(
-            np.ascontiguousarray(rest_cage.points, dtype=np.float32)),
-        CAGE_FACE_COUNT: int(rest_cage.n_faces),
-        CAGE_TOPOLOGY_HASH: topology_hash(rest_cage.faces),
-        CAGE_BIND_TRANSFORM: Gf.Matrix4d(cage_matrix.tolist()),
+            np.ascontiguousarray(rest.points, dtype=np.float32)),
+        CAGE_FACE_COUNT: int(rest.n_faces),
+        CAGE_TOPOLOGY_HASH: topology_hash(rest.faces),
+        CAGE_BIND_TRANSFORM: Gf.Matrix4d(cage.matrix.tolist()),
     }
-    cage_target = map_path(cage_path)
     # Sdf only from here on: the Usd API must not be called inside an Sdf.ChangeBlock.
     with Sdf.ChangeBlock():
         for item in prepared:
             _author(layer, item, cage_target, common, explicit)
-    result = BindResult((item.prim.GetPath(), item.binding) for item in prepared)
-    result.time = time
-    result.notes = notes
-    result.storage = storage
-    result.estimate = estimate
-    return result
 
 
 def _estimate(entry, cage, points: list, tolerance, min_ratio) -> BindEstimate:

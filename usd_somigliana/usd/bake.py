@@ -44,7 +44,6 @@ __all__ = [
     "plan_outputs",
     "prepare_layer",
     "prim_samples",
-    "save",
     "vt_array",
     "write_samples",
 ]
@@ -351,9 +350,3 @@ def is_crate(layer: Sdf.Layer) -> bool:
     if fmt.formatId == "usdc":
         return True
     return fmt.formatId == "usd" and fmt.GetUnderlyingFormatForLayer(layer) == "usdc"
-
-
-def save(layer: Sdf.Layer) -> None:
-    """``layer.Save()``, raising OSError when it fails."""
-    if not layer.Save():
-        raise OSError(f"could not save layer {layer.realPath}")

@@ -49,10 +49,10 @@ from .bake import (
     prim_samples,
     write_samples,
 )
-from .bake import save as save_layer
 from .frames import as_frames, frame_stride, velocity_neighbours
 from .read import BindingInfo, bound_prims, read_binding, read_binding_info, read_parameters
 from .schema import CAGE, OPTIONAL_BIND_DATA, SCHEMA_NAME
+from .specs import save_layer
 from .stage_geometry import cage_triangles, describe_time, is_mirror
 
 __all__ = ["DeformReport", "binding_fingerprint", "deform_stage", "plan_deform"]

@@ -19,7 +19,7 @@ from pxr import Sdf, Usd
 from ..binding.extension import ON_CAGE, OUTSIDE, OVERLAP, Extension
 from ..compression import CompressedBinding
 from ..kinds import kind
-from ..parameters import PARAMETERS, parameter
+from ..parameters import PARAMETERS
 from ..util.checks import ParameterError, check_dtype
 from .schema import (
     BIND_TIME,
@@ -45,6 +45,7 @@ from .schema import (
     TOLERANCE,
     VERTEX_COORDINATES,
     VERTEX_COORDINATES_SHAPE,
+    WEIGHT_PRIMVAR,
     is_bound,
 )
 from .stage_geometry import DEFAULT_TIME, as_prim_path, as_time, describe_time, world_points
@@ -217,14 +218,13 @@ class BindingInfo:
             point, or has values outside [0, 1].
         """
         time = as_time(time)
-        attr = self.prim.GetAttribute(_WEIGHT_PRIMVAR)      # uniform: no need to read the
+        attr = self.prim.GetAttribute(WEIGHT_PRIMVAR)      # uniform: no need to read the
         name = str(attr.Get() or "") if attr else ""        # other parameters at ``time``
         if not name:
             return None
         return weight_values(self.prim, name, len(self.rest_points), time)
 
 
-_WEIGHT_PRIMVAR = parameter("weight_primvar").attribute
 
 
 def read_binding(prim: Usd.Prim, *, dtype=np.float64):

@@ -14,7 +14,7 @@ from pxr import Sdf
 
 from ..compression import LAYOUT_ARRAYS
 from ..kinds import KIND_NAMES
-from ..parameters import NAMESPACE, PARAMETERS, Parameter
+from ..parameters import NAMESPACE, PARAMETERS, Parameter, parameter
 from ._registration import SCHEMA_NAME
 
 __all__ = [
@@ -58,6 +58,8 @@ CAGE_TOPOLOGY_HASH = f"{NAMESPACE}:cageTopologyHash"
 GEOM_BIND_TRANSFORM = f"{NAMESPACE}:geomBindTransform"
 CAGE_BIND_TRANSFORM = f"{NAMESPACE}:cageBindTransform"
 REST_POINTS = f"{NAMESPACE}:restPoints"
+#: The attribute that names the prims' weight primvar (the ``weight_primvar`` parameter).
+WEIGHT_PRIMVAR = parameter("weight_primvar").attribute
 VERTEX_COORDINATES = f"{NAMESPACE}:vertexCoordinates"
 VERTEX_COORDINATES_SHAPE = f"{NAMESPACE}:vertexCoordinatesShape"
 FACE_COORDINATES = f"{NAMESPACE}:faceCoordinates"

@@ -9,7 +9,14 @@ from __future__ import annotations
 
 from pxr import Sdf
 
-__all__ = ["attribute_spec", "block_value", "set_value"]
+__all__ = ["attribute_spec", "block_value", "save_layer", "set_value"]
+
+
+def save_layer(layer: Sdf.Layer, what: str = "layer") -> None:
+    """``layer.Save()``, raising OSError naming ``what`` and the layer's path when it fails
+    (Save reports failure by its result, not by an exception)."""
+    if not layer.Save():
+        raise OSError(f"could not save {what} {layer.realPath or layer.identifier}")
 
 
 def attribute_spec(prim_spec: Sdf.PrimSpec, name: str, type_name, uniform: bool):

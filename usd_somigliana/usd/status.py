@@ -21,7 +21,6 @@ from pxr import Sdf, Usd, UsdGeom
 from ..compression import MAX_TOLERANCE, factor_problems, layout_problems
 from ..geometry.cage import thin_faces, validate_cage
 from ..kinds import kind
-from ..parameters import parameter
 from ..util import tolerances as tol
 from ..util.checks import ParameterError
 from .schema import (
@@ -51,11 +50,10 @@ from .schema import (
     TOLERANCE,
     VERTEX_COORDINATES,
     VERTEX_COORDINATES_SHAPE,
+    WEIGHT_PRIMVAR,
     is_bound,
 )
 from .stage_geometry import cage_triangles, describe_time, is_mirror, topology_hash
-
-_WEIGHT_PRIMVAR = parameter("weight_primvar").attribute
 
 __all__ = [
     "CHECKERS",
@@ -519,7 +517,7 @@ class ParameterOutOfRange(Checker):
                 if why:
                     problems.append(self.problem(
                         f"{attr.GetPath()} at {describe_time(t)} {why}"))
-        attr = prim.GetAttribute(_WEIGHT_PRIMVAR)
+        attr = prim.GetAttribute(WEIGHT_PRIMVAR)
         name = attr.Get() if attr else None
         n = stored.n_points or 0
         if name and n:
@@ -618,7 +616,7 @@ def weight_values(prim: Usd.Prim, name: str, n: int, time) -> np.ndarray:
         varying) interpolation, not one value per bound point, or values outside [0, 1].
     """
     primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
-    where = f"{prim.GetPath().AppendProperty(_WEIGHT_PRIMVAR)} = {name!r}"
+    where = f"{prim.GetPath().AppendProperty(WEIGHT_PRIMVAR)} = {name!r}"
 
     def fail(sep, detail):
         raise ParameterError(where, detail, sep=sep)

@@ -6,6 +6,8 @@ import sys
 import time
 from collections.abc import Callable
 
+from .checks import ParameterError
+
 
 class _Null:
     def __call__(self, done: int) -> None:
@@ -56,6 +58,15 @@ class _Bar:
             self.stream.flush()
 
 
+def check_progress(progress):
+    """``progress`` if it is None, a bool or a callable(done, total);
+    :class:`~usd_somigliana.util.checks.ParameterError` naming ``progress`` otherwise."""
+    if progress is None or isinstance(progress, bool) or callable(progress):
+        return progress
+    raise ParameterError("progress", f"must be None, a bool or a callable(done, total); "
+                                     f"got {progress!r}")
+
+
 def make_progress(progress, total: int, label: str):
     """Turn the public ``progress`` argument into a reporter ``r(done)`` with ``r.close()``.
 
@@ -69,7 +80,4 @@ def make_progress(progress, total: int, label: str):
         if hasattr(stream, "isatty") and stream.isatty():
             return _Bar(total, label, stream)
         return _Null()
-    if callable(progress):
-        return _Callback(progress, total)
-    raise ValueError(f"progress must be None, a bool or a callable(done, total); "
-                     f"got {progress!r}")
+    return _Callback(check_progress(progress), total)
