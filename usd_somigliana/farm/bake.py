@@ -1,81 +1,26 @@
-"""Farm runs on Dask distributed: chunked bakes stitched as value clips, and spread binds.
-
-This module owns the cluster side of the package (the ``farm`` extra, ``pip install
-"usd_somigliana[farm]"``); the core and the USD layer never import Dask.
-
-- :func:`deform_chunked` cuts a frame range into chunks, bakes each chunk into its own
-  crate layer (``OUTPUT_STEM.chunks/`` next to the output) by a task on a cluster and
-  stitches them into the output with value clips
-  (:func:`usd_somigliana.usd.stitch_files`). Each chunk records a fingerprint of what its
-  samples depend on (:attr:`usd_somigliana.usd.DeformReport.fingerprint`): a rerun with
-  the same arguments keeps the chunks that are complete and still match, and bakes the
-  rest. A worker that dies mid-chunk costs only that chunk: the scheduler reruns it on
-  another worker, and the writer of the rerun removes the dead one's temporary file.
-- :func:`plan_chunks` gives the same chunks as plain command lines, for farm managers that
-  run their own jobs (``usdsomigliana deform ... --chunk N --plan``).
-- :func:`bind_distributed` computes the coordinate rows of every bound prim block by block
-  on the cluster and writes the one bind layer on the client.
-
-A cluster is either a local one started for the run (``workers`` processes of one thread
-each, on this machine) or a running ``dask scheduler`` (``scheduler`` address) with its
-``dask worker`` processes, on any deployment Dask supports (dask-jobqueue, Kubernetes,
-plain hosts); the workers need this package installed and must see the files at the same
-paths.
-"""
+"""Chunked bakes on a cluster: the chunk plan, one task per chunk, fingerprints that let a
+rerun keep finished chunks, and the stitch into one layer."""
 
 from __future__ import annotations
 
-import logging
 import os
 import secrets
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable
-from contextlib import closing, contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .compression import compress_batch
-from .coordinates import block_rows
-from .util.atomic import remove_stale
-from .util.checks import ParameterError
-from .util.progress import make_progress
-from .util.signals import check_terminated
-from .util.text import plural
-
-__all__ = ["Chunk", "FarmError", "FarmReport", "bake_chunk", "bind_distributed", "cluster",
-           "deform_chunked", "plan_chunks"]
+from ..util.atomic import remove_stale
+from ..util.checks import ParameterError
+from ..util.progress import make_progress
+from ..util.signals import check_terminated
+from .cluster import FarmError, as_done, cluster, distributed_module
 
 #: The topic of the events chunk tasks log on the scheduler (one per attempt).
 EVENT_TOPIC = "usdsomigliana-chunk"
 
-#: Seconds to wait for a scheduler given by address before giving up.
-CONNECT_TIMEOUT = 10.0
-
-#: Upper bound on the coordinate rows of one bind task (float32): bounds each worker's
-#: working set and each transfer to the client.
-BIND_BLOCK_BYTES = 32 * 2 ** 20
-
-_INSTALL = "pip install 'usd_somigliana[farm]'"
-
-
-class FarmError(RuntimeError):
-    """A farm run could not go on: no Dask, an unreachable scheduler, a chunk that failed."""
-
-
-def _distributed():
-    try:
-        import distributed
-    except ImportError:
-        raise FarmError(f"farm runs need Dask distributed, which is not installed: "
-                        f"{_INSTALL}") from None
-    return distributed
-
-
-# --- chunks -----------------------------------------------------------------------------
 
 @dataclass
 class Chunk:
@@ -163,7 +108,7 @@ def plan_chunks(output_path, frames, chunk: int) -> list[Chunk]:
     -------
     list of Chunk
     """
-    from .usd.frames import as_frames, frame_text, frames_spec
+    from ..usd.frames import as_frames, frame_text, frames_spec
 
     chunk = _check_chunk(chunk)
     frames = as_frames(frames)
@@ -180,99 +125,16 @@ def plan_chunks(output_path, frames, chunk: int) -> list[Chunk]:
 
 def _whole_spec(frames) -> str:
     """The whole range as the chunks' ``within`` (the caller's spec keeps its stride)."""
-    from .usd.frames import as_frames, frames_spec
+    from ..usd.frames import as_frames, frames_spec
 
     return frames if isinstance(frames, str) else frames_spec(as_frames(frames))
 
 
 def _recorded_fingerprint(path: str) -> str | None:
     """The fingerprint a complete chunk layer records, or None (no file, not a chunk)."""
-    from .usd.files import recorded_chunk_data
+    from ..usd.files import recorded_chunk_data
 
     return recorded_chunk_data(path).get("fingerprint")
-
-
-# --- clusters ---------------------------------------------------------------------------
-
-@contextmanager
-def cluster(workers: int | None = None, scheduler: str | None = None):
-    """A Dask ``Client``: of a local cluster of ``workers`` processes (default: the cores),
-    or of the running scheduler at ``scheduler``; closed (and a local cluster shut down) on
-    exit."""
-    distributed = _distributed()
-    if workers is not None and scheduler is not None:
-        raise ParameterError("workers", "and scheduler exclude each other: start a local "
-                                        "cluster or connect to a running one")
-    if scheduler is not None:
-        if not isinstance(scheduler, str) or not scheduler.strip():
-            raise ParameterError("scheduler", f"must be an address such as "
-                                              f"tcp://host:8786; got {scheduler!r}")
-        try:
-            client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise FarmError(f"cannot reach the Dask scheduler at {scheduler} within "
-                            f"{CONNECT_TIMEOUT:g} s ({type(exc).__name__}: {exc})") from None
-        try:
-            yield client
-        finally:
-            client.close()
-        return
-    if workers is None:
-        workers = os.cpu_count() or 1
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise ParameterError("workers", f"must be an integer >= 1; got {workers!r}")
-    cores = os.cpu_count() or 1
-    threads = str(max(1, cores // int(workers)))
-    # one task thread per worker; the kernels' threads share the cores among the workers
-    env = {"NUMBA_NUM_THREADS": threads, "OMP_NUM_THREADS": threads,
-           "OPENBLAS_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
-    import dask
-
-    # BLAS reads its thread count when numpy loads: it must be in the environment the
-    # worker process is spawned with (Dask's own default there is 1 thread)
-    spawn = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}), **env)
-    # The worker processes ignore SIGINT (a disposition they inherit from the process that
-    # spawns them): a Ctrl-C reaches the whole process group, and the client alone should
-    # handle it, and stop them, rather than every worker printing its traceback. So the
-    # client ignores it too while the cluster starts (about a second).
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-    try:
-        with dask.config.set({"distributed.nanny.pre-spawn-environ": spawn}):
-            local = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1,
-                                             processes=True, dashboard_address=None,
-                                             silence_logs=logging.CRITICAL)
-    finally:
-        if main:
-            signal.signal(signal.SIGINT, previous)
-    try:
-        client = distributed.Client(local)
-        try:
-            yield client
-        finally:
-            client.close()
-    finally:
-        local.close()
-
-
-def _as_done(distributed, futures, timeout: float = 0.5):
-    """Yield the futures as they finish, seeing termination signals between waits of at
-    most ``timeout`` s; the ones not yet yielded are cancelled when the generator is closed
-    early (the callers close it after an error or a signal)."""
-    pending = set(futures)
-    try:
-        while pending:
-            check_terminated()
-            try:
-                distributed.wait(list(pending), timeout=timeout, return_when="FIRST_COMPLETED")
-            except TimeoutError:
-                pass
-            finished = {f for f in pending if f.done()}
-            pending -= finished
-            yield from finished
-    finally:
-        for future in pending:
-            future.cancel()
 
 
 def _event(message: dict) -> None:
@@ -296,8 +158,6 @@ def _worker_address() -> str:
         return "local"
 
 
-# --- chunked deform ---------------------------------------------------------------------
-
 def bake_chunk(source: str, path: str, spec: str, within: str, options: dict,
                fingerprint: str, save_every: int | None = 50, run: str = "") -> dict:
     """Bake one chunk into its layer (the task a worker runs).
@@ -315,7 +175,7 @@ def bake_chunk(source: str, path: str, spec: str, within: str, options: dict,
         What :func:`usd_somigliana.usd.deform_file` raises, or the input changed since the
         run was planned (the fingerprints differ).
     """
-    from .usd.files import deform_file
+    from ..usd.files import deform_file
 
     _event({"chunk": path, "event": "start", "run": run})
     start = time.perf_counter()
@@ -392,8 +252,8 @@ def deform_chunked(input_path, output_path, frames, chunk: int, *,
     and moved into place when complete (:mod:`usd_somigliana.util.atomic`); the temporary
     files of attempts lost with their worker are removed by the rerun and at the end.
     """
-    from .usd.evaluate import plan_deform
-    from .usd.files import check_paths, open_input, stitch_files
+    from ..usd.evaluate import plan_deform
+    from ..usd.files import check_paths, open_input, stitch_files
 
     source, target = check_paths(input_path, output_path)
     chunks = plan_chunks(target, frames, chunk)
@@ -443,7 +303,7 @@ def _bake(report: FarmReport, todo: list, source: str, within: str, options: dic
           save_every, workers, scheduler, progress, log, folder: str) -> None:
     """Run the chunk tasks on the cluster; fill each chunk's status, worker and seconds, and
     the report's workers, startup and baking."""
-    distributed = _distributed()
+    distributed = distributed_module()
     start = time.perf_counter()
     with cluster(workers, scheduler) as client:
         os.makedirs(folder, exist_ok=True)
@@ -459,7 +319,7 @@ def _bake(report: FarmReport, todo: list, source: str, within: str, options: dic
             futures[future] = c
         reporter = make_progress(progress, len(todo), "chunks")
         done = 0
-        finishing = _as_done(distributed, futures)
+        finishing = as_done(distributed, futures)
         try:
             for future in finishing:
                 c = futures[future]
@@ -492,118 +352,3 @@ def _bake(report: FarmReport, todo: list, source: str, within: str, options: dic
                 log(f"chunk {c.spec}: retried ({attempts[c.path] - 1} attempt"
                     f"{'s' if attempts[c.path] > 2 else ''} lost with a worker)")
         report.baking = time.perf_counter() - start
-
-
-# --- distributed bind -------------------------------------------------------------------
-
-def _bind_rows(kind_name: str, cage_points: np.ndarray, cage_faces: np.ndarray,
-               points: np.ndarray) -> np.ndarray:
-    """The float32 coordinate rows of points the kernels evaluate (a bind task)."""
-
-    return block_rows(kind_name, cage_points, cage_faces, points)
-
-
-def _scattered_cage(client, cache: dict, cage_points: np.ndarray, cage_faces: np.ndarray):
-    """The rest cage's points and triangles sent once to every worker (cached by value)."""
-    key = (cage_points.tobytes(), cage_faces.tobytes())
-    if key not in cache:
-        cache[key] = (client.scatter(cage_points, broadcast=True),
-                      client.scatter(cage_faces, broadcast=True))
-    return cache[key]
-
-
-def _results(distributed, futures: dict):
-    """Yield (futures[future], its result) as the tasks finish, releasing each; what is left
-    is cancelled when the caller stops early (after an error or a signal)."""
-    finishing = _as_done(distributed, futures)
-    try:
-        for future in finishing:
-            yield futures.pop(future), future.result()
-            future.release()
-    finally:
-        finishing.close()
-
-
-def _own_leaf(leaf):
-    """A packed leaf received from a worker, in arrays of its own (the received ones view
-    the message's buffers, in a buffer format USD's arrays cannot read)."""
-    U, groups = leaf
-    return np.array(U), [(g, None if vt is None else np.array(vt), offset)
-                         for g, vt, offset in groups]
-
-
-def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | None = None,
-                     scheduler: str | None = None, log: Callable[[str], None] | None = None,
-                     force: bool = False, **options):
-    """:func:`usd_somigliana.usd.bind_file` with the coordinate rows computed on a cluster.
-
-    The points of every prim are cut into blocks of at most :data:`BIND_BLOCK_BYTES` of
-    rows; each block is a task, and the client writes the rows into the one bind layer as
-    they arrive, so it holds the binding once (as a local bind does) plus the blocks in
-    flight. The result equals the single-process bind: each row depends on its point
-    only. With ``tolerance`` (compressed bindings), each task compresses one batch of
-    :data:`usd_somigliana.compression.LEAF_BATCH` leaves
-    (:func:`usd_somigliana.compression.compress_batch`), the same batches and seeds as a
-    single-process bind, and the client keeps the compressed leaves; prims stored dense
-    get their rows as above.
-
-    Parameters
-    ----------
-    workers, scheduler
-        As in :func:`deform_chunked`.
-    log : callable(str), optional
-        Receives one line when the rows are done.
-    force : bool, default False
-        As in :func:`usd_somigliana.usd.bind_file`: bind even where the estimated peak
-        memory of this process (the client, which holds the binding) exceeds its free
-        memory; otherwise such a bind is refused before any row is computed.
-    **options
-        The keywords of :func:`usd_somigliana.usd.bind_file` (``time``, ``coordinates``,
-        ``poisson_ratio``, ``bulge``, ``blend``, ``progress``, ``outside``, ``tolerance``,
-        ``min_ratio``).
-
-    Returns
-    -------
-    usd_somigliana.usd.BoundPrims
-    """
-    from .usd.files import bind_file
-
-    distributed = _distributed()
-    log = log or (lambda line: None)
-    with cluster(workers, scheduler) as client:
-        cages: dict = {}
-
-        def rows_map(jobs, width):
-            """Yield (job, start, stop, rows) of every block of every job, as they come."""
-            futures = {}
-            for j, (kind_name, cage_points, cage_faces, points) in enumerate(jobs):
-                remote_points, remote_faces = _scattered_cage(client, cages, cage_points,
-                                                              cage_faces)
-                step = max(1, BIND_BLOCK_BYTES // (4 * max(1, width[j])))
-                for a in range(0, len(points), step):
-                    b = min(len(points), a + step)
-                    future = client.submit(_bind_rows, kind_name, remote_points, remote_faces,
-                                           points[a:b], pure=False)
-                    futures[future] = (j, a, b)
-            with closing(_results(distributed, futures)) as results:
-                for (j, a, b), rows in results:
-                    yield j, a, b, rows
-
-        def batches_map(kind_name, cage_points, cage_faces, tolerance, dtype, jobs):
-            """Yield (leaf indices, packed leaves) of every batch, as they come."""
-            remote_points, remote_faces = _scattered_cage(client, cages, cage_points,
-                                                          cage_faces)
-            futures = {client.submit(compress_batch, kind_name, remote_points, remote_faces,
-                                     tolerance, dtype, points, indices, pure=False): indices
-                       for indices, points in jobs}
-            with closing(_results(distributed, futures)) as results:
-                for indices, packed in results:
-                    yield indices, [_own_leaf(leaf) for leaf in packed]
-
-        start = time.perf_counter()
-        bound = bind_file(input_path, output_path, cage, meshes, rows_map=rows_map,
-                          batches_map=batches_map, force=force, **options)
-        n = len(client.scheduler_info(n_workers=-1)["workers"])
-        log(f"bound {plural(len(bound), 'prim')} on {plural(n, 'worker')} in "
-            f"{time.perf_counter() - start:.2f} s")
-    return bound
