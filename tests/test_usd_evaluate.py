@@ -447,7 +447,10 @@ def test_several_prims_on_one_cage_and_progress_over_prims_and_frames():
     # Points with widths: the extent is padded by half the width.
     got = np.asarray(UsdGeom.Points(out.GetPrimAtPath("/World/Spray")).GetExtentAttr().Get(4))
     P = _points(out, "/World/Spray", 4.0).astype(np.float32)
-    assert_allclose(got, [P.min(0) - 0.05, P.max(0) + 0.05], rtol=1e-6)
+    # two float32 roundings apart (the bounds, then the padding), each within
+    # FLOAT32_STORAGE of the magnitude
+    assert_allclose(got, [P.min(0) - 0.05, P.max(0) + 0.05], rtol=0,
+                    atol=2 * tol.FLOAT32_STORAGE * (float(np.abs(P).max()) + 0.05))
 
 
 def test_prims_on_two_cages_are_each_deformed_by_their_own():
@@ -872,15 +875,28 @@ def test_stretch_primvars_are_baked_on_request(tmp_path):
     assert area.GetInterpolation() == UsdGeom.Tokens.vertex
     assert area.GetAttr().GetTimeSamples() == [float(t) for t in range(1, 9)]
     rest = np.asarray(mesh.GetPointsAttr().Get(1.0))      # frame 1 is the rest pose
-    assert_allclose(np.asarray(area.Get(1.0)), 1.0, atol=tol.FLOAT32_EVAL * 10)
-    assert_allclose(np.asarray(principal.Get(1.0)), 1.0, atol=tol.FLOAT32_EVAL * 10)
+    # The stretch measures amplify the points' errors by the size over the shortest edge.
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
+    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get())
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    nxt = np.concatenate([indices[1:], indices[:1]])
+    nxt[np.cumsum(counts) - 1] = indices[starts]              # each polygon's closing edge
+    shortest = float(np.linalg.norm(rest[nxt] - rest[indices], axis=1).min())
+    size = float(np.ptp(rest, axis=0).max())
+    # at rest the baked points are the float32 evaluation of the rest pose
+    at_rest = tol.edge_measure(tol.FLOAT32_EVAL * size, shortest)
+    assert_allclose(np.asarray(area.Get(1.0)), 1.0, rtol=0, atol=at_rest)
+    assert_allclose(np.asarray(principal.Get(1.0)), 1.0, rtol=0, atol=at_rest)
     # At the bend, the values are the measures of the baked points against the rest.
     topo = polygon_topology(mesh.GetFaceVertexCountsAttr().Get(),
                             mesh.GetFaceVertexIndicesAttr().Get(), len(rest))
     bent = np.asarray(mesh.GetPointsAttr().Get(4.0), dtype=np.float64)
     want_area, want_principal = stretch_measures(rest.astype(np.float64), bent, topo)
-    assert_allclose(np.asarray(area.Get(4.0)), want_area, rtol=1e-3)
-    assert_allclose(np.asarray(principal.Get(4.0)), want_principal, rtol=1e-3)
+    # measured here from the stored float32 points, there from the evaluated ones
+    stored = tol.edge_measure(tol.FLOAT32_STORAGE * float(np.abs(bent).max()), shortest)
+    assert_allclose(np.asarray(area.Get(4.0)), want_area, rtol=stored + tol.FLOAT32_STORAGE)
+    assert_allclose(np.asarray(principal.Get(4.0)), want_principal,
+                    rtol=stored + tol.FLOAT32_STORAGE)
     assert np.abs(np.asarray(principal.Get(4.0)) - 1.0).max() > tol.VISIBLE_EFFECT
     # The binding attribute asks for them too.
     shot = Usd.Stage.Open(str(bind))

@@ -76,6 +76,14 @@ def difference_quotient(value_tol: float, step_seconds: float) -> float:
     return 2.0 * value_tol / step_seconds
 
 
+def edge_measure(value_tol: float, shortest_edge: float) -> float:
+    """Tolerance of a stretch measure (a ratio of edge lengths, or of areas: their products)
+    of points each within ``value_tol`` of its reference: an edge's length moves by up to
+    2 value_tol, so a length ratio by 2 value_tol / |e| relative and an area ratio by twice
+    that, 4 value_tol / |e| for the shortest edge."""
+    return 4.0 * value_tol / shortest_edge
+
+
 #: Numbers of a golden .usda baseline (float32 values printed shortest-round-trip): a change
 #: of the kernels' float64 round-off can move a stored float32 by an ulp (1.2e-7 relative);
 #: 1e-6 allows a few ulps and nothing that a real change of the coordinates would give.
