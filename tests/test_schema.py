@@ -220,6 +220,17 @@ def test_schema_plugin_path_does_not_import_pxr():
     assert Path(out.stdout.strip()).is_dir()
 
 
+def test_the_plugin_is_searched_where_a_wheel_and_a_checkout_put_it():
+    # Whatever folder the finder's module sits in, the first place it looks is the
+    # package's own resources/ (the wheel) and the last the checkout's schemas/.
+    from usd_somigliana.util import plugin_path
+
+    package = Path(usd_somigliana.__file__).resolve().parent
+    searched = list(plugin_path._candidates())
+    assert searched[0] == package / "resources"
+    assert searched[-1] == package.parent / "schemas"
+
+
 def test_late_import_warns_and_bind_refuses():
     out = _run("""
         import warnings

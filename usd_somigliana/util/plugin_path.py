@@ -16,7 +16,7 @@ _PLUGINFO = "plugInfo.json"
 
 
 def _candidates():
-    package = Path(__file__).resolve().parent
+    package = Path(__file__).resolve().parents[1]        # usd_somigliana/, above util/
     # Installed wheel: schemas/ is shipped as the package usd_somigliana.resources.
     yield package / "resources"
     # Editable installs may map usd_somigliana.resources onto schemas/ with an import hook.
