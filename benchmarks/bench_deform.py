@@ -3,8 +3,11 @@
 Scene: 39,000 points inside a closed 94-vertex, 184-face cage (benchmarks/scene.py, shared with
 bench_bind.py), the size of Chen et al. 2023. Measured, in one run:
 
-- the floor: one float32 (N x B) @ (B x 12) product with B = 10 V + 7 F, i.e. one read of
-  the float32 binding (docs/theory.md section 6, "Per-frame cost");
+- the product of the rows with one frame's coefficients (3 columns global, 12 local; B =
+  10 V + 7 F), float32 and float64, streamed by the compiled kernel, against the floor (a
+  matrix-vector product over the same array, one read at the memory's rate) and BLAS's gemm,
+  in GB/s of the binding read (docs/theory.md section 6, "Per-frame cost");
+- the cage analysis and coefficient matrix of one frame, against the product;
 - ``deform`` for one frame, local variant with bulge (the paper's 156 ms case), on a float32
   binding (as USD stores them) and on a float64 one, and the global variant;
 - the first frame of a fresh float64 binding: in its own precision (the default, which
@@ -32,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scene import N_POINTS, paper_cage, paper_points
 
 from usd_somigliana import deform, somigliana_coordinates, validate_cage
-from usd_somigliana.binding.objects import SomiglianaBinding
+from usd_somigliana.binding.objects import SomiglianaBinding, rows_product
 from usd_somigliana.deformation.cage_motion import frame_quantities
 from usd_somigliana.deformation.evaluation import coefficient_matrix
 from usd_somigliana.geometry.rotations import exp_rotation
@@ -48,6 +51,10 @@ def animated_cage(v: np.ndarray, n_frames: int) -> np.ndarray:
         twist = exp_rotation(np.outer(z, [0.0, 0.0, np.pi / 3 * t]))
         frames[j] = np.einsum("vab,vbc,vc->va", bend, twist, v)
     return frames
+
+
+#: A pause that lets BLAS's spinning threads go to sleep before the compiled kernel is timed.
+BLAS_SPIN_SECONDS = 1.0
 
 
 def best_of(fn, repeat: int) -> float:
@@ -118,23 +125,41 @@ def main(argv=None) -> int:
     print(f"first frame of a fresh float64 binding, dtype=float32      {t_first32 * 1e3:8.1f} ms "
           f"({t_first32 / t_first64:.1f} x: converts the binding first)")
 
-    data32 = binding.data
-    C = np.ascontiguousarray(rng.standard_normal((B, 12)), dtype=np.float32)
-    # Interleaved, best of each: the machine may be shared, and load hits both alike.
-    floor, t_local = best_of_pair(lambda: data32 @ C, lambda: deform(binding, one, **kw),
-                                  args.repeat)
-    print(f"floor: float32 ({N} x {B}) @ ({B} x 12) product       {floor * 1e3:8.2f} ms")
-    print(f"deform, 1 frame, local + bulge, float32 binding   {t_local * 1e3:8.2f} ms "
-          f"({t_local / floor:.2f} x floor)")
-    fq_time = best_of(lambda: coefficient_matrix(
-        cage, one[None], frame_quantities(cage, one[None], **kw), 0.3), args.repeat)
-    print(f"  of which frame quantities + coefficient matrix  {fq_time * 1e3:8.2f} ms")
-    t_glob = best_of(lambda: deform(binding, one, poisson_ratio=0.3, bulge=1.0, blend=0.0),
-                     args.repeat)
-    print(f"deform, 1 frame, global + bulge, float32 binding  {t_glob * 1e3:8.2f} ms")
-    t64 = best_of(lambda: deform(binding64, one, **kw), max(1, args.repeat // 2))
-    print(f"deform, 1 frame, local + bulge, float64 binding   {t64 * 1e3:8.2f} ms "
-          f"({t64 / t_local:.2f} x float32)")
+    # The product: rows times a frame's coefficients, against the streaming floor (one
+    # matrix-vector product over the same array reads it once at the memory's rate) and
+    # BLAS's gemm, for each storage precision and frame width (3 global, 12 local).
+    print("product of the rows with one frame's coefficients (GB/s of the binding read):")
+    products = {}
+    for name, b in (("float32", binding), ("float64", binding64)):
+        data = b.data
+        x = np.ascontiguousarray(rng.standard_normal(B), dtype=data.dtype)
+        gb = data.nbytes / 1e9
+        for k in (3, 12):
+            C = np.ascontiguousarray(rng.standard_normal((B, k)), dtype=data.dtype)
+            # the kernel first, a pause after any BLAS call: BLAS's threads spin for a while
+            # after each call, and slowed the kernel's threads right after them by 1.7x
+            time.sleep(BLAS_SPIN_SECONDS)
+            t_prod = best_of(lambda d=data, c=C: rows_product([d], c), args.repeat)
+            t_floor = best_of(lambda d=data, v=x: d @ v, args.repeat)
+            t_blas = best_of(lambda d=data, c=C: d @ c, args.repeat)
+            products[name, k] = t_prod
+            print(f"  {name} k={k:2d}: streamed {gb / t_prod:5.1f} GB/s ({t_prod * 1e3:6.2f} ms)"
+                  f"  floor A@x {gb / t_floor:5.1f} GB/s ({t_floor * 1e3:6.2f} ms)  ratio "
+                  f"{t_prod / t_floor:4.2f}  BLAS gemm {gb / t_blas:5.1f} GB/s "
+                  f"({t_blas * 1e3:6.2f} ms, {t_blas / t_prod:4.2f} x streamed)")
+    floor = products["float32", 12]
+    local, glob = dict(kw), dict(kw, blend=0.0)
+    time.sleep(BLAS_SPIN_SECONDS)
+    for name, b in (("float32", binding), ("float64", binding64)):
+        t_local, t_glob = best_of_pair(lambda b=b: deform(b, one, **local),
+                                       lambda b=b: deform(b, one, **glob), args.repeat)
+        print(f"deform, 1 frame, {name} binding: global + bulge {t_glob * 1e3:7.2f} ms, "
+              f"local + bulge {t_local * 1e3:7.2f} ms ({t_local / t_glob:.2f} x global)")
+    for name, opts, k in (("local", local, 12), ("global", glob, 3)):
+        fq_time = best_of(lambda o=opts: coefficient_matrix(
+            cage, one[None], frame_quantities(cage, one[None], **o), 0.3), args.repeat)
+        print(f"  cage analysis + coefficients per frame, {name}: {fq_time * 1e3:6.2f} ms "
+              f"({fq_time / products['float32', k]:.2f} x the float32 product)")
     binding64 = None                                      # free it before the batches
 
     t_batch = best_of(lambda: deform(binding, frames, **kw), 1)
@@ -146,7 +171,7 @@ def main(argv=None) -> int:
     print(f"deform, {args.frames}-frame batch, global + bulge, float32 {t_gbatch:8.2f} s = "
           f"{args.frames / t_gbatch:.1f} frames/s")
     wide = np.ascontiguousarray(rng.standard_normal((B, 12 * 34)), dtype=np.float32)
-    t_floor_wide = best_of(lambda: data32 @ wide, 2)
+    t_floor_wide = best_of(lambda: binding.data @ wide, 2)
     print(f"for comparison: one float32 product with 34 frames' columns   "
           f"{t_floor_wide / 34 * 1e3:.2f} ms/frame")
     print("reference (docs/theory.md 5): the authors' CPU code, 57 ms/frame global, 156 ms local "

@@ -45,11 +45,13 @@ from ..parameters import parameter
 __all__ = [
     "FACE_FIELDS_2D",
     "FACE_FIELDS_3D",
+    "STREAM_COLUMNS",
     "VERTEX_FIELDS_2D",
     "VERTEX_FIELDS_3D",
     "GreenBinding",
     "MeanValueBinding",
     "SomiglianaBinding",
+    "rows_product",
 ]
 
 _POISSON_RATIO = parameter("poisson_ratio")
@@ -79,17 +81,44 @@ def _sym2(s: np.ndarray) -> np.ndarray:
     return out
 
 
-def _two_part_product(left: np.ndarray, right: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """[left right] @ c for rows stored as two arrays, accumulated in one BLAS output (no
-    (N, B) copy of the rows and no (N, k) temporary): (N, k) C-contiguous."""
+#: Coefficient columns up to which a product streams the rows through the compiled kernel
+#: (:func:`usd_somigliana.kernels.product.rows_times`); wider batches go to BLAS's gemm,
+#: which is built for them (``benchmarks/bench_deform.py`` prints both rates; BLAS caught
+#: up at a few hundred columns on the paper's scene).
+STREAM_COLUMNS = 192
+
+
+def rows_product(parts: list, c: np.ndarray) -> np.ndarray:
+    """[part_0 part_1 ...] @ c for rows stored side by side as several (N, w_i) arrays of
+    ``c``'s dtype, without an (N, B) copy of the rows: (N, k) C-contiguous. Narrow products
+    (k <= :data:`STREAM_COLUMNS`, a single frame or a few) stream the rows once through the
+    compiled kernel; wide ones accumulate BLAS gemms into one output."""
+    n, k = parts[0].shape[0], c.shape[1]
+    if k <= STREAM_COLUMNS:
+        from ..kernels.product import rows_times
+
+        out = np.zeros((n, k), dtype=c.dtype)
+        start, added = 0, False
+        zero = c.dtype.type(0)
+        for rows in parts:
+            width = rows.shape[1]
+            if width and n and k:
+                block = np.ascontiguousarray(c[start:start + width].T)
+                rows_times(np.ascontiguousarray(rows), block, out, added, zero)
+                added = True
+            start += width
+        return out
     from scipy.linalg.blas import get_blas_funcs
 
-    width = left.shape[1]
     gemm = get_blas_funcs("gemm", dtype=c.dtype)
-    # Row-major arrays are column-major transposes: out^T = c_l^T left^T + c_r^T right^T.
-    out = np.empty((c.shape[1], left.shape[0]), dtype=c.dtype, order="F")
-    out = gemm(1.0, c[:width].T, left.T, beta=0.0, c=out, overwrite_c=1)
-    out = gemm(1.0, c[width:].T, right.T, beta=1.0, c=out, overwrite_c=1)
+    # Row-major arrays are column-major transposes: out^T = sum_i c_i^T part_i^T.
+    out = np.zeros((k, n), dtype=c.dtype, order="F")
+    start = 0
+    for rows in parts:
+        width = rows.shape[1]
+        if width and n and k:
+            out = gemm(1.0, c[start:start + width].T, rows.T, beta=1.0, c=out, overwrite_c=1)
+        start += width
     return out.T
 
 
@@ -339,9 +368,9 @@ class SomiglianaBinding(_BindingBase):
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
         c = coefficients.astype(dtype, copy=False)
         if self._data is not None:
-            return self.stacked(dtype) @ c
-        return _two_part_product(self.as_dtype("vertex_rows", dtype),
-                                 self.as_dtype("face_rows", dtype), c)
+            return rows_product([self.stacked(dtype)], c)
+        return rows_product([self.as_dtype("vertex_rows", dtype),
+                             self.as_dtype("face_rows", dtype)], c)
 
     @classmethod
     def from_fields(cls, cage, points, vertex, face, dtype=np.float64) -> SomiglianaBinding:
@@ -401,11 +430,9 @@ class GreenBinding(_BindingBase):
         return self.vertex_weights[:, :, None], self.face_weights[:, :, None]
 
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
-        V = self.vertex_weights.shape[1]
-        c = coefficients.astype(dtype, copy=False)
-        out = self.as_dtype("vertex_weights", dtype) @ c[:V]
-        out += self.as_dtype("face_weights", dtype) @ c[V:]
-        return out
+        return rows_product([self.as_dtype("vertex_weights", dtype),
+                             self.as_dtype("face_weights", dtype)],
+                            coefficients.astype(dtype, copy=False))
 
     @classmethod
     def from_fields(cls, cage, points, vertex, face, dtype=np.float64) -> GreenBinding:
@@ -451,7 +478,8 @@ class MeanValueBinding(_BindingBase):
         return w[:, :, None], np.empty((w.shape[0], self.cage.n_faces, 0), dtype=w.dtype)
 
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
-        return self.as_dtype("vertex_weights", dtype) @ coefficients.astype(dtype, copy=False)
+        return rows_product([self.as_dtype("vertex_weights", dtype)],
+                            coefficients.astype(dtype, copy=False))
 
     @classmethod
     def from_fields(cls, cage, points, vertex, face=None, dtype=np.float64) -> MeanValueBinding:

@@ -1,0 +1,69 @@
+"""The per-frame product: the streamed kernel and BLAS against the exact product.
+
+Every way the rows meet a batch's coefficients (the compiled kernel for narrow batches, BLAS
+for wide ones, rows in one array or in several side by side) must agree with the exact
+product within the rounding of a B-term dot product in the rows' precision: the classical
+bound ``B u sum_j |a_j| |c_j|`` (u the unit round-off), whatever the order of the sums.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from usd_somigliana.binding.objects import STREAM_COLUMNS, rows_product
+from usd_somigliana.kernels.product import rows_times
+
+
+def _dot_bound(parts, c) -> np.ndarray:
+    """B u sum_j |a_j||c_j| per (row, column): the rounding bound of any summation order."""
+    rows = np.hstack([p.astype(np.float64) for p in parts])
+    u = np.finfo(c.dtype).eps / 2
+    return rows.shape[1] * u * (np.abs(rows) @ np.abs(c.astype(np.float64)))
+
+
+def _exact(parts, c) -> np.ndarray:
+    return np.hstack([p.astype(np.float64) for p in parts]) @ c.astype(np.float64)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("n, widths, k", [
+    (1000, (300, 150), 12),        # a local frame: 12 columns, two stored arrays
+    (1001, (450,), 3),             # a global frame; rows not a multiple of the block of four
+    (7, (5, 0), 4),                # a mean value binding has no face columns; k % 3 == 1
+    (10, (13, 2), 5),              # k % 3 == 2
+    (3, (9,), 3),                  # fewer rows than one block
+    (500, (200, 100), STREAM_COLUMNS),
+    (500, (200, 100), STREAM_COLUMNS + 1),     # BLAS from here
+])
+def test_every_product_is_the_exact_one_within_dot_product_rounding(dtype, n, widths, k):
+    rng = np.random.default_rng(n + k)
+    parts = [rng.standard_normal((n, w)).astype(dtype) for w in widths]
+    c = rng.standard_normal((sum(widths), k)).astype(dtype)
+    got = rows_product(parts, c)
+    assert got.dtype == dtype and got.shape == (n, k) and got.flags.c_contiguous
+    assert np.all(np.abs(got - _exact(parts, c)) <= _dot_bound(parts, c))
+
+
+def test_the_kernel_adds_into_its_output_on_request():
+    rng = np.random.default_rng(3)
+    a, ct = rng.standard_normal((9, 20)), rng.standard_normal((6, 20))
+    out = np.ones((9, 6))
+    rows_times(a, ct, out, True, 0.0)
+    bound = 20 * np.finfo(float).eps / 2 * (np.abs(a) @ np.abs(ct.T)) + np.finfo(float).eps
+    assert np.all(np.abs(out - (1.0 + a @ ct.T)) <= bound)
+
+
+def test_the_kernel_propagates_nan_and_infinity_as_blas_does():
+    a = np.ones((8, 6))
+    a[1, 2], a[6, 0] = np.nan, np.inf
+    ct = np.ones((3, 6))
+    out = np.empty((8, 3))
+    rows_times(a, ct, out, False, 0.0)
+    assert np.isnan(out[1]).all() and np.isposinf(out[6]).all()
+    assert np.isfinite(np.delete(out, [1, 6], axis=0)).all()
+
+
+def test_a_binding_with_no_points_or_no_columns_gives_an_empty_or_zero_product():
+    assert rows_product([np.zeros((0, 4))], np.ones((4, 3))).shape == (0, 3)
+    assert not rows_product([np.zeros((5, 0))], np.ones((0, 3))).any()
