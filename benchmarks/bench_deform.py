@@ -139,7 +139,7 @@ def main(argv=None) -> int:
             # the kernel first, a pause after any BLAS call: BLAS's threads spin for a while
             # after each call, and slowed the kernel's threads right after them by 1.7x
             time.sleep(BLAS_SPIN_SECONDS)
-            t_prod = best_of(lambda d=data, c=C: rows_product([d], c), args.repeat)
+            t_prod = best_of(lambda d=data, c=C: rows_product([(d, 0, d.shape[1])], c), args.repeat)
             t_floor = best_of(lambda d=data, v=x: d @ v, args.repeat)
             t_blas = best_of(lambda d=data, c=C: d @ c, args.repeat)
             products[name, k] = t_prod
@@ -165,7 +165,7 @@ def main(argv=None) -> int:
     t_batch = best_of(lambda: deform(binding, frames, **kw), 1)
     print(f"deform, {args.frames}-frame batch, local + bulge, float32  {t_batch:8.2f} s = "
           f"{t_batch / args.frames * 1e3:.2f} ms/frame, {args.frames / t_batch:.1f} frames/s "
-          f"({t_batch / args.frames / floor:.2f} x floor per frame)")
+          f"({t_batch / args.frames / floor:.2f} x one streamed local product)")
     t_gbatch = best_of(lambda: deform(binding, frames, poisson_ratio=0.3, bulge=1.0,
                                       blend=0.0), 1)
     print(f"deform, {args.frames}-frame batch, global + bulge, float32 {t_gbatch:8.2f} s = "

@@ -40,30 +40,51 @@ def test_every_product_is_the_exact_one_within_dot_product_rounding(dtype, n, wi
     rng = np.random.default_rng(n + k)
     parts = [rng.standard_normal((n, w)).astype(dtype) for w in widths]
     c = rng.standard_normal((sum(widths), k)).astype(dtype)
-    got = rows_product(parts, c)
+    got = rows_product([(p, 0, p.shape[1]) for p in parts], c)
     assert got.dtype == dtype and got.shape == (n, k) and got.flags.c_contiguous
     assert np.all(np.abs(got - _exact(parts, c)) <= _dot_bound(parts, c))
 
 
-def test_the_kernel_adds_into_its_output_on_request():
+def test_ranges_of_one_array_and_zero_coefficient_blocks_are_products_of_their_parts():
+    # one stacked array cut into two column ranges (the stored vertex and face fields), the
+    # second meeting only some columns (as the local variant's face rows do): the columns
+    # it skips get the first range's product alone
+    rng = np.random.default_rng(4)
+    for dtype in (np.float32, np.float64):
+        data = rng.standard_normal((101, 70)).astype(dtype)
+        c = rng.standard_normal((70, 12)).astype(dtype)
+        c[40:, :9] = 0.0
+        parts = [(data, 0, 40), (data, 40, 30)]
+        got = rows_product(parts, c)
+        assert np.all(np.abs(got - _exact([data], c)) <= _dot_bound([data], c))
+        wide = np.repeat(c, 20, axis=1)            # the BLAS path over the same ranges
+        assert np.all(np.abs(rows_product(parts, wide) - _exact([data], wide))
+                      <= _dot_bound([data], wide))
+
+
+def test_the_kernel_adds_into_the_columns_it_is_given():
     rng = np.random.default_rng(3)
-    a, ct = rng.standard_normal((9, 20)), rng.standard_normal((6, 20))
+    a, ct = rng.standard_normal((9, 20)), rng.standard_normal((4, 20))
     out = np.ones((9, 6))
-    rows_times(a, ct, out, True, 0.0)
+    columns = np.array([5, 0, 3, 2])
+    rows_times(a, 0, ct, columns, out, 0.0)
+    want = np.ones((9, 6))
+    want[:, columns] += a @ ct.T
     bound = 20 * np.finfo(float).eps / 2 * (np.abs(a) @ np.abs(ct.T)) + np.finfo(float).eps
-    assert np.all(np.abs(out - (1.0 + a @ ct.T)) <= bound)
+    assert np.all(np.abs(out[:, columns] - want[:, columns]) <= bound)
+    assert np.array_equal(out[:, [1, 4]], np.ones((9, 2)))
 
 
 def test_the_kernel_propagates_nan_and_infinity_as_blas_does():
     a = np.ones((8, 6))
     a[1, 2], a[6, 0] = np.nan, np.inf
     ct = np.ones((3, 6))
-    out = np.empty((8, 3))
-    rows_times(a, ct, out, False, 0.0)
+    out = np.zeros((8, 3))
+    rows_times(a, 0, ct, np.arange(3), out, 0.0)
     assert np.isnan(out[1]).all() and np.isposinf(out[6]).all()
     assert np.isfinite(np.delete(out, [1, 6], axis=0)).all()
 
 
 def test_a_binding_with_no_points_or_no_columns_gives_an_empty_or_zero_product():
-    assert rows_product([np.zeros((0, 4))], np.ones((4, 3))).shape == (0, 3)
-    assert not rows_product([np.zeros((5, 0))], np.ones((0, 3))).any()
+    assert rows_product([(np.zeros((0, 4)), 0, 4)], np.ones((4, 3))).shape == (0, 3)
+    assert not rows_product([(np.zeros((5, 0)), 0, 0)], np.ones((0, 3))).any()

@@ -89,37 +89,53 @@ STREAM_COLUMNS = 192
 
 
 def rows_product(parts: list, c: np.ndarray) -> np.ndarray:
-    """[part_0 part_1 ...] @ c for rows stored side by side as several (N, w_i) arrays of
-    ``c``'s dtype, without an (N, B) copy of the rows: (N, k) C-contiguous. Narrow products
-    (k <= :data:`STREAM_COLUMNS`, a single frame or a few) stream the rows once through the
-    compiled kernel; wide ones accumulate BLAS gemms into one output."""
-    n, k = parts[0].shape[0], c.shape[1]
+    """The binding rows times ``c`` (B, k), for rows stored as column ranges of one or more
+    arrays: ``parts`` lists (array (N, W) of ``c``'s dtype, first column, width) in the
+    order of ``c``'s rows. (N, k) C-contiguous, without an (N, B) copy of the rows. Narrow
+    products (k <= :data:`STREAM_COLUMNS`: a single frame or a few) stream the rows once
+    through the compiled kernel, skipping the coefficient columns that are zero over a
+    range (the local variant's face rows meet 3 of its 12 columns); wide ones accumulate
+    BLAS gemms into one output."""
+    n, k = parts[0][0].shape[0], c.shape[1]
+    out = np.zeros((n, k), dtype=c.dtype)
+    if not (n and k):
+        return out
     if k <= STREAM_COLUMNS:
         from ..kernels.product import rows_times
 
-        out = np.zeros((n, k), dtype=c.dtype)
-        start, added = 0, False
-        zero = c.dtype.type(0)
-        for rows in parts:
-            width = rows.shape[1]
-            if width and n and k:
-                block = np.ascontiguousarray(c[start:start + width].T)
-                rows_times(np.ascontiguousarray(rows), block, out, added, zero)
-                added = True
+        runs, start = [], 0        # (rows, first, width, first row of c, columns used)
+        for rows, first, width in parts:
+            used = np.flatnonzero(np.any(c[start:start + width] != 0, axis=0))
+            last = runs[-1] if runs else None
+            if (last is not None and last[0] is rows and last[1] + last[2] == first
+                    and np.array_equal(last[4], used)):      # one pass over both ranges
+                runs[-1] = (rows, last[1], last[2] + width, last[3], used)
+            elif width and used.size:
+                runs.append((rows, first, width, start, used))
             start += width
+        zero = c.dtype.type(0)
+        for rows, first, width, row, used in runs:
+            rows_times(rows, first, np.ascontiguousarray(c[row:row + width, used].T), used,
+                       out, zero)
         return out
     from scipy.linalg.blas import get_blas_funcs
 
     gemm = get_blas_funcs("gemm", dtype=c.dtype)
+    whole = []                       # adjacent ranges of one array as one (no column copy)
+    for rows, first, width in parts:
+        if whole and whole[-1][0] is rows and whole[-1][1] + whole[-1][2] == first:
+            whole[-1] = (rows, whole[-1][1], whole[-1][2] + width)
+        else:
+            whole.append((rows, first, width))
     # Row-major arrays are column-major transposes: out^T = sum_i c_i^T part_i^T.
-    out = np.zeros((k, n), dtype=c.dtype, order="F")
+    out_t = np.zeros((k, n), dtype=c.dtype, order="F")
     start = 0
-    for rows in parts:
-        width = rows.shape[1]
-        if width and n and k:
-            out = gemm(1.0, c[start:start + width].T, rows.T, beta=1.0, c=out, overwrite_c=1)
+    for rows, first, width in whole:
+        if width:
+            out_t = gemm(1.0, c[start:start + width].T, rows[:, first:first + width].T,
+                         beta=1.0, c=out_t, overwrite_c=1)
         start += width
-    return out.T
+    return out_t.T
 
 
 class _BindingBase:
@@ -367,10 +383,12 @@ class SomiglianaBinding(_BindingBase):
 
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
         c = coefficients.astype(dtype, copy=False)
+        width = self.vertex_rows.shape[1]
         if self._data is not None:
-            return rows_product([self.stacked(dtype)], c)
-        return rows_product([self.as_dtype("vertex_rows", dtype),
-                             self.as_dtype("face_rows", dtype)], c)
+            data = self.stacked(dtype)
+            return rows_product([(data, 0, width), (data, width, data.shape[1] - width)], c)
+        vertex, face = self.as_dtype("vertex_rows", dtype), self.as_dtype("face_rows", dtype)
+        return rows_product([(vertex, 0, width), (face, 0, face.shape[1])], c)
 
     @classmethod
     def from_fields(cls, cage, points, vertex, face, dtype=np.float64) -> SomiglianaBinding:
@@ -430,8 +448,9 @@ class GreenBinding(_BindingBase):
         return self.vertex_weights[:, :, None], self.face_weights[:, :, None]
 
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
-        return rows_product([self.as_dtype("vertex_weights", dtype),
-                             self.as_dtype("face_weights", dtype)],
+        vertex = self.as_dtype("vertex_weights", dtype)
+        face = self.as_dtype("face_weights", dtype)
+        return rows_product([(vertex, 0, vertex.shape[1]), (face, 0, face.shape[1])],
                             coefficients.astype(dtype, copy=False))
 
     @classmethod
@@ -478,7 +497,8 @@ class MeanValueBinding(_BindingBase):
         return w[:, :, None], np.empty((w.shape[0], self.cage.n_faces, 0), dtype=w.dtype)
 
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
-        return rows_product([self.as_dtype("vertex_weights", dtype)],
+        vertex = self.as_dtype("vertex_weights", dtype)
+        return rows_product([(vertex, 0, vertex.shape[1])],
                             coefficients.astype(dtype, copy=False))
 
     @classmethod
