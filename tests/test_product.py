@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usd_somigliana.binding.objects import STREAM_COLUMNS, rows_product
+from usd_somigliana.binding.objects import rows_product
+from usd_somigliana.kernels import STREAM_COLUMNS
 from usd_somigliana.kernels.product import rows_times
 
 

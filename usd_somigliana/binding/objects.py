@@ -40,12 +40,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..geometry.cage import Cage, Polygon
+from ..kernels import STREAM_COLUMNS
 from ..parameters import parameter
 
 __all__ = [
     "FACE_FIELDS_2D",
     "FACE_FIELDS_3D",
-    "STREAM_COLUMNS",
     "VERTEX_FIELDS_2D",
     "VERTEX_FIELDS_3D",
     "GreenBinding",
@@ -79,13 +79,6 @@ def _sym2(s: np.ndarray) -> np.ndarray:
     out[..., 0, 0], out[..., 1, 1] = s[..., 0], s[..., 1]
     out[..., 0, 1] = out[..., 1, 0] = s[..., 2]
     return out
-
-
-#: Coefficient columns up to which a product streams the rows through the compiled kernel
-#: (:func:`usd_somigliana.kernels.product.rows_times`); wider batches go to BLAS's gemm,
-#: which is built for them (``benchmarks/bench_deform.py`` prints both rates; BLAS caught
-#: up at a few hundred columns on the paper's scene).
-STREAM_COLUMNS = 192
 
 
 def rows_product(parts: list, c: np.ndarray) -> np.ndarray:

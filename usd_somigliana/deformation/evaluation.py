@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.rotations import skew
+from ..kernels import STREAM_COLUMNS
 from ..util.signals import check_terminated
 from .cage_motion import FrameQuantities, frame_quantities, green_face_terms
 
@@ -59,7 +60,7 @@ def evaluate_somigliana(binding, frames: np.ndarray, *,
     # per frame: the product's columns, and ~32 doubles per binding column of scratch
     # for the coefficient matrix (R_i G_j R_i^T for every vertex field)
     step = _frames_per_product(binding.n_points * ncol * dtype.itemsize,
-                               32 * 8 * binding.n_columns, product_bytes)
+                               32 * 8 * binding.n_columns, product_bytes, binding, ncol)
     for a in range(0, n_frames, step):
         check_terminated()
         b = min(n_frames, a + step)
@@ -78,10 +79,17 @@ def evaluate_somigliana(binding, frames: np.ndarray, *,
     return out
 
 
-def _frames_per_product(result_bytes: int, scratch_bytes: int, product_bytes: int) -> int:
+def _frames_per_product(result_bytes: int, scratch_bytes: int, product_bytes: int,
+                        binding=None, columns: int = 1) -> int:
     """Frames per product so that neither its result nor the per-frame scratch of the batch
-    exceeds ``product_bytes`` (at least one frame)."""
-    return max(1, int(product_bytes) // max(1, result_bytes, scratch_bytes))
+    exceeds ``product_bytes`` (at least one frame); for a dense ``binding``, also so that
+    the product's ``columns`` per frame stay within
+    :data:`usd_somigliana.kernels.STREAM_COLUMNS`, where the streamed kernel beats
+    BLAS's gemm."""
+    step = max(1, int(product_bytes) // max(1, result_bytes, scratch_bytes))
+    if binding is not None and not getattr(type(binding), "is_compressed", False):
+        step = min(step, max(1, STREAM_COLUMNS // max(1, columns)))
+    return step
 
 
 def evaluate_green(binding, frames: np.ndarray, *, dtype: np.dtype,
@@ -114,7 +122,8 @@ def _linear_products(binding, coefs, center, dtype, product_bytes) -> np.ndarray
     n = binding.n_points
     out = np.empty((n_frames, n, d))
     rows = sum(c.shape[1] for c in coefs)
-    step = _frames_per_product(n * d * dtype.itemsize, 4 * 8 * rows * d, product_bytes)
+    step = _frames_per_product(n * d * dtype.itemsize, 4 * 8 * rows * d, product_bytes,
+                               binding, d)
     eye = np.broadcast_to(np.eye(d), (n_frames, d, d))
     for a in range(0, n_frames, step):
         check_terminated()
