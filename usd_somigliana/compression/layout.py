@@ -262,19 +262,31 @@ class CompressedBinding:
         return cls(kind, cage, np.asarray(points, dtype=np.float64), float(tolerance), dtype,
                    ints["rowOrder"], leaf_starts, column_groups, leaves, extension)
 
+    @property
+    def n_leaves(self) -> int:
+        return len(self.leaf_widths)
+
+    def leaf_rows(self, leaf: int) -> tuple[np.ndarray, np.ndarray]:
+        """(point indices (m,), their (m, B) float64 rows) of one leaf, as its blocks hold
+        them: a bounded piece of the rows (a leaf's float64 rows are at most
+        ``LEAF_BYTES``), for checks that go leaf by leaf."""
+        a, b = self.leaf_starts[leaf], self.leaf_starts[leaf + 1]
+        U = self.leaf_u[leaf]
+        out = np.zeros((b - a, self.n_columns))
+        for g, vt_index, rank, t_offset in self.block_table[
+                self.block_starts[leaf]:self.block_starts[leaf + 1]]:
+            block = U[:, t_offset:t_offset + rank].astype(np.float64)
+            if vt_index >= 0:
+                block = block @ self.block_vt[vt_index]
+            out[:, self.column_groups[g]] = block
+        return self.row_order[a:b], out
+
     def dense_rows(self) -> np.ndarray:
         """(N, B) float64: the rows the blocks hold (for checks; allocates N B numbers)."""
         out = np.zeros((self.n_points, self.n_columns))
-        for leaf in range(len(self.leaf_widths)):
-            a, b = self.leaf_starts[leaf], self.leaf_starts[leaf + 1]
-            U = self.leaf_u[leaf]
-            for g, vt_index, rank, t_offset in self.block_table[
-                    self.block_starts[leaf]:self.block_starts[leaf + 1]]:
-                cols = self.column_groups[g]
-                block = U[:, t_offset:t_offset + rank].astype(np.float64)
-                if vt_index >= 0:
-                    block = block @ self.block_vt[vt_index]
-                out[np.ix_(self.row_order[a:b], cols)] = block
+        for leaf in range(self.n_leaves):
+            index, rows = self.leaf_rows(leaf)
+            out[index] = rows
         return out
 
 

@@ -29,6 +29,16 @@ from .cage_check import check_cage, named_cages
 from .evaluate import DeformReport, binding_fingerprint, deform_stage, plan_deform
 from .files import BoundPrims, StitchReport, bind_file, deform_file, stitch_files
 from .frames import parse_frames, velocity_neighbours
+from .inspection import (
+    INSPECT_PRIMVAR,
+    Inspection,
+    inspect_error,
+    inspect_face_influence,
+    inspect_file,
+    inspect_influence,
+    inspect_outside,
+    inspect_stretch,
+)
 from .read import (
     BindingInfo,
     BindingParameters,
@@ -45,6 +55,7 @@ from .status import Problem, binding_status
 __all__ = [
     "COORDINATE_KINDS",
     "FORMAT_VERSION",
+    "INSPECT_PRIMVAR",
     "PARAMETER_FALLBACKS",
     "PLUGIN_NAME",
     "SCHEMA_NAME",
@@ -53,6 +64,7 @@ __all__ = [
     "BindingParameters",
     "BoundPrims",
     "DeformReport",
+    "Inspection",
     "Problem",
     "SchemaRegistrationError",
     "SchemaRegistrationWarning",
@@ -67,6 +79,12 @@ __all__ = [
     "check_cage",
     "deform_file",
     "deform_stage",
+    "inspect_error",
+    "inspect_face_influence",
+    "inspect_file",
+    "inspect_influence",
+    "inspect_outside",
+    "inspect_stretch",
     "named_cages",
     "parse_frames",
     "plan_deform",
