@@ -14,7 +14,7 @@ from ..farm import FarmError
 from ..parameters import BIND_OPTIONS
 from ..util.checks import ParameterError
 from ..util.signals import Terminated, terminate_on_signals
-from . import bind, check, deform, demo, info, inspect, stitch
+from . import bind, cage, check, deform, demo, info, inspect, stitch
 from .common import DataError
 from .options import PROG, joined_frame_specs
 
@@ -25,6 +25,7 @@ examples:
   {PROG} info   bind.usdc
   {PROG} inspect bind.usdc --prim /World/Body --influence 3 -o influence.usda
   {PROG} check  shot.usda --strict
+  {PROG} cage   shot.usda --repair /World/Cage -o closed.usda
   {PROG} demo   ./somigliana_demo
 
 To view the results in usdview, register the schema first:
@@ -33,7 +34,7 @@ To view the results in usdview, register the schema first:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argparse parser of ``usdsomigliana`` (subcommands bind, deform, stitch, info, inspect, check, demo)."""
+    """The argparse parser of ``usdsomigliana`` (subcommands bind, deform, stitch, info, inspect, check, cage, demo)."""
 
     parser = argparse.ArgumentParser(
         prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
@@ -45,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     # SUPPRESS: a subcommand without -v keeps the value of a -v given before it.
     common.add_argument("-v", "--verbose", default=argparse.SUPPRESS, **verbose)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for command in (bind, deform, stitch, info, inspect, check, demo):
+    for command in (bind, deform, stitch, info, inspect, check, cage, demo):
         command.add_parser(sub, common)
     return parser
 

@@ -26,6 +26,7 @@ except SchemaRegistrationError as _exc:
 
 from .author import BindResult, bind, resolve_bind_time
 from .cage_check import check_cage, named_cages
+from .cage_repair import repair_cage_file
 from .evaluate import DeformReport, binding_fingerprint, deform_stage, plan_deform
 from .files import BoundPrims, StitchReport, bind_file, deform_file, stitch_files
 from .frames import parse_frames, velocity_neighbours
@@ -92,6 +93,7 @@ __all__ = [
     "read_binding_info",
     "read_parameters",
     "register_schema",
+    "repair_cage_file",
     "resolve_bind_time",
     "schema_is_registered",
     "stitch_files",

@@ -356,8 +356,10 @@ def _read_cage(stage: Usd.Stage, cage_path: Sdf.Path, time) -> _BindCage:
     try:
         rest = validate_cage(points, faces)
     except ValueError as exc:
+        hint = (f"; 'usdsomigliana cage INPUT --repair {cage_path} -o OUTPUT' closes its "
+                f"holes" if "not closed" in str(exc) else "")
         raise ValueError(f"cage {cage_path} (in world space at {describe_time(time)}): "
-                         f"{exc}") from exc
+                         f"{exc}{hint}") from exc
     thin, heights = thin_faces(rest, tol.THIN_FACE)
     if thin.size:
         k = int(thin[0])
