@@ -34,13 +34,13 @@ LAYERS: tuple[tuple[str, ...], ...] = (
      "__init__"),
     ("usd",),
     ("farm", "demo"),
-    ("cli",),
+    ("cli", "usdview"),
 )
 
 #: Heavy libraries and the layers that may import them at all.
 HEAVY = {
     "numba": ("kernels",),
-    "pxr": ("usd", "demo", "cli"),
+    "pxr": ("usd", "demo", "cli", "usdview"),
     "dask": ("farm",),
 }
 

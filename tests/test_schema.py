@@ -97,7 +97,9 @@ def test_plug_info_has_no_placeholders_and_keeps_identifier_and_alias():
     assert "@PLUG_INFO" not in text
     # plugInfo.json allows '#' comments, which json does not.
     info = json.loads("\n".join(ln for ln in text.splitlines() if not ln.lstrip().startswith("#")))
-    (plugin,) = info["Plugins"]
+    plugins = {p["Name"]: p for p in info["Plugins"]}
+    assert sorted(plugins) == sorted([su.PLUGIN_NAME, "usd_somigliana.usdview"])
+    plugin = plugins[su.PLUGIN_NAME]
     assert (plugin["Root"], plugin["ResourcePath"], plugin["LibraryPath"]) == (".", ".", "")
     assert plugin["Name"] == su.PLUGIN_NAME
     (entry,) = plugin["Info"]["Types"].values()
@@ -105,6 +107,12 @@ def test_plug_info_has_no_placeholders_and_keeps_identifier_and_alias():
     assert entry["alias"] == {"UsdSchemaBase": su.SCHEMA_NAME}
     assert entry["schemaKind"] == "singleApplyAPI"
     assert entry["apiSchemaCanOnlyApplyTo"] == ["PointBased"]
+    # the usdview menu: a python plugin that only usdview loads (it needs pxr.Usdviewq)
+    viewer = plugins["usd_somigliana.usdview"]
+    assert viewer["Type"] == "python"
+    (container,) = viewer["Info"]["Types"].items()
+    assert container[0] == "usd_somigliana.usdview.SomiglianaPluginContainer"
+    assert container[1]["bases"] == ["pxr.Usdviewq.plugin.PluginContainer"]
 
 
 def test_schema_usda_is_codeless():

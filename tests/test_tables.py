@@ -238,8 +238,8 @@ def _package_functions():
 
     seen = set()
     for info in pkgutil.walk_packages(us.__path__, "usd_somigliana."):
-        if info.name.endswith("__main__"):
-            continue
+        if info.name.endswith("__main__") or info.name == "usd_somigliana.usdview":
+            continue                 # the command line's entry, and usdview's plugin
         module = importlib.import_module(info.name)
         for _, value in inspect.getmembers(module):
             if inspect.isclass(value) and value.__module__ == module.__name__:

@@ -40,6 +40,7 @@ from .inspection import (
     inspect_outside,
     inspect_stretch,
 )
+from .preview import LivePreview, check_lines
 from .read import (
     BindingInfo,
     BindingParameters,
@@ -66,6 +67,7 @@ __all__ = [
     "BoundPrims",
     "DeformReport",
     "Inspection",
+    "LivePreview",
     "Problem",
     "SchemaRegistrationError",
     "SchemaRegistrationWarning",
@@ -78,6 +80,7 @@ __all__ = [
     "bound_prims",
     "cage_triangles",
     "check_cage",
+    "check_lines",
     "deform_file",
     "deform_stage",
     "inspect_error",

@@ -39,7 +39,7 @@ from .files import check_paths, new_layer, open_input
 from .frames import parse_frames
 from .read import read_binding
 
-__all__ = ["INSPECT_PRIMVAR", "Inspection", "inspect_error", "inspect_face_influence",
+__all__ = ["INSPECT_PRIMVAR", "Inspection", "author_inspection", "inspect_error", "inspect_face_influence",
            "inspect_file", "inspect_influence", "inspect_outside", "inspect_stretch"]
 
 #: The float primvar that holds the inspected values (vertex interpolation).
@@ -260,11 +260,12 @@ def inspect_file(input_path, output_path, prim_path, *, influence=None, face_inf
     comment = f"usd_somigliana inspect {prim.GetPath()}: {comment}"
     with new_layer(stage.GetRootLayer(), source, target, sublayer=True,
                     comment=comment) as layer:
-        _author(layer, prim.GetPath(), values, colors)
+        author_inspection(layer, prim.GetPath(), values, colors)
     return Inspection(prim.GetPath(), what, values, colors, low, high, categories)
 
 
-def _author(layer: Sdf.Layer, path: Sdf.Path, values: np.ndarray, colors: np.ndarray) -> None:
+def author_inspection(layer: Sdf.Layer, path: Sdf.Path, values: np.ndarray,
+                      colors: np.ndarray) -> None:
     """``primvars:displayColor`` and :data:`INSPECT_PRIMVAR` (vertex) on ``path`` in
     ``layer`` (over specs)."""
     spec = Sdf.CreatePrimInLayer(layer, path)
