@@ -31,7 +31,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("kinds",),
     ("compression",),
     ("coordinates", "coordinates2d", "deform", "reference", "reference2d", "estimate",
-     "__init__"),
+     "autocage", "__init__"),
     ("usd",),
     ("farm", "demo"),
     ("cli", "usdview"),

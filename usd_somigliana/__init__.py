@@ -5,6 +5,7 @@ arrays and never imports pxr. Importing the package compiles nothing: the numba 
 compile (or load from their on-disk cache) on first use.
 """
 
+from .autocage import make_cage
 from .binding.objects import GreenBinding, MeanValueBinding, SomiglianaBinding
 from .compression import CompressedBinding
 from .coordinates import green_coordinates, mean_value_coordinates, somigliana_coordinates
@@ -30,6 +31,7 @@ __all__ = [
     "deform",
     "green_coordinates",
     "green_coordinates_2d",
+    "make_cage",
     "mean_value_coordinates",
     "mean_value_coordinates_2d",
     "schema_plugin_path",

@@ -26,7 +26,7 @@ except SchemaRegistrationError as _exc:
 
 from .author import BindResult, bind, resolve_bind_time
 from .cage_check import check_cage, named_cages
-from .cage_repair import repair_cage_file
+from .cage_repair import make_cage_file, repair_cage_file
 from .evaluate import DeformReport, binding_fingerprint, deform_stage, plan_deform
 from .files import BoundPrims, StitchReport, bind_file, deform_file, stitch_files
 from .frames import parse_frames, velocity_neighbours
@@ -89,6 +89,7 @@ __all__ = [
     "inspect_influence",
     "inspect_outside",
     "inspect_stretch",
+    "make_cage_file",
     "named_cages",
     "parse_frames",
     "plan_deform",

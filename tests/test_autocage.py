@@ -1,0 +1,87 @@
+"""Automatic cages: closed, outward, uncrossed, thick enough, every point inside at least the
+margin from them, about the face count asked for, for closed, open and multi-piece input;
+and the command line's cage binds with no point bound outside."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from cages import icosphere
+from pxr import Usd
+
+import usd_somigliana as us
+import usd_somigliana.usd as su
+from usd_somigliana import demo
+from usd_somigliana.binding.extension import closest_points
+from usd_somigliana.geometry.cage_checks import cage_problems
+from usd_somigliana.kernels.rows3d import winding_numbers
+
+pytest.importorskip("skimage")
+pytest.importorskip("fast_simplification")
+
+#: The face count a cage may miss the one asked for by (the issue's figure).
+FACE_SLACK = 0.15
+
+
+def _holds(v, f, points, margin):
+    """Every point strictly inside the cage (winding number 1) and at least ``margin``
+    (less the float64 round-off of the distances) from it."""
+    assert not cage_problems(v, f)
+    assert np.all(winding_numbers(v, f, points) > 0.5)
+    near, _ = closest_points(points, v[f])
+    assert np.linalg.norm(near - points, axis=1).min() >= margin * (1 - 1e-9)
+
+
+def _sphere(center, radius, subdivisions=3):
+    v, f = icosphere(subdivisions)
+    return radius * v + center, f
+
+
+@pytest.mark.parametrize("target", [80, 300])
+def test_a_closed_mesh_gets_a_cage_that_holds_it(target):
+    v, f = _sphere([0.0, 0.0, 0.0], 1.0)
+    cv, cf = us.make_cage(v, f, target_faces=target, margin=0.05)
+    assert abs(len(cf) - target) <= FACE_SLACK * target
+    _holds(cv, cf, v, 0.05)
+
+
+def test_an_open_mesh_and_two_pieces_get_cages_that_hold_them():
+    v, f = _sphere([0.0, 0.0, 0.0], 1.0)
+    upper = f[(v[f][:, :, 2] > 0).all(axis=1)]              # a dome: open along its rim
+    cv, cf = us.make_cage(v, upper, target_faces=120)
+    _holds(cv, cf, v[np.unique(upper)], 0.02)
+    a, fa = _sphere([-2.0, 0.0, 0.0], 0.7, 2)
+    b, fb = _sphere([2.0, 0.0, 0.0], 0.7, 2)
+    points, faces = np.vstack([a, b]), np.vstack([fa, fb + len(a)])
+    cv, cf = us.make_cage(points, faces, target_faces=200, margin=0.03)
+    _holds(cv, cf, points, 0.03)
+
+
+@pytest.mark.parametrize("kwargs, name", [({"target_faces": 5}, "target_faces"),
+                                          ({"margin": -1.0}, "margin"),
+                                          ({"resolution": 4}, "resolution")])
+def test_bad_arguments_are_refused_naming_them(kwargs, name):
+    v, f = _sphere([0.0, 0.0, 0.0], 1.0, 1)
+    with pytest.raises(us.ParameterError) as err:
+        us.make_cage(v, f, **kwargs)
+    assert err.value.parameter == name
+    with pytest.raises(us.ParameterError, match="points"):
+        us.make_cage(np.zeros((3, 3)))
+
+
+def test_the_command_lines_cage_binds_every_point_inside(small_demo_scene, run_cli, tmp_path):
+    out = tmp_path / "caged.usda"
+    result = run_cli("cage", small_demo_scene, "--meshes", demo.LIMB_PATH, "--faces", "100",
+                     "-o", out)
+    assert result.returncode == 0, result.stderr
+    assert "/World/SomiglianaCage: a cage of" in result.stdout
+    checked = run_cli("check", out, "--cage", "/World/SomiglianaCage")
+    assert checked.returncode == 0, checked.stdout + checked.stderr
+    bound = su.bind_file(out, tmp_path / "bind.usdc", "/World/SomiglianaCage",
+                         [demo.LIMB_PATH], tolerance=None)
+    assert not any("not strictly inside" in note for note in bound.notes)
+    stage = Usd.Stage.Open(str(tmp_path / "bind.usdc"))
+    binding, _ = su.read_binding(stage.GetPrimAtPath(demo.LIMB_PATH))
+    assert binding.extension is None                       # no point outside or on it
+    again = run_cli("cage", out, "--meshes", demo.LIMB_PATH, "-o", tmp_path / "x.usda")
+    assert again.returncode == 1 and "exists already" in again.stderr
