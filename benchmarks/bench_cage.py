@@ -12,27 +12,28 @@ Run: python benchmarks/bench_cage.py [--assets armadilloman,beast,horse] [--face
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from cages import load_obj as read_obj
+
 from usd_somigliana import make_cage
 from usd_somigliana.binding.extension import closest_points
+from usd_somigliana.geometry.mesh import fan_triangles
 from usd_somigliana.kernels.rows3d import winding_numbers
 
 HUGGING = Path(__file__).resolve().parents[2] / "shared" / "data" / "hugging"
 
 
 def load_obj(path):
-    verts, faces = [], []
-    for line in Path(path).read_text().splitlines():
-        if line.startswith("v "):
-            verts.append([float(t) for t in line.split()[1:4]])
-        elif line.startswith("f "):
-            idx = [int(t.split("/")[0]) - 1 for t in line.split()[1:]]
-            faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
-    return np.array(verts), np.array(faces)
+    """(points, triangles) of an OBJ file (polygons split into fans)."""
+    points, polygons = read_obj(path)
+    return points, fan_triangles([len(p) for p in polygons], [i for p in polygons for i in p])[0]
 
 
 def distances(v, f, x):

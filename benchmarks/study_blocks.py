@@ -33,8 +33,11 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests"))
 
+from cages import load_obj as read_obj
+
 from usd_somigliana.compression.build import TRUNCATION
 from usd_somigliana.geometry.cage import validate_cage
+from usd_somigliana.geometry.mesh import fan_triangles
 from usd_somigliana.kernels import rows3d
 
 HUGGING = HERE.parents[1] / "shared" / "data" / "hugging"
@@ -42,14 +45,9 @@ NV, NF = 10, 7
 
 
 def load_obj(path):
-    verts, faces = [], []
-    for line in Path(path).read_text().splitlines():
-        if line.startswith("v "):
-            verts.append([float(t) for t in line.split()[1:4]])
-        elif line.startswith("f "):
-            idx = [int(t.split("/")[0]) - 1 for t in line.split()[1:]]
-            faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
-    return np.array(verts), np.array(faces)
+    """(points, triangles) of an OBJ file (polygons split into fans)."""
+    points, polygons = read_obj(path)
+    return points, fan_triangles([len(p) for p in polygons], [i for p in polygons for i in p])[0]
 
 
 def subdivide(v, f):

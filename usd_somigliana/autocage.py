@@ -25,7 +25,7 @@ import numpy as np
 
 from .binding.extension import closest_points
 from .geometry.cage_checks import cage_problems
-from .geometry.mesh import unit
+from .geometry.mesh import polygon_topology, vertex_normals
 from .util.checks import ParameterError
 
 __all__ = ["make_cage"]
@@ -85,14 +85,6 @@ def _contour(samples: np.ndarray, lo, hi, cell: float, offset: float):
     return vertices + np.array([a[0] for a in axes]), triangles.astype(np.int64)
 
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    area = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    normals = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(normals, f[:, k], area)
-    return unit(normals)
-
-
 def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float) -> np.ndarray:
     """Move vertices outward until every point is inside, at least ``margin`` from the cage:
     each round, the vertices of the closest face of every point short of it move along their
@@ -100,6 +92,7 @@ def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float) -> np
     the face's, so a push of the shortfall alone would close only part of it)."""
     from .kernels.rows3d import winding_numbers
 
+    topo = polygon_topology(np.full(len(f), 3), f.ravel(), len(v))
     for _ in range(PUSH_ROUNDS):
         inside = winding_numbers(v, f, points) > 0.5
         near, face = closest_points(points, v[f])
@@ -111,7 +104,7 @@ def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float) -> np
         step = np.zeros(len(v))
         for k in range(3):
             np.maximum.at(step, f[face[bad], k], 2.0 * short[bad] + 0.05 * margin)
-        v = v + _vertex_normals(v, f) * step[:, None]
+        v = v + vertex_normals(v, topo) * step[:, None]
     raise ValueError(f"the cage could not be made to hold every point {margin:.3g} inside "
                      f"after {PUSH_ROUNDS} rounds; ask for more faces or a smaller margin")
 

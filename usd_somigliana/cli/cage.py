@@ -6,24 +6,11 @@ from __future__ import annotations
 import argparse
 
 from .common import existing_file
-from .options import prim_path, prim_paths, time_code
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 20:
-        raise argparse.ArgumentTypeError(f"expected a face count >= 20; got {text!r}")
-    return value
+from .options import number, positive_int, prim_path, prim_paths, time_code
 
 
 def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
+    value = number(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"expected a number > 0; got {text!r}")
     return value
@@ -46,12 +33,12 @@ def add_parser(sub, common) -> None:
                       help="make a cage around these point-based prims")
     what.add_argument("--repair", type=prim_path, metavar="CAGE",
                       help="close the holes of this open cage Mesh")
-    p.add_argument("--faces", type=_count, default=300, metavar="N",
+    p.add_argument("--faces", type=positive_int("--faces"), default=300, metavar="N",
                    help="triangles of the cage made (within 15%%; default 300)")
     p.add_argument("--margin", type=_positive, metavar="M",
                    help="least distance from any point to the cage made, in world units "
                         "(default 1%% of the meshes' largest extent)")
-    p.add_argument("--resolution", type=_count, metavar="R",
+    p.add_argument("--resolution", type=positive_int("--resolution"), metavar="R",
                    help="grid cells along the meshes' longest side (default 64; finer "
                         "follows thin parts more closely)")
     p.add_argument("--path", type=prim_path, metavar="CAGE_PATH",

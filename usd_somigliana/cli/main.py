@@ -56,7 +56,8 @@ OPTIONS = {"cage_path": "--cage", "mesh_paths": "--meshes", "prims": "--mask",
             "save_every": "--saveEvery", "time": "--time", "coordinates": "--coordinates",
             "chunk": "--chunk", "workers": "--workers", "scheduler": "--scheduler",
             "within": "--within", "chunk_paths": "CHUNK", "manifest_path": "--manifest",
-            "tolerance": "--tolerance", "min_ratio": "--min-ratio", "force": "--force",
+            "tolerance": "--tolerance", "target_faces": "--faces", "margin": "--margin",
+            "resolution": "--resolution", "min_ratio": "--min-ratio", "force": "--force",
             **{entry.name: entry.flag for entry in BIND_OPTIONS}}
 
 

@@ -229,8 +229,7 @@ def inspect_file(input_path, output_path, prim_path, *, influence=None, face_inf
         raise ValueError(f"{prim_path} does not exist on the stage of {source}")
     categories = None
     if modes["influence"]:
-        vertices = np.atleast_1d(np.asarray(list(influence) if not np.isscalar(influence)
-                                            else [influence], dtype=np.int64))
+        vertices = np.asarray(influence, dtype=np.int64).ravel()
         values = inspect_influence(prim, vertices)
         noun = "vertex" if len(vertices) == 1 else "vertices"
         what = f"influence of cage {noun} {', '.join(map(str, vertices.tolist()))}"
