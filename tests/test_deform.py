@@ -291,6 +291,33 @@ def test_polar_face_rotation_and_stretch_from_the_tangent_gradient():
                         rtol=tol.IDENTITY_RTOL)
 
 
+@pytest.mark.parametrize("amount", [0.05, 0.3, 0.8])
+def test_polar_face_rotations_match_the_svd_at_any_deformation(amount):
+    """The closed-form polar rotation (first-edge frame turned by the 2x2 polar angle) is the
+    SVD's polar factor of G = [e1 e2 n][E1 E2 n0]^-1 face by face, from slight to violent
+    deformations (faces sheared, shrunk and turned past 90 degrees), and a face collapsed
+    to a segment (no deformed plane) takes the SVD's factor of its G."""
+    v, f = icosphere(1)
+    cage = us.validate_cage(v, f)
+    rng = np.random.default_rng(31)
+    X = deformed_cage(v, rng, amount)
+    i0, i1, i2 = f[3]
+    X[i2] = X[i0] + 0.5 * (X[i1] - X[i0])                  # face 3 collapses to a segment
+    fq = frame_quantities(cage, X[None], poisson_ratio=0.3, bulge=0.0, blend=1.0)
+    for k, (i0, i1, i2) in enumerate(f):
+        e = np.c_[X[i1] - X[i0], X[i2] - X[i0]]
+        n = np.cross(e[:, 0], e[:, 1])
+        if np.linalg.norm(n) == 0.0:
+            n = fq.Rg[0] @ cage.normals[k]
+        G = np.c_[e, n / np.linalg.norm(n)] @ np.linalg.inv(
+            np.c_[v[i1] - v[i0], v[i2] - v[i0], cage.normals[k]])
+        assert_allclose(fq.Rf[0, k], polar_rotation(G), atol=tol.IDENTITY_RTOL)
+        sigma = np.linalg.svd(G, compute_uv=False)
+        assert_allclose(fq.stretch[0, k], 0.5 * np.sqrt(max(np.sum(sigma ** 2) - 1.0
+                                                            + 2.0 * np.prod(sigma), 0.0)),
+                        rtol=tol.IDENTITY_RTOL, atol=tol.IDENTITY_RTOL)
+
+
 @pytest.mark.parametrize("rotation_blend", ["log", "cayley"])
 def test_blended_face_and_vertex_rotations_follow_their_definitions(rotation_blend):
     """R_k = R_g m(blend m^-1(R_g^T r_k)) and R_i = R_g m(area-weighted mean of m^-1(R_g^T R_f)),

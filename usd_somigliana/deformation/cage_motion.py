@@ -18,6 +18,7 @@ import numpy as np
 
 from ..geometry.mesh import (
     apply_per_face,
+    cross,
     dot,
     normal_angles_2d,
     normal_solid_angles,
@@ -197,17 +198,33 @@ def _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend):
     fallback = np.einsum("fab,kb->fka", Rg, n0)
     n = np.where(dbl[..., None] > 0.0, normals, fallback)
     ratio = dbl / (2.0 * cage.areas)                       # A / A0
+    F0 = edge_frames(E1, n0)
+    Fd = edge_frames(e1, n)
+    r = Fd @ np.swapaxes(F0, -1, -2)                       # the first-edge rotations
     if face_rotation == "polar":
-        G = np.stack([e1, e2, n], axis=-1) @ cage.rest_frame_inverse
-        r = polar_rotation(G)
-        # G maps the rest tangent plane onto the deformed one and n0 to n, so its singular
-        # values are sigma1, sigma2 and 1: |tF|^2 = |G|^2 - 1 and det tF = A / A0.
-        tf2 = np.einsum("fkab,fkab->fk", G, G) - 1.0
-        lam_loc = 0.5 * np.sqrt(np.maximum(tf2 + 2.0 * ratio, 0.0))
-    else:
-        F0 = edge_frames(E1, n0)
-        Fd = edge_frames(e1, n)
-        r = Fd @ np.swapaxes(F0, -1, -2)
+        # G = [e1 e2 n] [E1 E2 n0]^-1 maps the rest tangent plane onto the deformed one and n0
+        # to n: in the first-edge frames it is diag(A, 1), A the 2x2 tangent map, so its polar
+        # rotation is the first-edge rotation turned in the deformed plane by the angle of
+        # A's polar factor, atan2(A10 - A01, A00 + A11) (A has det A / A0 > 0). Its singular
+        # values are sigma1, sigma2 and 1, and (sigma1 + sigma2)^2 = |A|^2 + 2 det A is the
+        # squared length of (A00 + A11, A10 - A01).
+        cos, sin = _tangent_polar(E1, E2, e1, e2, F0, Fd)
+        norm = np.hypot(cos, sin)
+        lam_loc = 0.5 * norm
+        safe = np.where(norm > 0.0, norm, 1.0)
+        cos, sin = np.where(norm > 0.0, cos / safe, 1.0), sin / safe
+        t, w = Fd[..., 0], Fd[..., 1]
+        turned = np.stack([cos[..., None] * t + sin[..., None] * w,
+                           cos[..., None] * w - sin[..., None] * t, Fd[..., 2]], axis=-1)
+        r = turned @ np.swapaxes(F0, -1, -2)
+        flat = ~(dbl > tol.FLAT_FACE_SINE * np.linalg.norm(e1, axis=-1)
+                 * np.linalg.norm(e2, axis=-1))   # no reliable plane: the SVD's polar of G
+        if flat.any():
+            G = np.stack([e1, e2, n], axis=-1)[flat] @ np.broadcast_to(
+                cage.rest_frame_inverse, flat.shape + (3, 3))[flat]
+            r[flat] = polar_rotation(G)
+            lam_loc[flat] = 0.5 * np.sqrt(np.maximum(np.einsum("kab,kab->k", G, G) - 1.0
+                                                     + 2.0 * ratio[flat], 0.0))
     rel = np.swapaxes(Rg, -1, -2)[:, None] @ r
     W = cage.vertex_face_average
     if rotation_blend == "log":
@@ -228,6 +245,21 @@ def _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend):
         lam_loc = 0.5 * np.sqrt(np.einsum("fkab,fkab->fk", tF, tF) + 2.0 * ratio)
     lam = blend * lam_loc + (1.0 - blend) * sg[:, None]
     return Rf, Rv, lam
+
+
+def _tangent_polar(E1, E2, e1, e2, F0, Fd):
+    """(A00 + A11, A10 - A01) of the tangent map A of each face in its first-edge frames.
+
+    In the rest frame F0 (u along E1, v = n0 x u) the rest edges are [[|E1|, E2.u],
+    [0, E2.v]], in the deformed frame Fd (t, w) the deformed ones [[|e1|, e2.t], [0, e2.w]],
+    and A maps the first onto the second: A = p P^-1, upper triangular.
+    """
+    L0 = dot(E1, F0[..., 0])
+    E2u, E2v = dot(E2, F0[..., 0]), dot(E2, F0[..., 1])
+    a00 = dot(e1, Fd[..., 0]) / L0
+    a01 = (dot(e2, Fd[..., 0]) - a00 * E2u) / E2v
+    a11 = dot(e2, Fd[..., 1]) / E2v
+    return a00 + a11, -a01
 
 
 def _rotations_2d(poly, frames, Rg, sg, blend, rotation_blend):
@@ -314,7 +346,7 @@ def swept_volumes(deformed: np.ndarray, registered: np.ndarray, faces: np.ndarra
         tris += [(p1, p2, p3), (p3, p4, p1)]
     vol = 0.0
     for p1, p2, p3 in tris:
-        vol = vol + dot(p1, np.cross(p2, p3))
+        vol = vol + dot(p1, cross(p2, p3))
     return vol / 6.0
 
 

@@ -170,6 +170,30 @@ def field_bases(dim: int, poisson_ratio: float) -> tuple[np.ndarray, np.ndarray]
     return Gv, Gf
 
 
+def _conjugated_bases(R: np.ndarray, Gv: np.ndarray) -> np.ndarray:
+    """R G_j R^T (..., 10, 3, 3) for rotations R (..., 3, 3) and the 3D vertex bases Gv of
+    :func:`field_bases`, from R's columns r_a: G_0 = c I stays c I, G_j = c [e_j]_x becomes
+    c [r_j]_x, and G = -e sym(a, b) becomes -e (r_a r_b^T + r_b r_a^T) (r_a r_a^T for a = b);
+    the coefficients c and -e are read off Gv. Equal to the products to round-off, for R
+    orthogonal with det +1 (tests/test_deform.py)."""
+    c1, e = Gv[0, 0, 0], -Gv[4, 0, 0]
+    out = np.empty(R.shape[:-2] + (10, 3, 3))
+    out[..., 0, :, :] = c1 * np.eye(3)
+    cols = np.swapaxes(R, -1, -2)                          # (..., 3 columns, 3)
+    for j in range(3):
+        w = c1 * cols[..., j, :]
+        out[..., 1 + j, 0, 0] = out[..., 1 + j, 1, 1] = out[..., 1 + j, 2, 2] = 0.0
+        out[..., 1 + j, 0, 1], out[..., 1 + j, 1, 0] = -w[..., 2], w[..., 2]
+        out[..., 1 + j, 0, 2], out[..., 1 + j, 2, 0] = w[..., 1], -w[..., 1]
+        out[..., 1 + j, 1, 2], out[..., 1 + j, 2, 1] = -w[..., 0], w[..., 0]
+    ia, ib = np.array([0, 1, 2, 0, 0, 1]), np.array([0, 1, 2, 1, 2, 2])
+    ra, rb = cols[..., ia, :], cols[..., ib, :]            # (..., 6, 3)
+    outer = ra[..., :, None] * rb[..., None, :]
+    half = np.where((ia == ib)[:, None, None], 0.5, 1.0)
+    out[..., 4:, :, :] = -e * half * (outer + np.swapaxes(outer, -1, -2))
+    return out
+
+
 def coefficient_matrix(cage, frames: np.ndarray, fq: FrameQuantities,
                        poisson_ratio: float) -> np.ndarray:
     """The (B, ncol * frames) matrix that the binding rows multiply.
@@ -199,11 +223,11 @@ def coefficient_matrix(cage, frames: np.ndarray, fq: FrameQuantities,
     Gn = np.einsum("jab,kb->kja", Gf, n0)                 # (F, nf, d): Gf_j n0_k
     s = fq.traction[..., None, None]
     if fq.local:
-        RG = np.einsum("fvab,jbc->fvjac", fq.Rv, Gv)
-        RGR = np.einsum("fvjac,fvdc->fvjad", RG, fq.Rv)   # R_i G_j R_i^T
+        RGR = _conjugated_bases(fq.Rv, Gv) if d == 3 else np.einsum(
+            "fvab,jbc,fvdc->fvjad", fq.Rv, Gv, fq.Rv)     # R_i G_j R_i^T
         cv = np.concatenate([RGR.reshape(RGR.shape[:3] + (d * d,)),
-                             np.einsum("fvjad,fvd->fvja", RGR, u)], axis=-1)
-        rhs_f = s * np.einsum("fkab,kjb->fkja", fq.Rf, Gn)
+                             (RGR @ u[:, :, None, :, None])[..., 0]], axis=-1)
+        rhs_f = s * (fq.Rf[:, :, None] @ Gn[None, ..., None])[..., 0]
         cf = np.concatenate([np.zeros(rhs_f.shape[:3] + (d * d,)), rhs_f], axis=-1)
     else:
         ul = np.einsum("fba,fvb->fva", fq.Rg, u)          # R_g^T (v~ - c)

@@ -17,6 +17,7 @@ __all__ = [
     "PolygonTopology",
     "apply_per_face",
     "corner_groups",
+    "cross",
     "dot",
     "face_area_vectors",
     "face_varying_normals",
@@ -40,6 +41,14 @@ def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("...i,...i->...", a, b)
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products of (..., 3) vectors (broadcast), as ``np.cross`` computes them, without
+    its axis handling, which costs more than the products on the per-frame cage arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def unit(x: np.ndarray) -> np.ndarray:
     """Normalise along the last axis; zero vectors stay zero."""
     norm = np.linalg.norm(x, axis=-1, keepdims=True)
@@ -50,8 +59,8 @@ def triangle_normals(e1: np.ndarray, e2: np.ndarray) -> tuple[np.ndarray, np.nda
     """(unit normals, twice the areas) of triangles with edge vectors ``e1`` and ``e2``
     (..., 3) from their first corner: ``unit(e1 x e2)`` (zero for a collapsed triangle) and
     ``|e1 x e2|``."""
-    cross = np.cross(e1, e2)
-    return unit(cross), np.linalg.norm(cross, axis=-1)
+    c = cross(e1, e2)
+    return unit(c), np.linalg.norm(c, axis=-1)
 
 
 def perpendicular(e: np.ndarray) -> np.ndarray:
@@ -114,10 +123,10 @@ def normal_solid_angles(faces: np.ndarray, inc, X: np.ndarray) -> np.ndarray:
         normals, the normals being the ``inc``-weighted sums of the current face cross
         products. |det| counts a saddle or concave patch like a convex one.
     """
-    cr = np.cross(X[:, faces[:, 1]] - X[:, faces[:, 0]], X[:, faces[:, 2]] - X[:, faces[:, 1]])
+    cr = cross(X[:, faces[:, 1]] - X[:, faces[:, 0]], X[:, faces[:, 2]] - X[:, faces[:, 1]])
     nv = unit(apply_per_face(inc, cr))
     a, b, c = nv[:, faces[:, 0]], nv[:, faces[:, 1]], nv[:, faces[:, 2]]
-    det = np.abs(dot(a, np.cross(b, c)))
+    det = np.abs(dot(a, cross(b, c)))
     la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
     den = la * lb * lc + dot(a, b) * lc + dot(a, c) * lb + dot(b, c) * la
     return 2.0 * np.arctan2(det, den)

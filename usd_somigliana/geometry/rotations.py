@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..util import tolerances as tol
-from .mesh import dot, unit
+from .mesh import cross, dot, unit
 
 __all__ = [
     "edge_frames",
@@ -126,7 +126,7 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
 def edge_frames(t: np.ndarray, n: np.ndarray) -> np.ndarray:
     """Frames [unit(t), n x unit(t), n] as columns: (..., 3, 3)."""
     t = unit(t)
-    return np.stack([t, np.cross(n, t), n], axis=-1)
+    return np.stack([t, cross(n, t), n], axis=-1)
 
 
 def raise_cayley_singular(where) -> None:

@@ -72,6 +72,13 @@ MVC_SKIP_SOLID_ANGLE = 1e-15
 #: Cayley (Gibbs) vector tan(theta/2) k is ~1e6 and beyond it round-off decides its sign.
 CAYLEY_SINGULAR = 1e-12
 
+#: A deformed face whose edges from its first corner are closer to parallel than this sine
+#: (|e1 x e2| below it times |e1| |e2|) has no reliable plane: its computed normal is off by
+#: up to the rounding of the cross product over its length (1e-16 / 1e-8 = 1e-8 here), too far
+#: for the polar rotation's closed form in the face's frames, so the face takes the SVD's
+#: polar factor of its G instead (docs/theory.md section 6, step 2).
+FLAT_FACE_SINE = 1e-8
+
 #: The log map takes the sign of the rotation axis from the skew part (R - R^T)/2 = sin(theta) k
 #: only when |sin(theta)| exceeds this; below it (within 1e-12 rad of 180 degrees, where the
 #: skew part is round-off of size 1e-16) the axis sign is canonical, so that faces turned by
