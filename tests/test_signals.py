@@ -118,3 +118,24 @@ def test_a_signal_stops_a_compressed_bind_promptly_and_leaves_nothing(tmp_path, 
     assert proc.returncode == 128 + signum, stderr
     assert time.monotonic() - sent < 20.0             # a leaf or two, not the whole bind
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.usda"]
+
+
+def test_ctrl_c_waits_for_the_next_check_point_and_a_second_one_stops_at_once():
+    """Inside the command line's block a SIGINT is noted, not raised where it lands (a
+    KeyboardInterrupt raised inside a callback from compiled code is printed and dropped,
+    and the run went on); the next check point raises it, and a second SIGINT raises at once.
+    Outside the block Python's own handler is back."""
+    import os
+
+    from usd_somigliana.util.signals import check_terminated, terminate_on_signals
+
+    with terminate_on_signals():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)                         # delivered: nothing raised here
+        with pytest.raises(KeyboardInterrupt):
+            check_terminated()
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    check_terminated()                           # the noted signal is forgotten

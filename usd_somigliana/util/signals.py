@@ -7,6 +7,11 @@ point (:func:`check_terminated`) instead, a ``BaseException`` like ``KeyboardInt
 the ``finally`` and ``except BaseException`` blocks of the writers
 (:func:`usd_somigliana.util.atomic.atomic_output`) remove what they started; the command line then
 exits with 128 + the signal number (143 for SIGTERM, 129 for SIGHUP), as shells do.
+
+Ctrl-C (SIGINT) is deferred the same way and raises ``KeyboardInterrupt`` at the check
+point (exit code 130). Python's own handler raises it wherever the main thread is, and when
+that is inside a callback from compiled code (USD's, numba's), the exception is printed and
+dropped there, and the run went on to finish as if nothing had been pressed.
 """
 
 from __future__ import annotations
@@ -16,10 +21,13 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["SIGNALS", "Terminated", "check_terminated", "terminate_on_signals"]
+__all__ = ["DEFERRED", "SIGNALS", "Terminated", "check_terminated", "terminate_on_signals"]
 
-#: The signals turned into :class:`Terminated` (SIGINT stays KeyboardInterrupt).
+#: The signals turned into :class:`Terminated`.
 SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+#: Every signal deferred to the check points: :data:`SIGNALS` and SIGINT, which raises
+#: ``KeyboardInterrupt`` there.
+DEFERRED = SIGNALS + (signal.SIGINT,)
 
 
 class Terminated(BaseException):
@@ -50,6 +58,12 @@ def _on_signal(signum, _frame):
     if _received is None:
         _received = signum
         return
+    _raise(signum)
+
+
+def _raise(signum: int):
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
     raise Terminated(signum)
 
 
@@ -60,12 +74,13 @@ def check_terminated() -> None:
     a deformation, and the writers' final move (so nothing is published after a signal).
     """
     if _received is not None:
-        raise Terminated(_received)
+        _raise(_received)
 
 
 @contextmanager
 def terminate_on_signals() -> Iterator[None]:
-    """Within the block, SIGTERM and SIGHUP raise :class:`Terminated` in the main thread.
+    """Within the block, SIGTERM and SIGHUP raise :class:`Terminated`, SIGINT
+    ``KeyboardInterrupt``, at the next check point (a second signal at once).
 
     The previous handlers come back afterwards. Outside the main thread (where Python cannot
     install handlers) the block runs unchanged.
@@ -74,7 +89,7 @@ def terminate_on_signals() -> Iterator[None]:
         yield
         return
     global _received
-    previous = {s: signal.signal(s, _on_signal) for s in SIGNALS}
+    previous = {s: signal.signal(s, _on_signal) for s in DEFERRED}
     try:
         yield
     finally:
