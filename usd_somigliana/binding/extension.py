@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry.mesh import dot, triangle_normals
+from ..geometry.mesh import triangle_normals
 
 __all__ = ["ANCHOR_STEP", "OUTSIDE_MODES", "Extension", "anchor_points", "closest_points",
            "face_gradients", "overlapping_faces"]
@@ -89,7 +89,8 @@ class Extension:
 
 
 def closest_points(points: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest points of triangles to points (all pairs), and which triangle.
+    """Closest points of triangles to points, and which triangle (every pair is considered;
+    :func:`usd_somigliana.kernels.closest.closest_on_triangles`).
 
     Parameters
     ----------
@@ -100,52 +101,17 @@ def closest_points(points: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarra
     -------
     closest : (M, 3) float64 array
     face : (M,) int64 array
+        The first triangle at the least distance.
     """
-    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
-    ab, ac = b - a, c - a
-    best = np.empty((len(points), 3))
-    face = np.empty(len(points), np.int64)
-    for start in range(0, len(points), 256):
-        p = points[start:start + 256, None, :]                      # (m, 1, 3)
-        q = _closest_on_triangles(p, a, b, c, ab, ac)               # (m, F, 3)
-        d2 = np.einsum("mfi,mfi->mf", q - p, q - p)
-        k = np.argmin(d2, axis=1)
-        face[start:start + 256] = k
-        best[start:start + 256] = q[np.arange(len(k)), k]
+    from ..kernels.closest import closest_on_triangles
+
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    tri = np.ascontiguousarray(triangles, dtype=np.float64)
+    best = np.empty((len(pts), 3))
+    face = np.empty(len(pts), np.int64)
+    if len(pts) and len(tri):
+        closest_on_triangles(pts, tri, tri.min(axis=1), tri.max(axis=1), best, face)
     return best, face
-
-
-def _closest_on_triangles(p, a, b, c, ab, ac):
-    """Closest point on each triangle (a, b, c) to each point p, by the Voronoi regions of
-    the vertices, edges and face (Ericson, Real-Time Collision Detection, 5.1.5)."""
-    ap, bp, cp = p - a, p - b, p - c
-    d1, d2 = dot(ab, ap), dot(ac, ap)
-    d3, d4 = dot(ab, bp), dot(ac, bp)
-    d5, d6 = dot(ab, cp), dot(ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = 1.0 / (va + vb + vc)
-        v, w = vb * denom, vc * denom
-        out = a + ab * v[..., None] + ac * w[..., None]             # inside the face
-        t_ab = d1 / (d1 - d3)
-        t_ac = d2 / (d2 - d6)
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-    regions = [
-        ((d1 <= 0) & (d2 <= 0), np.broadcast_to(a, out.shape)),
-        ((d3 >= 0) & (d4 <= d3), np.broadcast_to(b, out.shape)),
-        ((d6 >= 0) & (d5 <= d6), np.broadcast_to(c, out.shape)),
-        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * t_ab[..., None]),
-        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * t_ac[..., None]),
-        ((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b + (c - b) * t_bc[..., None]),
-    ]
-    done = np.zeros(out.shape[:-1], bool)
-    for mask, value in regions:
-        take = mask & ~done
-        out = np.where(take[..., None], value, out)
-        done |= take
-    return out
 
 
 def anchor_points(cage, geo, points: np.ndarray, winding: np.ndarray, on_cage: np.ndarray,

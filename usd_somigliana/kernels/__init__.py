@@ -6,7 +6,8 @@ first call, or load from numba's on-disk cache. Modules: :mod:`.rows3d` (the clo
 Somigliana and Green rows, the winding numbers and distances of points to a cage),
 :mod:`.rows2d` (their 2D counterparts), :mod:`.mean_value` (mean value coordinates in 2D
 and 3D), :mod:`.deform` (the per-frame solves and products of a deformation),
-:mod:`.compressed` (the products of a compressed binding), :mod:`.product` (the streamed
+:mod:`.compressed` (the products of a compressed binding), :mod:`.closest` (closest
+points on triangles), :mod:`.product` (the streamed
 product of dense rows) and :mod:`.reference` (the quadrature of the reference coordinates).
 """
 
