@@ -57,3 +57,19 @@ def paper_points(cage_points, cage_faces, n: int = N_POINTS, seed: int = 0) -> n
         out.append(keep)
         have += len(keep)
     return np.vstack(out)[:n]
+
+
+def subdivide(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint subdivision: every triangle into four, the same surface with 4x the faces
+    and (about) 4x the points (a real mesh made denser, or a cage with more faces that
+    keeps its enclosing surface)."""
+    f = np.asarray(faces, dtype=np.int64)
+    pairs = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    edges, which = np.unique(np.sort(pairs, axis=1), axis=0, return_inverse=True)
+    mid = len(points) + which.reshape(3, -1)                   # ab, bc, ca of every face
+    new = np.vstack([points, 0.5 * (points[edges[:, 0]] + points[edges[:, 1]])])
+    a, b, c = f[:, 0], f[:, 1], f[:, 2]
+    ab, bc, ca = mid
+    out = np.concatenate([np.c_[a, ab, ca], np.c_[ab, b, bc], np.c_[ca, bc, c],
+                          np.c_[ab, bc, ca]])
+    return new, out

@@ -32,8 +32,10 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests"))
+sys.path.insert(0, str(HERE))
 
 from cages import load_obj as read_obj
+from scene import subdivide
 
 from usd_somigliana.compression.build import TRUNCATION
 from usd_somigliana.geometry.cage import validate_cage
@@ -48,22 +50,6 @@ def load_obj(path):
     """(points, triangles) of an OBJ file (polygons split into fans)."""
     points, polygons = read_obj(path)
     return points, fan_triangles([len(p) for p in polygons], [i for p in polygons for i in p])[0]
-
-
-def subdivide(v, f):
-    """Midpoint subdivision (4 triangles each): the same enclosing surface, 4x the faces."""
-    mids, pts = {}, [tuple(p) for p in v]
-    def mid(a, b):
-        key = (min(a, b), max(a, b))
-        if key not in mids:
-            mids[key] = len(pts)
-            pts.append(tuple((v[a] + v[b]) / 2))
-        return mids[key]
-    out = []
-    for a, b, c in f.tolist():
-        ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
-        out += [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
-    return np.array(pts), np.array(out)
 
 
 def tree(positions, index, leaf):

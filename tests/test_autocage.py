@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import tolerances as tol
 from cages import icosphere
+from numpy.testing import assert_allclose
 from pxr import Usd
 
 import usd_somigliana as us
@@ -21,6 +23,12 @@ pytest.importorskip("fast_simplification")
 
 #: The face count a cage may miss the one asked for by (the issue's figure).
 FACE_SLACK = 0.15
+
+#: A made cage's median point-to-cage distance over the hand-made cage's at the same face
+#: count, at most (the issue's figure; measured 1.32-1.37 on the shared assets).
+MEDIAN_OVER_HAND_MADE = 1.5
+
+KINDS = [us.somigliana_coordinates, us.green_coordinates, us.mean_value_coordinates]
 
 
 def _holds(v, f, points, margin):
@@ -85,3 +93,29 @@ def test_the_command_lines_cage_binds_every_point_inside(small_demo_scene, run_c
     assert binding.extension is None                       # no point outside or on it
     again = run_cli("cage", out, "--meshes", demo.LIMB_PATH, "-o", tmp_path / "x.usda")
     assert again.returncode == 1 and "exists already" in again.stderr
+
+
+def test_a_real_mesh_gets_a_cage_near_its_hand_made_one_that_binds_with_every_kind(hugging):
+    """Each shared asset (points only, skips without ../shared): a cage of its hand-made
+    cage's face count holds every point, its median distance is within
+    MEDIAN_OVER_HAND_MADE of the hand-made cage's, and the three kinds bind a sample of the
+    points with none bound by extension, reproduce them at rest and stay finite bent."""
+    _, hv, hf, mv = hugging
+    cv, cf = us.make_cage(mv, target_faces=len(hf))
+    assert abs(len(cf) - len(hf)) <= FACE_SLACK * len(hf)
+    extent = float(np.ptp(mv, axis=0).max())
+    _holds(cv, cf, mv, 0.01 * extent)
+
+    def median(v, f):
+        near, _ = closest_points(mv, v[f])
+        return float(np.median(np.linalg.norm(near - mv, axis=1)))
+
+    assert median(cv, cf) <= MEDIAN_OVER_HAND_MADE * median(hv, hf)
+    pick = mv[np.random.default_rng(0).choice(len(mv), 1500, replace=False)]
+    bent = cv.copy()
+    bent[:, 0] += 0.2 * (cv[:, 2] - cv[:, 2].min()) ** 2 / extent
+    for compute in KINDS:
+        b = compute(cv, cf, pick)
+        assert b.extension is None, compute.__name__
+        assert_allclose(us.deform(b, cv), pick, rtol=0, atol=tol.FLOAT64_EVAL * extent)
+        assert np.isfinite(us.deform(b, bent)).all()

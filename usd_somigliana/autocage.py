@@ -41,6 +41,12 @@ OFFSETS = (1.0, 1.5, 2.25, 3.5, 5.0)
 #: Rounds of the outward push at most.
 PUSH_ROUNDS = 40
 
+#: Rounds without fewer points short of the margin than the best round so far, after which
+#: the push gives up (the next, wider contour is tried): a push that stalls this long folds
+#: the cage where it is concave and does not recover (measured on the 1M-point armadillo,
+#: where the short points grew from 900 to 67,000 over 40 rounds).
+PUSH_STALL = 5
+
 _MISSING = ("make_cage needs scikit-image and fast-simplification, which are not installed: "
             "pip install 'usd_somigliana[cage]'")
 
@@ -74,8 +80,11 @@ def _contour(samples: np.ndarray, lo, hi, cell: float, offset: float):
     pad = offset + 3.0 * cell
     axes = [np.arange(lo[i] - pad, hi[i] + pad + cell, cell) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    dist, _ = cKDTree(samples).query(grid.reshape(-1, 3), workers=-1)
-    field = dist.reshape(grid.shape[:3]) - offset
+    # Only the sign of the field matters beyond two cells from the level: farther grid
+    # points stop their search there (their distance reads as infinite, i.e. far outside).
+    dist, _ = cKDTree(samples).query(grid.reshape(-1, 3), workers=-1,
+                                     distance_upper_bound=offset + 2.0 * cell)
+    field = np.minimum(dist.reshape(grid.shape[:3]) - offset, 2.0 * cell)
     outside = field > 0
     labels, _ = ndimage.label(outside)
     border = np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
@@ -89,22 +98,42 @@ def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float) -> np
     """Move vertices outward until every point is inside, at least ``margin`` from the cage:
     each round, the vertices of the closest face of every point short of it move along their
     normals by twice the shortfall and a twentieth of the margin (a vertex normal is not
-    the face's, so a push of the shortfall alone would close only part of it)."""
+    the face's, so a push of the shortfall alone would close only part of it).
+
+    A round moves every point of the cage by at most the largest vertex step, ``last``, so a
+    point's distance drops by at most that much, and a point changes sides only if the cage
+    swept it, which leaves it within ``last`` of the moved cage. So each point keeps a lower
+    bound of its distance, and a round looks again only at the points outside and those whose
+    bound is within the margin or ``last``: the thin shell the cage moves through."""
     from .kernels.rows3d import winding_numbers
 
     topo = polygon_topology(np.full(len(f), 3), f.ravel(), len(v))
-    for _ in range(PUSH_ROUNDS):
-        inside = winding_numbers(v, f, points) > 0.5
-        near, face = closest_points(points, v[f])
-        distance = np.linalg.norm(near - points, axis=1)
-        short = np.where(inside, margin - distance, margin + distance)
-        bad = short > 0
-        if not bad.any():
+    inside = winding_numbers(v, f, points) > 0.5
+    bound = np.zeros(len(points))            # a lower bound of every point's distance
+    face = np.zeros(len(points), np.int64)
+    last = 0.0
+    fewest, since = len(points) + 1, 0
+    for round_ in range(PUSH_ROUNDS):
+        look = np.flatnonzero(~inside | (bound <= max(margin, last)))
+        near, face[look] = closest_points(points[look], v[f])
+        bound[look] = np.linalg.norm(near - points[look], axis=1)
+        if round_:
+            swept = look[bound[look] <= last]
+            inside[swept] = winding_numbers(v, f, points[swept]) > 0.5
+        short = np.where(inside[look], margin - bound[look], margin + bound[look])
+        bad = look[short > 0]
+        if not bad.size:
             return v
+        fewest, since = (bad.size, 0) if bad.size < fewest else (fewest, since + 1)
+        if since >= PUSH_STALL:
+            raise ValueError(f"pushing the cage out to hold every point {margin:.3g} inside "
+                             f"left {fewest} or more points short after {round_ + 1} rounds")
         step = np.zeros(len(v))
         for k in range(3):
-            np.maximum.at(step, f[face[bad], k], 2.0 * short[bad] + 0.05 * margin)
+            np.maximum.at(step, f[face[bad], k], 2.0 * short[short > 0] + 0.05 * margin)
         v = v + vertex_normals(v, topo) * step[:, None]
+        last = float(step.max())
+        bound -= last
     raise ValueError(f"the cage could not be made to hold every point {margin:.3g} inside "
                      f"after {PUSH_ROUNDS} rounds; ask for more faces or a smaller margin")
 
