@@ -18,7 +18,7 @@ kernels' per-face terms, assembled into the binding's vertex and face columns) a
 The ranks are the best any method (ACA, sampling) can reach for this partition: what matters
 is the share of near and far storage, not the time (this study computes every entry).
 Run: python benchmarks/study_blocks.py [--assets armadilloman,beast,horse] [--subdivide 1]
-     [--eta 2] [--leaf 128] [--face-leaf 4]
+     [--mesh-subdivide 0] [--eta 2] [--leaf 128] [--face-leaf 4]
 """
 
 from __future__ import annotations
@@ -109,9 +109,11 @@ def rank(matrix, threshold):
     return int(np.sum(np.linalg.svd(matrix, compute_uv=False) > threshold))
 
 
-def study(name, subdivisions, eta, leaf, face_leaf, tolerance):
+def study(name, subdivisions, eta, leaf, face_leaf, tolerance, mesh_subdivisions=0):
     cv, cf = load_obj(HUGGING / name / "cage.obj")
-    x, _ = load_obj(HUGGING / name / "mesh.obj")
+    x, mf = load_obj(HUGGING / name / "mesh.obj")
+    for _ in range(mesh_subdivisions):
+        x, mf = subdivide(x, mf)
     for _ in range(subdivisions):
         cv, cf = subdivide(cv, cf)
     cage = validate_cage(cv, cf)
@@ -148,8 +150,8 @@ def study(name, subdivisions, eta, leaf, face_leaf, tolerance):
                + sum(k_points[p] * k_faces[e] for p, e, _, _ in far))
     seconds = time.perf_counter() - start
     near_blocks = sum(1 for b in blocks if b[0] == "near")
-    print(f"{name} (cage x{4 ** subdivisions} faces): N={N}, V={V}, F={F}; "
-          f"{near_blocks} near and {len(far)} far blocks; {seconds:.1f} s")
+    print(f"{name} (cage x{4 ** subdivisions} faces, mesh x{4 ** mesh_subdivisions}): N={N}, "
+          f"V={V}, F={F}; {near_blocks} near and {len(far)} far blocks; {seconds:.1f} s")
     print(f"  stored numbers over dense: near {near / dense:.3f}; far as H-matrix "
           f"{far_h / dense:.3f} (ratio {dense / (near + far_h):.1f}x); far with a basis per "
           f"cluster {uniform / dense:.3f} (ratio {dense / (near + uniform):.1f}x)")
@@ -160,7 +162,8 @@ def study(name, subdivisions, eta, leaf, face_leaf, tolerance):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--assets", default="armadilloman,beast,horse")
-    ap.add_argument("--subdivide", type=int, default=1)
+    ap.add_argument("--subdivide", type=int, default=1, help="cage subdivisions")
+    ap.add_argument("--mesh-subdivide", type=int, default=0, help="mesh subdivisions")
     ap.add_argument("--eta", type=float, default=2.0)
     ap.add_argument("--leaf", type=int, default=128)
     ap.add_argument("--face-leaf", type=int, default=4)
@@ -170,7 +173,8 @@ def main(argv=None) -> int:
         print(f"skipped: {HUGGING} is absent")
         return 0
     for name in args.assets.split(","):
-        study(name, args.subdivide, args.eta, args.leaf, args.face_leaf, args.tolerance)
+        study(name, args.subdivide, args.eta, args.leaf, args.face_leaf, args.tolerance,
+              args.mesh_subdivide)
     return 0
 
 
