@@ -124,11 +124,12 @@ def test_ctrl_c_waits_for_the_next_check_point_and_a_second_one_stops_at_once():
     """Inside the command line's block a SIGINT is noted, not raised where it lands (a
     KeyboardInterrupt raised inside a callback from compiled code is printed and dropped,
     and the run went on); the next check point raises it, and a second SIGINT raises at once.
-    Outside the block Python's own handler is back."""
+    Outside the block the handler from before is back."""
     import os
 
     from usd_somigliana.util.signals import check_terminated, terminate_on_signals
 
+    before = signal.getsignal(signal.SIGINT)
     with terminate_on_signals():
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(0.05)                         # delivered: nothing raised here
@@ -137,5 +138,27 @@ def test_ctrl_c_waits_for_the_next_check_point_and_a_second_one_stops_at_once():
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(1.0)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
     check_terminated()                           # the noted signal is forgotten
+
+
+def test_a_signal_ignored_on_entry_stays_ignored():
+    """nohup starts a job with SIGHUP ignored (a closed terminal must not stop it), a shell
+    its background jobs with SIGINT ignored: inside the block they stay ignored."""
+    import os
+
+    from usd_somigliana.util.signals import check_terminated, terminate_on_signals
+
+    before = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGHUP, signal.SIGINT)}
+    try:
+        with terminate_on_signals():
+            assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGHUP)
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            check_terminated()                   # neither was noted
+            assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)

@@ -80,7 +80,8 @@ def check_terminated() -> None:
 @contextmanager
 def terminate_on_signals() -> Iterator[None]:
     """Within the block, SIGTERM and SIGHUP raise :class:`Terminated`, SIGINT
-    ``KeyboardInterrupt``, at the next check point (a second signal at once).
+    ``KeyboardInterrupt``, at the next check point (a second signal at once); a signal
+    ignored on entry (``nohup``, a shell's background job) stays ignored.
 
     The previous handlers come back afterwards. Outside the main thread (where Python cannot
     install handlers) the block runs unchanged.
@@ -89,7 +90,11 @@ def terminate_on_signals() -> Iterator[None]:
         yield
         return
     global _received
-    previous = {s: signal.signal(s, _on_signal) for s in DEFERRED}
+    # A signal ignored when the run starts stays ignored: nohup ignores SIGHUP so that a
+    # closed terminal does not stop the job, and shells start background jobs with SIGINT
+    # ignored so that Ctrl-C reaches only the foreground.
+    previous = {s: signal.signal(s, _on_signal) for s in DEFERRED
+                if signal.getsignal(s) is not signal.SIG_IGN}
     try:
         yield
     finally:
