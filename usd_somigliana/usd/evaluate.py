@@ -51,7 +51,7 @@ from .bake import (
 )
 from .frames import as_frames, frame_stride, velocity_neighbours
 from .read import BindingInfo, bound_prims, read_binding, read_binding_info, read_parameters
-from .schema import CAGE, OPTIONAL_BIND_DATA, SCHEMA_NAME
+from .schema import CAGE, OPTIONAL_BIND_DATA, SCHEMA_NAME, is_bound
 from .specs import save_layer
 from .stage_geometry import cage_triangles, describe_time, is_mirror
 
@@ -127,6 +127,7 @@ class _Cage:
     prim: Usd.Prim
     n_points: int
     frames: np.ndarray = None  # (f, V, 3) float64 world-space points
+    bound: bool = False        # the cage is itself a bound prim: its frames are its bake
 
 
 @dataclass
@@ -146,6 +147,7 @@ class _Plan:
     points_attr: Usd.Attribute = None
     inverses: np.ndarray = None             # (f, 4, 4) world to local
     outputs: Outputs | None = None          # what is written besides the points
+    written: bool = True                    # False: a cage evaluated for others only
 
     @property
     def path(self) -> Sdf.Path:
@@ -188,6 +190,49 @@ def _resolve_prims(stage: Usd.Stage, prims) -> list:
     if not out:
         raise ParameterError("prims", "is empty: give at least one bound prim (or None for all)")
     return out
+
+
+def _cage_of(prim: Usd.Prim) -> Usd.Prim | None:
+    """The prim a bound prim's ``somigliana:cage`` targets (None when it targets nothing)."""
+    rel = prim.GetRelationship(CAGE)
+    targets = rel.GetForwardedTargets() if rel else []
+    cage = prim.GetStage().GetPrimAtPath(targets[0]) if targets else None
+    return cage if cage else None
+
+
+def with_cages(targets: list) -> tuple[list, set]:
+    """The prims to evaluate for ``targets``: each one after the bound cages it rides on
+    (a cage that is itself a bound prim is evaluated first, at the same frames), and the
+    paths of those added only to drive others (evaluated, not written).
+
+    Raises
+    ------
+    ValueError
+        If the cages form a cycle (naming its prims in order).
+    """
+    order, added, state = [], set(), {}        # state: 1 on the path, 2 done
+    given = {p.GetPath() for p in targets}
+
+    def visit(prim, path_so_far):
+        path = prim.GetPath()
+        if state.get(path) == 2:
+            return
+        if state.get(path) == 1:
+            loop = path_so_far[path_so_far.index(path):] + [path]
+            raise ValueError("the cages form a cycle: " + " -> ".join(map(str, loop))
+                             + " (each is bound to the next); no order can evaluate them")
+        state[path] = 1
+        cage = _cage_of(prim)
+        if cage is not None and is_bound(cage):
+            visit(cage, path_so_far + [path])
+        state[path] = 2
+        order.append(prim)
+        if path not in given:
+            added.add(path)
+
+    for prim in targets:
+        visit(prim, [])
+    return order, added
 
 
 def _plan_prim(prim: Usd.Prim, frames: list, overrides: dict) -> _Plan:
@@ -547,7 +592,8 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
         one of the layers the stage composes (the samples written would become the input of
         later frames, and the input layers stay untouched).
     prims : iterable of str, Sdf.Path or Usd.Prim, optional
-        The bound prims to deform (default: every prim with SomiglianaBindingAPI).
+        The bound prims to deform and write (default: every prim with
+        SomiglianaBindingAPI); the bound cages they ride on are evaluated too.
     poisson_ratio : float in (-1, 0.5), optional
         Replaces the authored ``somigliana:poissonRatio`` at every frame (somigliana only).
     bulge : float >= 0, optional
@@ -588,7 +634,7 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
         parameter is out of range at a frame; the weight primvar is invalid; the prim's
         point count at a frame differs from the binding's; the cage's point count or
         topology at a frame differs; the cage has non-finite world-space points at a frame;
-        a world transform is singular; a cage is itself one of the prims. During the
+        a world transform is singular; the cages form a cycle. During the
         evaluation (earlier frames may then be in ``layer``): the deformation fails
         (``rotationBlend = cayley`` at 180 degrees) or is not finite.
 
@@ -615,6 +661,11 @@ def deform_stage(stage: Usd.Stage, frames, layer: Sdf.Layer, *, prims=None,
     a value block in ``layer``, which hides weaker time samples too. ``velocities`` are
     differences of the written points over neighbouring frames times timeCodesPerSecond.
     Other primvars (UVs, ...) are not touched.
+
+    A cage that is itself a bound prim (a fine cage riding a coarse one) is evaluated first,
+    at the same frames, and the prims it drives see its baked points (its written float32
+    points in world space), as a bake of the cage read back by a second bake would give;
+    with ``prims``, the cages the given prims need are evaluated too but not written.
 
     Frames outside the cage's authored samples see its first or last pose (USD holds the
     end values); the report notes it. Prims on one cage with the same rest cage, coordinate
@@ -668,7 +719,7 @@ def _run(stage, frames, layer, prims, poisson_ratio, bulge, blend, save_every, p
     overrides = {p.name: p.check(given[p.name]) for p in OVERRIDABLE if given[p.name] is not None}
     if stretch_primvars is not None:
         stretch_primvars = check_bool(stretch_primvars, "stretch_primvars")
-    targets = _resolve_prims(stage, prims)
+    targets, drivers = with_cages(_resolve_prims(stage, prims))
     before, after = velocity_neighbours(frames, within, _animation_span(targets), stride)
     evaluated = [t for t in (before,) if t is not None] + frames + \
         [t for t in (after,) if t is not None]
@@ -677,7 +728,7 @@ def _run(stage, frames, layer, prims, poisson_ratio, bulge, blend, save_every, p
     reporter = make_progress(progress, total, "deform")  # validates progress
     try:
         report = _deform(stage, evaluated, written, layer, targets, overrides, save_every,
-                         reporter, stretch_primvars)
+                         reporter, stretch_primvars, drivers)
     finally:
         reporter.close()
     report.neighbours = (before, after)
@@ -686,12 +737,17 @@ def _run(stage, frames, layer, prims, poisson_ratio, bulge, blend, save_every, p
 
 
 def _deform(stage, evaluated, written, layer, targets, overrides, save_every, reporter,
-            stretch_primvars=None) -> DeformReport:
-    """Deform at the frames ``evaluated``; write those of indices written[0]..written[1]."""
+            stretch_primvars=None, drivers=frozenset()) -> DeformReport:
+    """Deform at the frames ``evaluated``; write those of indices written[0]..written[1].
+
+    ``targets`` lists every cage before the prims it drives (:func:`with_cages`); those in
+    ``drivers`` are evaluated for them and not written."""
     frames = evaluated[written[0]:written[1]]
     report = DeformReport(frames=list(frames))
     # 1. Read and check everything (nothing is written before this block ends).
     plans = [_plan_prim(prim, evaluated, overrides) for prim in targets]
+    for plan in plans:
+        plan.written = plan.path not in drivers
     cages: dict = {}
     for plan in plans:
         cage_path = plan.info.cage_path
@@ -703,10 +759,8 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
                              f"{len(plan.info.cage_rest_points)} points, another prim with "
                              f"{cages[cage_path].n_points}: rebind them to the current cage")
     deformed = {plan.path for plan in plans}
-    for cage_path in cages:
-        if cage_path in deformed:
-            raise ValueError(f"cage {cage_path} is itself one of the prims to deform: deform "
-                             f"it in a separate pass first (and sublayer that result)")
+    for cage_path, cage in cages.items():
+        cage.bound = cage_path in deformed      # its frames are its own bake (step 2)
     matrices = _transforms(cages, plans, evaluated)
     for cage_path, cage in cages.items():
         _read_cage(cage, matrices[cage_path], evaluated,
@@ -715,11 +769,13 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
     for plan in plans:
         plan.inverses = _check_invertible(plan.path, matrices[plan.path], evaluated)
         plan.outputs = plan_outputs(plan.prim, plan.n, frames,
-                                    lambda text, path=plan.path: report.note(path, text),
+                                    (lambda text, path=plan.path: report.note(path, text))
+                                    if plan.written else (lambda text: None),
                                     stretch_rest=_stretch_rest(plan, stretch_primvars),
                                     velocities=velocities)
     for cage in cages.values():
-        _cage_samples_note(cage, frames, report)
+        if not cage.bound:
+            _cage_samples_note(cage, frames, report)
     if overrides:
         for plan in plans:
             used = kind(plan.info.coordinates).parameters
@@ -727,9 +783,9 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
             if ignored:
                 report.note(plan.path, f"{plan.info.coordinates} coordinates ignore the "
                                        f"{join_words(ignored)} overrides")
-    report.prims = [plan.path for plan in plans]
+    report.prims = [plan.path for plan in plans if plan.written]
     report.cages = list(cages)
-    report.n_points = sum(plan.n for plan in plans)
+    report.n_points = sum(plan.n for plan in plans if plan.written)
     per_second = stage.GetTimeCodesPerSecond()
     report.fingerprint, report.bindings = _fingerprint(plans, cages, evaluated, written,
                                                        per_second)
@@ -737,15 +793,19 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
         return report
 
     # 2. Write.
-    specs = prepare_layer(layer, {plan.path: plan.outputs for plan in plans}, frames,
-                          report.note, velocities=velocities)
+    specs = prepare_layer(layer, {plan.path: plan.outputs for plan in plans if plan.written},
+                          frames, report.note, velocities=velocities)
     save = save_every is not None and not layer.anonymous and bool(layer.realPath) \
         and is_crate(layer)
     done = 0
-    for cage_path, cage in cages.items():
+    # The prims of a cage after those of the cage it rides on (targets are in that order).
+    feeds = {path: (cage, matrices[path]) for path, cage in cages.items() if cage.bound}
+    order = list(dict.fromkeys(plan.info.cage_path for plan in plans))
+    for cage_path in order:
         for unit in _units([p for p in plans if p.info.cage_path == cage_path]):
-            done = _deform_unit(unit, cage, evaluated, written, layer, specs, per_second,
-                                save_every if save else None, reporter, done)
+            done = _deform_unit(unit, cages[cage_path], evaluated, written, layer, specs,
+                                per_second, save_every if save else None, reporter, done,
+                                feeds)
     if save:
         save_layer(layer)
     return report
@@ -753,7 +813,10 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
 
 def _deform_unit(unit: list, cage: _Cage, frames: list, written: tuple, layer: Sdf.Layer,
                  specs: dict, per_second: float, save_every: int | None, reporter,
-                 done: int) -> int:
+                 done: int, feeds: dict) -> int:
+    """Deform one unit over all frames and write its prims' samples; a prim that is the
+    cage of others (in ``feeds``: path -> (its _Cage, its world transforms)) leaves its
+    written points, in world space, as that cage's frames, as a bake of it read back would."""
     binding = _unit_binding(unit)
     offsets = np.cumsum([0] + [plan.n for plan in unit])
     n_total = int(offsets[-1])
@@ -761,6 +824,9 @@ def _deform_unit(unit: list, cage: _Cage, frames: list, written: tuple, layer: S
     if save_every is not None:
         step = min(step, save_every)
     velocities = {plan.path: Velocities(frames, per_second, written) for plan in unit}
+    for plan in unit:
+        if plan.path in feeds:
+            feeds[plan.path][0].frames = np.empty((len(frames), plan.n, 3))
     keys = unit[0].keys
     unsaved = 0
     for a in range(0, len(frames), step):
@@ -780,8 +846,14 @@ def _deform_unit(unit: list, cage: _Cage, frames: list, written: tuple, layer: S
         samples = []  # (path, time, value): built with Usd reads, written with Sdf only
         for plan, lo, hi in zip(unit, offsets[:-1], offsets[1:]):
             local = _finish_prim(plan, world[:, lo:hi], binding.points[lo:hi], frames, a)
-            samples += prim_samples(plan.outputs, specs[plan.path], local, frames, a,
-                                    velocities[plan.path])
+            if plan.path in feeds:
+                fed, matrices = feeds[plan.path]
+                m = matrices[a:b]
+                fed.frames[a:b] = (np.asarray(local, dtype=np.float64) @ m[:, :3, :3]
+                                   + m[:, None, 3, :3])
+            if plan.written:
+                samples += prim_samples(plan.outputs, specs[plan.path], local, frames, a,
+                                        velocities[plan.path])
         write_samples(layer, samples)
         unsaved += b - a
         if save_every is not None and unsaved >= save_every:
