@@ -9,6 +9,10 @@ the ratio of the two medians, and the peak memory so far. Each made cage is then
 the three kinds (Somigliana, Green, mean value) on a subsample of the points and deformed by
 a twist of the cage, and the points bound by extension (outside, on or in an overlap of the
 cage: there should be none) are counted.
+The alternative the method was chosen against is measured alongside: the points' convex hull
+decimated to the same face count and pushed out by the same outward push (a convex cage is
+far from a mesh with limbs; the issue's other alternatives need mesh booleans or keep the
+mesh's holes, docs/guide.md).
 ``--subdivide K`` midpoint-subdivides each mesh K times first (armadilloman subdivided 3
 times has 960,002 points: the 1M-point case).
 Run: python benchmarks/bench_cage.py [--assets armadilloman,beast,horse] [--faces N]
@@ -84,6 +88,28 @@ def bind_all_kinds(cv, cf, x) -> str:
     return "; ".join(parts)
 
 
+def hull_cage(points, target: int, margin: float):
+    """The convex hull decimated to ``target`` faces and pushed out to hold the points."""
+    import fast_simplification
+    from scipy.spatial import ConvexHull
+
+    from usd_somigliana.autocage import _push
+
+    hull = ConvexHull(points)
+    v, f = points[hull.vertices], np.searchsorted(hull.vertices, hull.simplices)
+    centre = v.mean(axis=0)       # orient outward: the hull's simplices are unordered
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    flip = np.einsum("ij,ij->i", n, v[f].mean(axis=1) - centre) < 0
+    f[flip] = f[flip][:, ::-1]
+    v, f = v.astype(np.float64), f.astype(np.int64)
+    for _ in range(6):            # a hull's slivers stop one pass short of the count
+        if len(f) <= target:
+            break
+        v, f = fast_simplification.simplify(v, f, target_count=target)
+        v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
+    return _push(v, f, points, margin), f
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--assets", default="armadilloman,beast,horse")
@@ -113,6 +139,15 @@ def main(argv=None) -> int:
               f"(least {made.min():.4f}) against the hand-made cage's {np.median(hand):.4f} "
               f"({len(hf)} faces): {np.median(made) / np.median(hand):.2f}x; largest "
               f"{made.max():.4f} against {hand.max():.4f}; peak {peak_mib():.0f} MiB")
+        try:
+            start = time.perf_counter()
+            xv, xf = hull_cage(mv, target, 0.01 * extent)
+            hull_median = np.median(distances(xv, xf, mv) / extent)
+            print(f"  against the convex hull decimated to {len(xf)} faces and pushed: median "
+                  f"{hull_median:.4f} ({hull_median / np.median(hand):.2f}x the hand-made "
+                  f"cage's) in {time.perf_counter() - start:.1f} s")
+        except ValueError as exc:
+            print(f"  against the convex hull decimated and pushed: failed ({exc})")
         if args.bind_points:
             pick = np.random.default_rng(0).choice(len(mv), min(len(mv), args.bind_points),
                                                    replace=False)
