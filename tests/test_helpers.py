@@ -142,3 +142,30 @@ def test_the_stale_sweep_removes_usd_save_temporaries_of_a_killed_writer(tmp_pat
     with atomic_output(target) as temp:
         Path(temp).write_text("done")
     assert target.read_text() == "done"
+
+
+def test_populated_arrays_are_plain_writable_arrays_that_free_their_mapping():
+    """populated_empty gives a C-contiguous writable array of the shape and dtype asked for,
+    mapped in when large (on Linux), usable as any array, and a small one from np.empty."""
+    import gc
+    import weakref
+
+    from usd_somigliana.util.memory import POPULATE_BYTES, populated_empty
+
+    rows = POPULATE_BYTES // (8 * 1000) + 1
+    big = populated_empty((rows, 1000), np.float32)
+    assert big.shape == (rows, 1000) and big.dtype == np.float32
+    assert big.flags.c_contiguous and big.flags.writeable
+    big[:] = 2.5
+    big[-1, -1] = 7.0
+    assert float(big.sum(dtype=np.float64)) == 2.5 * (big.size - 1) + 7.0
+    small = populated_empty((3, 4))
+    assert small.shape == (3, 4) and small.dtype == np.float64 and small.base is None
+    root = big
+    while isinstance(root, np.ndarray) and root.base is not None:
+        root = root.base
+    if not isinstance(root, np.ndarray):         # mapped (Linux): the mapping goes with it
+        ref = weakref.ref(root)
+        del big, root
+        gc.collect()
+        assert ref() is None

@@ -23,6 +23,7 @@ from .kinds import kind
 from .parameters import check_tolerance
 from .util import tolerances as tol
 from .util.checks import check_choice, check_chunk_size, check_dtype
+from .util.memory import populated_empty
 from .util.progress import make_progress
 from .util.signals import check_terminated
 
@@ -221,7 +222,7 @@ def block_rows(kind_name: str, cage_points, cage_faces, points, *,
     geo = k3.face_geometry(cage)
     nv, nf = entry.field_counts(3)
     width = nv * cage.n_vertices + nf * cage.n_faces
-    out = np.empty((len(pts), width), dtype=np.float32)
+    out = populated_empty((len(pts), width), dtype=np.float32)
     step = _step(chunk_size, width)
     buffer = np.empty((min(step, len(pts)), width))
     for a, b in _chunks(len(pts), step):
@@ -241,7 +242,7 @@ def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel)
     Progress (see :func:`usd_somigliana.util.progress.make_progress`) is reported after every
     chunk.
     """
-    outs = [np.empty((n, w), dtype=dtype) for w in widths]
+    outs = [populated_empty((n, w), dtype=dtype) for w in widths]
     step = _step(chunk_size, sum(widths))
     scratch = None if dtype == np.float64 else [np.empty((min(step, n), w)) for w in widths]
     report = make_progress(progress, n, label)

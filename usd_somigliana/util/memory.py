@@ -1,4 +1,11 @@
-"""The process and the system's memory: freed heap handed back, and what is still free.
+"""The process and the system's memory: large arrays mapped in, freed heap handed back, and
+what is still free.
+
+A new large array gets its pages one fault at a time as it is first written: measured on a
+2-core virtual machine, first writes of 663 MiB took 0.8-1.9 s, as long as the bind that
+fills them, where the same writes into mapped-in pages took 0.03 s and the mapping 0.28 s.
+:func:`populated_empty` maps large arrays in with ``MAP_POPULATE`` (Linux), so the kernel
+fills the page tables in one pass.
 
 Many small arrays freed one after another (the leaves of a compressed binding as they move
 into a layer's arrays) leave their pages in the C allocator's free lists: the process keeps
@@ -11,8 +18,33 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import mmap
 
-__all__ = ["free_memory", "release_free_memory"]
+import numpy as np
+
+__all__ = ["POPULATE_BYTES", "free_memory", "populated_empty", "release_free_memory"]
+
+#: Arrays from this size up are mapped in by :func:`populated_empty` (smaller ones come from
+#: the allocator, whose pages are often in use already).
+POPULATE_BYTES = 64 * 2 ** 20
+
+
+def populated_empty(shape, dtype=np.float64) -> np.ndarray:
+    """``np.empty(shape, dtype)``, C-contiguous, with its pages mapped in up front when it
+    is large (:data:`POPULATE_BYTES`) and the system has ``MAP_POPULATE`` (Linux): an
+    anonymous private mapping the array owns, returned to the system when the array and its
+    views are gone. Elsewhere, or if the mapping fails, plain ``np.empty``."""
+    dtype = np.dtype(dtype)
+    count = int(np.prod(shape, dtype=np.int64))
+    nbytes = count * dtype.itemsize
+    populate = getattr(mmap, "MAP_POPULATE", 0)
+    if nbytes < POPULATE_BYTES or not populate:
+        return np.empty(shape, dtype=dtype)
+    try:
+        mapped = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | populate)
+    except (OSError, ValueError):
+        return np.empty(shape, dtype=dtype)
+    return np.frombuffer(mapped, dtype=dtype, count=count).reshape(shape)
 
 #: Where Linux says how much memory can be had without swapping.
 MEMINFO = "/proc/meminfo"
