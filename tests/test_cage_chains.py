@@ -117,3 +117,10 @@ def test_a_cycle_of_cages_is_refused_naming_its_prims_and_nothing_is_written(cha
     assert "the cages form a cycle" in result.stderr
     assert OUTER in result.stderr and demo.CAGE_PATH in result.stderr
     assert not out.exists()
+
+
+def test_info_says_which_cages_ride_on_cages(chain, run_cli):
+    result = run_cli("info", chain)
+    assert result.returncode == 0, result.stderr
+    assert (f"cage         {demo.CAGE_PATH} (itself bound to {OUTER}: deform bakes it first)"
+            in result.stdout)

@@ -31,7 +31,11 @@ def run(args) -> int:
     start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
     times = f", time codes {start:g}-{end:g}" if stage.HasAuthoredTimeCodeRange() else ""
     print(f"{args.file}: {plural(len(summaries), 'bound prim')}{times}")
+    bound = {s["prim"]: s for s in summaries}
     for s in summaries:
+        rides = bound.get(s["cage"]) if isinstance(s["cage"], str) else None
+        cage = (f"{s['cage']} (itself bound to {rides['cage']}: deform bakes it first)"
+                if rides else s["cage"] or "(none)")
         when = "the default time" if s["bindTime"] is None else f"time {s['bindTime']:g}"
         params = " ".join(f"{k}={fmt(v['value'])}" + ("*" if v.get("timeSamples") else "")
                           for k, v in s["parameters"].items())
@@ -39,7 +43,7 @@ def run(args) -> int:
             f"{plural(len(s['problems']), 'problem')} (first: {s['problems'][0]}); run "
             f"'{PROG} check {args.file}'")
         print(f"{s['prim']}\n"
-              f"  cage         {s['cage'] or '(none)'}\n"
+              f"  cage         {cage}\n"
               f"  coordinates  {s['coordinates']}, bound at {when}\n"
               f"  binding      N={s['N']} points, V={s['V']} cage points, F={s['F']} cage "
               f"triangles, {_describe_storage(s)}\n"
