@@ -1,8 +1,13 @@
 """Scale benchmark: compressed bindings (``tolerance=``) against dense ones, in one run.
 
 Scenes: ``big`` (by default 300,000 points on the closed bumpy surface of bench_memory.py
-inside the hull cage of 502 vertices / 1,000 faces) and ``paper`` (39,000 points filling
-the paper-size 184-face cage). For the chosen scene it prints:
+inside the hull cage of 502 vertices / 1,000 faces), ``paper`` (39,000 points filling
+the paper-size 184-face cage) and ``hugging``: a real mesh of ../shared/data/hugging in its
+hand-made cage (``--asset``), which it hugs as every real asset does, the mesh and the cage
+midpoint-subdivided ``--mesh-subdivide`` and ``--cage-subdivide`` times for more points and
+faces (the same surfaces; by default the beast with 1 and 1: 113,552 points in 416 faces,
+near the 140,000 points in 500 faces of issue 19's first target). For the chosen
+scene it prints:
 
 - the compressed bind's time and peak memory (the process's peak RSS right after it);
 - the dense bind's time, estimated from a subset and scaled by the point count;
@@ -15,7 +20,8 @@ the paper-size 184-face cage). For the chosen scene it prints:
   it) on a --subset of points, scaled by the point count.
 
 The machine is shared and noisy: compare the ratios within one run. Never asserts.
-Run: python benchmarks/bench_scale.py [--scene big|paper] [--points N] [--tolerance 1e-5]
+Run: python benchmarks/bench_scale.py [--scene big|paper|hugging] [--points N]
+     [--tolerance 1e-5] [--asset beast] [--mesh-subdivide K] [--cage-subdivide K]
 """
 
 from __future__ import annotations
@@ -31,7 +37,30 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_memory import bumpy_surface
 from bench_usd import posed
-from scene import hull_cage, paper_cage, paper_points
+from scene import hull_cage, paper_cage, paper_points, subdivide
+
+HUGGING = Path(__file__).resolve().parents[2] / "shared" / "data" / "hugging"
+
+
+def hugging_scene(name: str, mesh_subdivisions: int, cage_subdivisions: int):
+    """(cage points, cage triangles, mesh points) of a shared real asset, subdivided."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from cages import load_obj
+
+    from usd_somigliana.geometry.mesh import fan_triangles
+
+    def triangles(path):
+        points, polygons = load_obj(path)
+        return points, fan_triangles([len(p) for p in polygons],
+                                     [i for p in polygons for i in p])[0]
+
+    v, f = triangles(HUGGING / name / "cage.obj")
+    x, xf = triangles(HUGGING / name / "mesh.obj")
+    for _ in range(cage_subdivisions):
+        v, f = subdivide(v, f)
+    for _ in range(mesh_subdivisions):
+        x, xf = subdivide(x, xf)
+    return v, f, x
 
 
 def _peak_mib() -> float:
@@ -62,7 +91,10 @@ class _count_sampled_leaves:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", choices=("big", "paper"), default="big")
+    ap.add_argument("--scene", choices=("big", "paper", "hugging"), default="big")
+    ap.add_argument("--asset", default="beast", help="hugging: the shared asset")
+    ap.add_argument("--mesh-subdivide", type=int, default=1)
+    ap.add_argument("--cage-subdivide", type=int, default=1)
     ap.add_argument("--points", type=int, default=None)
     ap.add_argument("--cage-vertices", type=int, default=502)
     ap.add_argument("--tolerance", type=float, default=1e-5)
@@ -75,6 +107,14 @@ def main() -> int:
     if args.scene == "big":
         v, f = hull_cage(args.cage_vertices)
         x = bumpy_surface(args.points or 300_000)
+    elif args.scene == "hugging":
+        if not HUGGING.is_dir():
+            print(f"skipped: {HUGGING} is absent")
+            return 0
+        v, f, x = hugging_scene(args.asset, args.mesh_subdivide, args.cage_subdivide)
+        if args.points:
+            x = x[np.random.default_rng(1).choice(len(x), min(len(x), args.points),
+                                                  replace=False)]
     else:
         v, f = paper_cage()
         x = paper_points(v, f, args.points or 39_000)
@@ -119,7 +159,10 @@ def main() -> int:
     us.deform(dense_part, frames)
     dense_per_frame = (time.perf_counter() - t) / len(frames) * n / len(part)
 
-    print(f"scene {args.scene}: {n} points, cage {len(v)} vertices / {len(f)} faces, "
+    label = args.scene if args.scene != "hugging" else (
+        f"hugging {args.asset} (mesh x{4 ** args.mesh_subdivide}, cage x"
+        f"{4 ** args.cage_subdivide})")
+    print(f"scene {label}: {n} points, cage {len(v)} vertices / {len(f)} faces, "
           f"tolerance {args.tolerance:g}")
     print(f"compressed bind {t_bind:8.1f} s, peak RSS {peak_bind:6.0f} MiB "
           f"({peak_bind - base:+.0f} over the warm process); dense bind (estimated from "
