@@ -42,9 +42,10 @@ OFFSETS = (1.0, 1.5, 2.25, 3.5, 5.0)
 PUSH_ROUNDS = 40
 
 #: Rounds without fewer points short of the margin than the best round so far, after which
-#: the push gives up (the next, wider contour is tried): a push that stalls this long folds
-#: the cage where it is concave and does not recover (measured on the 1M-point armadillo,
-#: where the short points grew from 900 to 67,000 over 40 rounds).
+#: the push gives up and the next, wider contour is tried (the last contour's push runs all
+#: PUSH_ROUNDS): a push that stalls this long folds the cage where it is concave and does
+#: not recover (measured on the 1M-point armadillo, where the short points grew from 900 to
+#: 67,000 over 40 rounds).
 PUSH_STALL = 5
 
 _MISSING = ("make_cage needs scikit-image and fast-simplification, which are not installed: "
@@ -94,7 +95,8 @@ def _contour(samples: np.ndarray, lo, hi, cell: float, offset: float):
     return vertices + np.array([a[0] for a in axes]), triangles.astype(np.int64)
 
 
-def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float) -> np.ndarray:
+def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float,
+          patience: int | None = PUSH_STALL) -> np.ndarray:
     """Move vertices outward until every point is inside, at least ``margin`` from the cage:
     each round, the vertices of the closest face of every point short of it move along their
     normals by twice the shortfall and a twentieth of the margin (a vertex normal is not
@@ -125,7 +127,7 @@ def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float) -> np
         if not bad.size:
             return v
         fewest, since = (bad.size, 0) if bad.size < fewest else (fewest, since + 1)
-        if since >= PUSH_STALL:
+        if patience is not None and since >= patience:
             raise ValueError(f"pushing the cage out to hold every point {margin:.3g} inside "
                              f"left {fewest} or more points short after {round_ + 1} rounds")
         step = np.zeros(len(v))
@@ -208,7 +210,9 @@ def make_cage(points, faces=None, *, target_faces: int = 300, margin: float | No
         problems = [p.message for p in cage_problems(v, f)]
         if not problems:
             try:
-                v = _push(v, f, held, margin)
+                # the last contour's push may take every round: there is no next one
+                v = _push(v, f, held, margin,
+                          None if widen == OFFSETS[-1] else PUSH_STALL)
             except ValueError as exc:
                 problems = [str(exc)]
             else:
