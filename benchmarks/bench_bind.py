@@ -6,7 +6,9 @@ Prints, for 39,000 points inside a 94-vertex, 184-face cage:
   partition-of-unity error |sum_i T_i - I|;
 - in the same run, the paper's 3n^2 quadrature with n = 50 (7,500 points per face) on a subset
   of points, scaled up to the full point count, with its own partition-of-unity error;
-- Green and mean value coordinates on the same scene, and the peak memory.
+- Green and mean value coordinates on the same scene, and the peak memory;
+- the float32 bind of the scene in a fresh process (the kernels loaded from the on-disk
+  cache, as a command line's first bind), the bind call alone and the whole process.
 Never asserts anything. Run: python benchmarks/bench_bind.py [--points N] [--subset M]
 """
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -50,6 +53,29 @@ def warm_best(fn, *args, repeat: int = 2):
 
 def pu_error(T: np.ndarray) -> float:
     return float(np.abs(T.sum(axis=1) - np.eye(3)).max())
+
+
+FRESH = """
+import sys, time
+sys.path.insert(0, {here!r})
+import numpy as np
+from scene import paper_cage, paper_points
+import usd_somigliana as us
+v, f = paper_cage()
+x = paper_points(v, f, {n})
+t = time.perf_counter()
+us.somigliana_coordinates(v, f, x, dtype=np.float32)
+print(time.perf_counter() - t)
+"""
+
+
+def fresh_bind(n: int) -> tuple[float, float]:
+    """(bind call, whole process) seconds of a float32 bind in a new process."""
+    code = FRESH.format(here=str(Path(__file__).resolve().parent), n=n)
+    start = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    return float(out.stdout.split()[-1]), time.perf_counter() - start
 
 
 def main() -> int:
@@ -116,6 +142,10 @@ def main() -> int:
           f"{'met' if best <= 1.5 and err_cf <= 1e-10 else 'NOT met'} "
           f"({best:.3f} s, {err_cf:.1e})")
     print(f"memory       peak RSS {rss_mb():.0f} MiB (at start {rss0:.0f} MiB)")
+    fresh = [fresh_bind(n) for _ in range(3)]
+    print("fresh process float32 bind (kernels from the cache): bind call "
+          + ", ".join(f"{b:.2f}" for b, _ in fresh) + " s; whole process "
+          + ", ".join(f"{w:.2f}" for _, w in fresh) + " s")
     return 0
 
 
