@@ -65,6 +65,16 @@ def test_an_open_mesh_and_two_pieces_get_cages_that_hold_them():
     _holds(cv, cf, points, 0.03)
 
 
+def test_progress_counts_up_to_its_total_and_a_bad_callback_is_refused():
+    v, f = _sphere([0.0, 0.0, 0.0], 1.0, 2)
+    seen = []
+    us.make_cage(v, f, target_faces=80, progress=lambda done, total: seen.append((done, total)))
+    assert seen and all(t == seen[0][1] for _, t in seen)
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen) and seen[-1][0] == seen[-1][1]
+    with pytest.raises(us.ParameterError, match="progress"):
+        us.make_cage(v, f, target_faces=80, progress="yes")
+
+
 @pytest.mark.parametrize("kwargs, name", [({"target_faces": 5}, "target_faces"),
                                           ({"margin": -1.0}, "margin"),
                                           ({"resolution": 4}, "resolution")])

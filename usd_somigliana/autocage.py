@@ -27,6 +27,8 @@ from .binding.extension import closest_points
 from .geometry.cage_checks import cage_problems
 from .geometry.mesh import polygon_topology, vertex_normals
 from .util.checks import ParameterError
+from .util.progress import make_progress
+from .util.signals import check_terminated
 
 __all__ = ["make_cage"]
 
@@ -96,7 +98,7 @@ def _contour(samples: np.ndarray, lo, hi, cell: float, offset: float):
 
 
 def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float,
-          patience: int | None = PUSH_STALL) -> np.ndarray:
+          patience: int | None = PUSH_STALL, tick=None) -> np.ndarray:
     """Move vertices outward until every point is inside, at least ``margin`` from the cage:
     each round, the vertices of the closest face of every point short of it move along their
     normals by twice the shortfall and a twentieth of the margin (a vertex normal is not
@@ -106,7 +108,8 @@ def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float,
     point's distance drops by at most that much, and a point changes sides only if the cage
     swept it, which leaves it within ``last`` of the moved cage. So each point keeps a lower
     bound of its distance, and a round looks again only at the points outside and those whose
-    bound is within the margin or ``last``: the thin shell the cage moves through."""
+    bound is within the margin or ``last``: the thin shell the cage moves through.
+    ``tick(round)`` is called after each round (progress)."""
     from .kernels.rows3d import winding_numbers
 
     topo = polygon_topology(np.full(len(f), 3), f.ravel(), len(v))
@@ -116,6 +119,9 @@ def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float,
     last = 0.0
     fewest, since = len(points) + 1, 0
     for round_ in range(PUSH_ROUNDS):
+        check_terminated()
+        if tick is not None:
+            tick(round_)
         look = np.flatnonzero(~inside | (bound <= max(margin, last)))
         near, face[look] = closest_points(points[look], v[f])
         bound[look] = np.linalg.norm(near - points[look], axis=1)
@@ -141,7 +147,7 @@ def _push(v: np.ndarray, f: np.ndarray, points: np.ndarray, margin: float,
 
 
 def make_cage(points, faces=None, *, target_faces: int = 300, margin: float | None = None,
-              resolution: int = RESOLUTION) -> tuple[np.ndarray, np.ndarray]:
+              resolution: int = RESOLUTION, progress=None) -> tuple[np.ndarray, np.ndarray]:
     """A closed, outward triangle cage around points or a triangle mesh.
 
     Parameters
@@ -159,6 +165,10 @@ def make_cage(points, faces=None, *, target_faces: int = 300, margin: float | No
     resolution : int >= 16, default 64
         Grid cells along the input's longest side: finer follows thin parts (fingers,
         ears) more closely, at more time and memory.
+    progress : bool or callable(done, total), optional
+        None/False: silent; True: a bar on stderr when it is a terminal; a callable gets
+        the steps done and their total (each contour tried, its decimation and each round
+        of its push; the steps of contours not needed are skipped at the end).
 
     Returns
     -------
@@ -199,27 +209,36 @@ def make_cage(points, faces=None, *, target_faces: int = 300, margin: float | No
     if not (np.isfinite(margin) and margin > 0):
         raise ParameterError("margin", f"must be a number > 0; got {margin!r}")
     cell = extent / int(resolution)
-    samples = _samples(pts, faces, 0.5 * cell)
-    held = pts                            # the points the cage must hold
-    why = []
-    for widen in OFFSETS:                 # thin parts that decimation cannot keep merge
-        vertices, triangles = _contour(samples, lo, hi, cell, widen * margin + 1.5 * cell)
-        reduction = max(0.0, 1.0 - int(target_faces) / len(triangles))
-        v, f = fast_simplification.simplify(vertices.astype(np.float64), triangles, reduction)
-        v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
-        problems = [p.message for p in cage_problems(v, f)]
-        if not problems:
-            try:
-                # the last contour's push may take every round: there is no next one
-                v = _push(v, f, held, margin,
-                          None if widen == OFFSETS[-1] else PUSH_STALL)
-            except ValueError as exc:
-                problems = [str(exc)]
-            else:
-                problems = [p.message for p in cage_problems(v, f)]
-        if not problems:
-            return v, f
-        why.append(f"at {widen:g}x the margin: {problems[0]}")
+    steps = 2 + PUSH_ROUNDS                # per contour: itself, its decimation, the rounds
+    report = make_progress(progress, len(OFFSETS) * steps, "cage")
+    try:
+        samples = _samples(pts, faces, 0.5 * cell)
+        why = []
+        for k, widen in enumerate(OFFSETS):  # thin parts that decimation cannot keep merge
+            check_terminated()
+            vertices, triangles = _contour(samples, lo, hi, cell, widen * margin + 1.5 * cell)
+            report(k * steps + 1)
+            reduction = max(0.0, 1.0 - int(target_faces) / len(triangles))
+            v, f = fast_simplification.simplify(vertices.astype(np.float64), triangles,
+                                                reduction)
+            v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
+            problems = [p.message for p in cage_problems(v, f)]
+            report(k * steps + 2)
+            if not problems:
+                try:
+                    # the last contour's push may take every round: there is no next one
+                    v = _push(v, f, pts, margin, None if widen == OFFSETS[-1] else PUSH_STALL,
+                              lambda r, base=k * steps + 2: report(base + r + 1))
+                except ValueError as exc:
+                    problems = [str(exc)]
+                else:
+                    problems = [p.message for p in cage_problems(v, f)]
+            if not problems:
+                report(len(OFFSETS) * steps)
+                return v, f
+            why.append(f"at {widen:g}x the margin: {problems[0]}")
+    finally:
+        report.close()
     raise ValueError("no cage of about " + f"{int(target_faces)} faces passed the cage "
                      "checks (" + "; ".join(why) + "); ask for more faces or a finer "
                      "resolution")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import existing_file
+from .common import existing_file, progress
 from .options import number, positive_int, prim_path, prim_paths, time_code
 
 
@@ -58,7 +58,8 @@ def run(args) -> int:
     if args.meshes is not None:
         path, _, faces = make_cage_file(args.input, args.out, args.meshes,
                                         target_faces=args.faces, margin=args.margin,
-                                        path=args.path, resolution=args.resolution, **kwargs)
+                                        path=args.path, resolution=args.resolution,
+                                        progress=progress(), **kwargs)
         print(f"{path}: a cage of {len(faces)} triangles around "
               f"{', '.join(args.meshes)}; wrote {args.out}")
         return 0

@@ -92,7 +92,8 @@ def repair_cage_file(input_path, output_path, cage_path, *, time=DEFAULT_TIME) -
 
 def make_cage_file(input_path, output_path, meshes, *, target_faces: int = 300,
                    margin: float | None = None, time=DEFAULT_TIME, path=None,
-                   resolution: int | None = None) -> tuple[Sdf.Path, np.ndarray, np.ndarray]:
+                   resolution: int | None = None,
+                   progress=None) -> tuple[Sdf.Path, np.ndarray, np.ndarray]:
     """Make a cage around meshes (:func:`usd_somigliana.make_cage`, in world space) and write
     it as a guide-purpose Mesh in a new layer that sublayers the input.
 
@@ -110,6 +111,8 @@ def make_cage_file(input_path, output_path, meshes, *, target_faces: int = 300,
     path : str, optional
         Where the cage Mesh goes (default: ``SomiglianaCage`` beside the first mesh); it
         must not exist yet.
+    progress : bool or callable(done, total), optional
+        As :func:`usd_somigliana.make_cage`.
 
     Returns
     -------
@@ -145,7 +148,7 @@ def make_cage_file(input_path, output_path, meshes, *, target_faces: int = 300,
         raise ValueError(f"{cage_path} exists already on the stage of {source}; give --path")
     v, f = make_cage(np.vstack(points), np.vstack(triangles) if triangles else None,
                      target_faces=target_faces, margin=margin,
-                     resolution=resolution or RESOLUTION)
+                     resolution=resolution or RESOLUTION, progress=progress)
     parent = stage.GetPrimAtPath(cage_path.GetParentPath())
     to_local = np.linalg.inv(world_transform(parent, time)) if parent and \
         UsdGeom.Xformable(parent) else np.eye(4)
