@@ -200,7 +200,7 @@ def _cage_of(prim: Usd.Prim) -> Usd.Prim | None:
     return cage if cage else None
 
 
-def with_cages(targets: list) -> tuple[list, set]:
+def _with_cages(targets: list) -> tuple[list, set]:
     """The prims to evaluate for ``targets``: each one after the bound cages it rides on
     (a cage that is itself a bound prim is evaluated first, at the same frames), and the
     paths of those added only to drive others (evaluated, not written).
@@ -719,7 +719,7 @@ def _run(stage, frames, layer, prims, poisson_ratio, bulge, blend, save_every, p
     overrides = {p.name: p.check(given[p.name]) for p in OVERRIDABLE if given[p.name] is not None}
     if stretch_primvars is not None:
         stretch_primvars = check_bool(stretch_primvars, "stretch_primvars")
-    targets, drivers = with_cages(_resolve_prims(stage, prims))
+    targets, drivers = _with_cages(_resolve_prims(stage, prims))
     before, after = velocity_neighbours(frames, within, _animation_span(targets), stride)
     evaluated = [t for t in (before,) if t is not None] + frames + \
         [t for t in (after,) if t is not None]
@@ -740,7 +740,7 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
             stretch_primvars=None, drivers=frozenset()) -> DeformReport:
     """Deform at the frames ``evaluated``; write those of indices written[0]..written[1].
 
-    ``targets`` lists every cage before the prims it drives (:func:`with_cages`); those in
+    ``targets`` lists every cage before the prims it drives (:func:`_with_cages`); those in
     ``drivers`` are evaluated for them and not written."""
     frames = evaluated[written[0]:written[1]]
     report = DeformReport(frames=list(frames))
