@@ -5,7 +5,11 @@ Builds a shot in a temporary folder (a 39,000-point Points prim inside the 94-ve
 ``usdsomigliana bind`` and ``usdsomigliana deform`` in subprocesses, as a farm task would,
 and prints wall time, peak memory (RSS of the child) and file sizes. In the same run it times
 the bare numpy ``deform`` of the same frames, the floor the USD layer adds to.
-Never asserts. Run: python benchmarks/bench_usd.py [--frames 100] [--points 39000]
+With ``--chain``, the cage also rides on an outer cage (the cage grown by 1.3 about its
+centre, swelling over the shot): one bake of the chain is timed against the two bakes it
+replaces (the cage alone, then the body over the baked cage with the cage's binding
+deleted from its apiSchemas), each a subprocess.
+Never asserts. Run: python benchmarks/bench_usd.py [--frames 100] [--points 39000] [--chain]
 """
 
 from __future__ import annotations
@@ -72,12 +76,57 @@ def run(cmd: list[str]) -> tuple[float, float]:
     return wall, usage.ru_maxrss / 1024.0
 
 
+def chain_bakes(exe: list, d: Path, frames: int) -> tuple[float, float, float]:
+    """(one bake of the chain, the cage's own bake, the body's bake over it) in seconds."""
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    import usd_somigliana.usd as su
+
+    stage = Usd.Stage.Open(str(d / "shot.usdc"))
+    layer = Sdf.Layer.CreateNew(str(d / "outer.usda"))
+    layer.subLayerPaths = ["./shot.usdc"]
+    stage = Usd.Stage.Open(layer)
+    inner = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Cage"))
+    rest = np.asarray(inner.GetPointsAttr().Get(1), dtype=np.float64)
+    centre = rest.mean(axis=0)
+    grown = centre + 1.3 * (rest - centre)
+    outer = UsdGeom.Mesh.Define(stage, "/World/Outer")
+    outer.GetFaceVertexCountsAttr().Set(inner.GetFaceVertexCountsAttr().Get())
+    outer.GetFaceVertexIndicesAttr().Set(inner.GetFaceVertexIndicesAttr().Get())
+    for k in range(1, frames + 1):
+        swell = 1.0 + 0.2 * np.sin(np.pi * (k - 1) / max(frames - 1, 1))
+        outer.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(
+            (centre + swell * (grown - centre)).astype(np.float32)), k)
+    layer.Save()
+    su.bind_file(d / "outer.usda", d / "cage.bind.usdc", "/World/Outer", ["/World/Cage"],
+                 time=1, tolerance=None)
+    su.bind_file(d / "cage.bind.usdc", d / "chain.usdc", "/World/Cage", ["/World/Body"],
+                 time=1, tolerance=None)
+    span = f"1:{frames}"
+    one, _ = run(exe + ["deform", str(d / "chain.usdc"), "--frames", span, "-o",
+                        str(d / "chain.deformed.usdc")])
+    cage, _ = run(exe + ["deform", str(d / "chain.usdc"), "--frames", span, "--mask",
+                         "/World/Cage", "-o", str(d / "cage.deformed.usdc")])
+    over = Sdf.Layer.CreateNew(str(d / "over.usda"))
+    over.subLayerPaths = ["./cage.deformed.usdc", "./chain.usdc"]
+    spec = Sdf.CreatePrimInLayer(over, "/World/Cage")
+    spec.specifier = Sdf.SpecifierOver
+    spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(deletedItems=[su.SCHEMA_NAME]))
+    over.Save()
+    body, _ = run(exe + ["deform", str(d / "over.usda"), "--frames", span, "--mask",
+                         "/World/Body", "-o", str(d / "body.deformed.usdc")])
+    return one, cage, body
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=N_POINTS)
     ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--chain", action="store_true", help="also time a cage riding a cage")
     args = ap.parse_args()
     exe = [sys.executable, "-m", "usd_somigliana.cli"]
+    if args.chain:
+        import usd_somigliana.usd  # the schema registers before any stage opens
     with tempfile.TemporaryDirectory(prefix="somigliana-bench-usd-") as tmp:
         d = Path(tmp)
         write_shot(d / "shot.usdc", args.points, args.frames)
@@ -92,6 +141,7 @@ def main() -> int:
                                     f"1:{args.frames}", "-o", str(d / "deformed.usdc")])
         size = {n: os.path.getsize(d / n) / 2**20 for n in ("shot.usdc", "bind.usdc",
                                                              "deformed.usdc")}
+        chain = chain_bakes(exe, d, args.frames) if args.chain else None
 
         import usd_somigliana as us
 
@@ -119,6 +169,11 @@ def main() -> int:
           f"deformed.usdc {size['deformed.usdc']:.0f} MiB")
     print(f"numpy deform of the same frames {t_np:7.2f} s = "
           f"{t_np / args.frames * 1e3:.1f} ms/frame (in process, float32 binding)")
+    if chain is not None:
+        one, cage, body = chain
+        print(f"chain: one bake of the cage and the body {one:6.2f} s; the two bakes it "
+              f"replaces {cage:.2f} + {body:.2f} = {cage + body:.2f} s: "
+              f"x{one / (cage + body):.2f}")
     return 0
 
 
