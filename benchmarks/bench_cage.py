@@ -29,25 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from cages import load_obj as read_obj
-from scene import subdivide
+from scene import HUGGING, hugging_asset, obj_triangles
 
 import usd_somigliana as us
 from usd_somigliana import make_cage
 from usd_somigliana.binding.extension import closest_points
-from usd_somigliana.geometry.mesh import fan_triangles
 from usd_somigliana.kernels.rows3d import winding_numbers
-
-HUGGING = Path(__file__).resolve().parents[2] / "shared" / "data" / "hugging"
-
-
-def load_obj(path):
-    """(points, triangles) of an OBJ file (polygons split into fans)."""
-    points, polygons = read_obj(path)
-    return points, fan_triangles([len(p) for p in polygons], [i for p in polygons for i in p])[0]
 
 
 def distances(v, f, x):
@@ -121,12 +110,9 @@ def main(argv=None) -> int:
     if not HUGGING.is_dir():
         print(f"skipped: {HUGGING} is absent")
         return 0
-    make_cage(*load_obj(HUGGING / "armadilloman" / "mesh.obj"), target_faces=100)  # compile
+    make_cage(*obj_triangles(HUGGING / "armadilloman" / "mesh.obj"), target_faces=100)  # compile
     for name in args.assets.split(","):
-        hv, hf = load_obj(HUGGING / name / "cage.obj")
-        mv, mf = load_obj(HUGGING / name / "mesh.obj")
-        for _ in range(args.subdivide):
-            mv, mf = subdivide(mv, mf)
+        hv, hf, mv, mf = hugging_asset(name, args.subdivide)
         target = args.faces or len(hf)
         start = time.perf_counter()
         cv, cf = make_cage(mv, mf, target_faces=target)

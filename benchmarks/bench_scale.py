@@ -37,30 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_memory import bumpy_surface
 from bench_usd import posed
-from scene import hull_cage, paper_cage, paper_points, subdivide
-
-HUGGING = Path(__file__).resolve().parents[2] / "shared" / "data" / "hugging"
-
-
-def hugging_scene(name: str, mesh_subdivisions: int, cage_subdivisions: int):
-    """(cage points, cage triangles, mesh points) of a shared real asset, subdivided."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from cages import load_obj
-
-    from usd_somigliana.geometry.mesh import fan_triangles
-
-    def triangles(path):
-        points, polygons = load_obj(path)
-        return points, fan_triangles([len(p) for p in polygons],
-                                     [i for p in polygons for i in p])[0]
-
-    v, f = triangles(HUGGING / name / "cage.obj")
-    x, xf = triangles(HUGGING / name / "mesh.obj")
-    for _ in range(cage_subdivisions):
-        v, f = subdivide(v, f)
-    for _ in range(mesh_subdivisions):
-        x, xf = subdivide(x, xf)
-    return v, f, x
+from scene import HUGGING, hugging_asset, hull_cage, paper_cage, paper_points
 
 
 def _peak_mib() -> float:
@@ -111,7 +88,7 @@ def main() -> int:
         if not HUGGING.is_dir():
             print(f"skipped: {HUGGING} is absent")
             return 0
-        v, f, x = hugging_scene(args.asset, args.mesh_subdivide, args.cage_subdivide)
+        v, f, x, _ = hugging_asset(args.asset, args.mesh_subdivide, args.cage_subdivide)
         if args.points:
             x = x[np.random.default_rng(1).choice(len(x), min(len(x), args.points),
                                                   replace=False)]

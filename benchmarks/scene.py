@@ -7,6 +7,9 @@ inside it (seeded). Shared by the benchmark scripts so their figures refer to on
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 
 N_POINTS = 39_000
@@ -73,3 +76,30 @@ def subdivide(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.nda
     out = np.concatenate([np.c_[a, ab, ca], np.c_[ab, b, bc], np.c_[ca, bc, c],
                           np.c_[ab, bc, ca]])
     return new, out
+
+
+#: The shared real assets (each a mesh in its hand-made cage), beside the repository.
+HUGGING = Path(__file__).resolve().parents[2] / "shared" / "data" / "hugging"
+
+
+def obj_triangles(path) -> tuple[np.ndarray, np.ndarray]:
+    """(points, triangles) of an OBJ file, its polygons split into fans."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from cages import load_obj
+
+    from usd_somigliana.geometry.mesh import fan_triangles
+
+    points, polygons = load_obj(path)
+    return points, fan_triangles([len(p) for p in polygons], [i for p in polygons for i in p])[0]
+
+
+def hugging_asset(name: str, mesh_subdivisions: int = 0, cage_subdivisions: int = 0):
+    """(cage points, cage triangles, mesh points, mesh triangles) of a shared real asset,
+    each midpoint-subdivided the given number of times."""
+    v, f = obj_triangles(HUGGING / name / "cage.obj")
+    x, xf = obj_triangles(HUGGING / name / "mesh.obj")
+    for _ in range(cage_subdivisions):
+        v, f = subdivide(v, f)
+    for _ in range(mesh_subdivisions):
+        x, xf = subdivide(x, xf)
+    return v, f, x, xf

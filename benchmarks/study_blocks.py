@@ -31,25 +31,15 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent / "tests"))
 sys.path.insert(0, str(HERE))
 
-from cages import load_obj as read_obj
-from scene import subdivide
+from scene import HUGGING, hugging_asset
 
 from usd_somigliana.compression.build import TRUNCATION
 from usd_somigliana.geometry.cage import validate_cage
-from usd_somigliana.geometry.mesh import fan_triangles
 from usd_somigliana.kernels import rows3d
 
-HUGGING = HERE.parents[1] / "shared" / "data" / "hugging"
 NV, NF = 10, 7
-
-
-def load_obj(path):
-    """(points, triangles) of an OBJ file (polygons split into fans)."""
-    points, polygons = read_obj(path)
-    return points, fan_triangles([len(p) for p in polygons], [i for p in polygons for i in p])[0]
 
 
 def tree(positions, index, leaf):
@@ -110,12 +100,7 @@ def rank(matrix, threshold):
 
 
 def study(name, subdivisions, eta, leaf, face_leaf, tolerance, mesh_subdivisions=0):
-    cv, cf = load_obj(HUGGING / name / "cage.obj")
-    x, mf = load_obj(HUGGING / name / "mesh.obj")
-    for _ in range(mesh_subdivisions):
-        x, mf = subdivide(x, mf)
-    for _ in range(subdivisions):
-        cv, cf = subdivide(cv, cf)
+    cv, cf, x, _ = hugging_asset(name, mesh_subdivisions, subdivisions)
     cage = validate_cage(cv, cf)
     geometry = rows3d.face_geometry(cage)
     N, V, F = len(x), cage.n_vertices, cage.n_faces

@@ -200,8 +200,9 @@ def _rotations_3d(cage, frames, Rg, sg, blend, face_rotation, rotation_blend):
     ratio = dbl / (2.0 * cage.areas)                       # A / A0
     F0 = edge_frames(E1, n0)
     Fd = edge_frames(e1, n)
-    r = Fd @ np.swapaxes(F0, -1, -2)                       # the first-edge rotations
-    if face_rotation == "polar":
+    if face_rotation != "polar":
+        r = Fd @ np.swapaxes(F0, -1, -2)                   # the first-edge rotations
+    else:
         # G = [e1 e2 n] [E1 E2 n0]^-1 maps the rest tangent plane onto the deformed one and n0
         # to n: in the first-edge frames it is diag(A, 1), A the 2x2 tangent map, so its polar
         # rotation is the first-edge rotation turned in the deformed plane by the angle of
