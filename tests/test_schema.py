@@ -15,6 +15,8 @@ from pxr import Sdf, Usd, UsdGeom
 
 import usd_somigliana
 import usd_somigliana.usd as su
+from usd_somigliana.usd.schema import NAMED_SCHEMA_NAME
+from usd_somigliana.util.checks import ParameterError
 
 REPO = Path(__file__).resolve().parents[1]
 SCHEMAS = REPO / "schemas"
@@ -102,11 +104,14 @@ def test_plug_info_has_no_placeholders_and_keeps_identifier_and_alias():
     plugin = plugins[su.PLUGIN_NAME]
     assert (plugin["Root"], plugin["ResourcePath"], plugin["LibraryPath"]) == (".", ".", "")
     assert plugin["Name"] == su.PLUGIN_NAME
-    (entry,) = plugin["Info"]["Types"].values()
-    assert entry["schemaIdentifier"] == su.SCHEMA_NAME
-    assert entry["alias"] == {"UsdSchemaBase": su.SCHEMA_NAME}
-    assert entry["schemaKind"] == "singleApplyAPI"
-    assert entry["apiSchemaCanOnlyApplyTo"] == ["PointBased"]
+    types = {t["schemaIdentifier"]: t for t in plugin["Info"]["Types"].values()}
+    assert sorted(types) == sorted([su.SCHEMA_NAME, NAMED_SCHEMA_NAME])
+    for identifier, kind in ((su.SCHEMA_NAME, "singleApplyAPI"),
+                             (NAMED_SCHEMA_NAME, "multipleApplyAPI")):
+        entry = types[identifier]
+        assert entry["alias"] == {"UsdSchemaBase": identifier}
+        assert entry["schemaKind"] == kind
+        assert entry["apiSchemaCanOnlyApplyTo"] == ["PointBased"]
     # the usdview menu: a python plugin that only usdview loads (it needs pxr.Usdviewq)
     viewer = plugins["usd_somigliana.usdview"]
     assert viewer["Type"] == "python"
@@ -339,3 +344,31 @@ def test_wheel_installs_and_registers_the_schema(tmp_path):
     assert Path("usd_somigliana", "usd", "author.py") in modules
     for rel in modules:
         assert (package.parent / rel).is_file(), f"{rel} missing from the wheel"
+
+
+def test_named_schema_has_every_property_of_the_schema_in_its_instance_namespace():
+    """SomiglianaNamedBindingAPI:<name> is SomiglianaBindingAPI with its properties under
+    somigliana:<name>: (same types, variability and fallbacks), and nothing else."""
+    registry = Usd.SchemaRegistry()
+    single = registry.FindAppliedAPIPrimDefinition(su.SCHEMA_NAME)
+    assert registry.IsMultipleApplyAPISchema(NAMED_SCHEMA_NAME)
+    stage = Usd.Stage.CreateInMemory()
+    prim = UsdGeom.Mesh.Define(stage, "/M").GetPrim()
+    assert prim.ApplyAPI(NAMED_SCHEMA_NAME, "face")
+    named = {n for n in prim.GetPropertyNames() if n.startswith("somigliana:face:")}
+    expected = {su.property_name(n, "face") for n in single.GetPropertyNames()}
+    assert named == expected
+    for name in single.GetPropertyNames():
+        theirs = single.GetAttributeDefinition(name)
+        if theirs:
+            ours = prim.GetAttribute(su.property_name(name, "face"))
+            assert ours.GetTypeName() == theirs.GetTypeName(), name
+            assert ours.GetVariability() == theirs.GetVariability(), name
+            assert ours.Get() == theirs.GetFallbackValue(), name
+        else:
+            assert prim.GetRelationship(su.property_name(name, "face")), name
+    # a name the schema's properties would be mistaken for is refused
+    assert not Usd.SchemaRegistry.IsAllowedAPISchemaInstanceName(NAMED_SCHEMA_NAME, "cage")
+    for bad in ("cage", "compressed", "1face", "a:b", ""):
+        with pytest.raises(ParameterError, match="name"):
+            su.check_binding_name(bad)

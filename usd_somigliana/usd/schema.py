@@ -15,6 +15,7 @@ from pxr import Sdf
 from ..compression import LAYOUT_ARRAYS
 from ..kinds import KIND_NAMES
 from ..parameters import NAMESPACE, PARAMETERS, Parameter, parameter
+from ..util.checks import ParameterError
 from ._registration import SCHEMA_NAME
 
 __all__ = [
@@ -24,13 +25,22 @@ __all__ = [
     "COORDINATE_KINDS",
     "DENSE_FORMAT",
     "FORMAT_VERSION",
+    "NAMED_SCHEMA_NAME",
     "OPTIONAL_BIND_DATA",
     "PARAMETERS_BY_ATTRIBUTE",
     "PARAMETER_FALLBACKS",
     "READABLE_FORMATS",
     "SCHEMA_NAME",
+    "BindingView",
+    "binding_label",
+    "binding_names",
+    "binding_view",
+    "check_binding_name",
     "extension_values",
+    "has_binding",
     "is_bound",
+    "property_name",
+    "usd_prim",
     "value_type",
 ]
 
@@ -148,5 +158,121 @@ def value_type(entry: Parameter):
 
 def is_bound(prim) -> bool:
     """True when the prim has SomiglianaBindingAPI in its applied schemas (read from the
-    ``apiSchemas`` metadata, so it works without the plugin)."""
+    ``apiSchemas`` metadata, so it works without the plugin); for a :class:`BindingView`,
+    when its named binding's SomiglianaNamedBindingAPI:<name> is applied."""
+    if isinstance(prim, BindingView):
+        return prim.schema in prim.prim.GetPrimTypeInfo().GetAppliedAPISchemas()
     return SCHEMA_NAME in prim.GetPrimTypeInfo().GetAppliedAPISchemas()
+
+
+# --- named bindings ----------------------------------------------------------------------
+
+#: The multiple-apply schema of named bindings: ``SomiglianaNamedBindingAPI:<name>`` in a
+#: prim's ``apiSchemas``, its properties those of SomiglianaBindingAPI in the
+#: ``somigliana:<name>:`` namespace (docs/schema.md).
+NAMED_SCHEMA_NAME = "SomiglianaNamedBindingAPI"
+
+
+def _reserved_names() -> frozenset:
+    """Names a binding may not take: the first name of every somigliana:* property of the
+    schema (``cage``, ``compressed``, ...), which the named properties would mimic."""
+    names = [CAGE, *BIND_DATA, *COMPRESSED_DATA, *OPTIONAL_BIND_DATA, *PARAMETERS_BY_ATTRIBUTE]
+    return frozenset(n.split(":")[1] for n in names)
+
+
+def check_binding_name(name) -> str | None:
+    """``name`` when it can name a binding (None: the unnamed binding), else
+    :class:`usd_somigliana.util.checks.ParameterError` naming ``name``: an identifier
+    (letters, digits, underscores, not starting with a digit) that is not the first name of
+    a somigliana:* property (``cage``, ``compressed``, ...)."""
+    if name is None:
+        return None
+    if not isinstance(name, str) or not Sdf.Path.IsValidIdentifier(name):
+        raise ParameterError("name", f"must be an identifier (letters, digits and "
+                                     f"underscores, not starting with a digit); got {name!r}")
+    if name in _reserved_names():
+        raise ParameterError("name", f"{name!r} is the name of a somigliana: property; "
+                                     f"choose another binding name")
+    return name
+
+
+def property_name(attribute: str, name: str | None) -> str:
+    """The property that binding ``name`` (None: the unnamed one) stores in place of the
+    unnamed binding's ``attribute`` (``somigliana:cage`` -> ``somigliana:face:cage``);
+    other names (primvars, points) are the prim's own and stay."""
+    prefix = NAMESPACE + ":"
+    if name is None or not attribute.startswith(prefix):
+        return attribute
+    return f"{prefix}{name}:{attribute[len(prefix):]}"
+
+
+class BindingView:
+    """One binding of a prim, read through the unnamed binding's property names.
+
+    ``GetAttribute``, ``GetRelationship`` and ``HasAttribute`` take the names of
+    SomiglianaBindingAPI (``somigliana:cage``) and answer for the binding ``name``'s
+    properties (``somigliana:<name>:cage``); everything else is the prim's. The readers
+    and checkers take a view where they take a prim; what goes to USD's own API goes as
+    :attr:`prim` (:func:`usd_prim`).
+    """
+
+    __slots__ = ("name", "prim")
+
+    def __init__(self, prim, name: str):
+        self.prim, self.name = prim, name
+
+    @property
+    def schema(self) -> str:
+        """The applied schema token, ``SomiglianaNamedBindingAPI:<name>``."""
+        return f"{NAMED_SCHEMA_NAME}:{self.name}"
+
+    def GetAttribute(self, attribute):
+        return self.prim.GetAttribute(property_name(attribute, self.name))
+
+    def GetRelationship(self, relationship):
+        return self.prim.GetRelationship(property_name(relationship, self.name))
+
+    def HasAttribute(self, attribute):
+        return self.prim.HasAttribute(property_name(attribute, self.name))
+
+    def __getattr__(self, attribute):
+        return getattr(self.prim, attribute)
+
+    def __bool__(self) -> bool:
+        return bool(self.prim)
+
+    def __repr__(self) -> str:
+        return f"BindingView({self.prim.GetPath()}, {self.name!r})"
+
+
+def binding_view(prim, name: str | None = None):
+    """A :class:`BindingView` of the prim's binding ``name``; with None, ``prim`` itself
+    (a prim: its unnamed binding; a view stays the view)."""
+    return prim if name is None else BindingView(usd_prim(prim), name)
+
+
+def usd_prim(prim):
+    """The Usd.Prim of a prim or of a :class:`BindingView`."""
+    return prim.prim if isinstance(prim, BindingView) else prim
+
+
+def binding_names(prim) -> list:
+    """The bindings a prim has applied: None for the unnamed SomiglianaBindingAPI first,
+    then the instance name of each SomiglianaNamedBindingAPI in ``apiSchemas`` order."""
+    unnamed, named = [], []
+    for token in usd_prim(prim).GetPrimTypeInfo().GetAppliedAPISchemas():
+        if token == SCHEMA_NAME:
+            unnamed = [None]
+        elif token.startswith(NAMED_SCHEMA_NAME + ":"):
+            named.append(token[len(NAMED_SCHEMA_NAME) + 1:])
+    return unnamed + list(dict.fromkeys(named))
+
+
+def has_binding(prim) -> bool:
+    """True when the prim has any binding applied, unnamed or named."""
+    return bool(binding_names(prim))
+
+
+def binding_label(path, name: str | None) -> str:
+    """How messages name one binding: the prim path, with ``[name]`` for a named one."""
+    return str(path) if name is None else f"{path} [binding {name}]"
