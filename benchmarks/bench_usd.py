@@ -9,7 +9,12 @@ With ``--chain``, the cage also rides on an outer cage (the cage grown by 1.3 ab
 centre, swelling over the shot): one bake of the chain is timed against the two bakes it
 replaces (the cage alone, then the body over the baked cage with the cage's binding
 deleted from its apiSchemas), each a subprocess.
+With ``--blend``, the body also gets a named binding ``face`` to a second, finer cage (the
+cage midpoint-subdivided, grown by 1.15 and turning on its own) weighted by a primvar that
+rises along z: one bake of the two bindings is timed against the two single-binding bakes
+(the body's, and the finer cage as the body's only binding with the same primvar).
 Never asserts. Run: python benchmarks/bench_usd.py [--frames 100] [--points 39000] [--chain]
+[--blend]
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from scene import N_POINTS, paper_cage, paper_points
+from scene import N_POINTS, paper_cage, paper_points, subdivide
 
 
 def posed(v: np.ndarray, t: float) -> np.ndarray:
@@ -118,14 +123,60 @@ def chain_bakes(exe: list, d: Path, frames: int) -> tuple[float, float, float]:
     return one, cage, body
 
 
+def blend_bakes(exe: list, d: Path, frames: int) -> tuple[float, float, float]:
+    """(one bake of the body's two bindings, the body binding's bake, the finer cage's
+    bake as the only binding) in seconds; the body binding is d / "bind.usdc"."""
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    import usd_somigliana.usd as su
+
+    layer = Sdf.Layer.CreateNew(str(d / "face.usda"))
+    layer.subLayerPaths = ["./shot.usdc"]
+    stage = Usd.Stage.Open(layer)
+    v, f = subdivide(*paper_cage())
+    centre = v.mean(axis=0)
+    grown = centre + 1.15 * (v - centre)
+    face = UsdGeom.Mesh.Define(stage, "/World/FaceCage")
+    face.GetFaceVertexCountsAttr().Set([3] * len(f))
+    face.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(f.ravel().astype(np.int32)))
+    for k in range(1, frames + 1):
+        face.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(
+            (centre + posed(grown - centre, 0.5 * (k - 1) / max(frames - 1, 1)))
+            .astype(np.float32)), k)
+    body = stage.GetPrimAtPath("/World/Body")
+    x = np.asarray(UsdGeom.Points(body).GetPointsAttr().Get(), dtype=np.float64)
+    weight = np.clip((x[:, 2] - x[:, 2].min()) / np.ptp(x[:, 2]), 0.0, 1.0)
+    UsdGeom.PrimvarsAPI(body).CreatePrimvar("faceWeight", Sdf.ValueTypeNames.FloatArray,
+                                            UsdGeom.Tokens.vertex).Set(
+        Vt.FloatArray.FromNumpy(weight.astype(np.float32)))
+    layer.Save()
+    over = Sdf.Layer.CreateNew(str(d / "body.usda"))
+    over.subLayerPaths = ["./face.usda", "./bind.usdc"]
+    over.Save()
+    su.bind_file(d / "body.usda", d / "blend.usdc", "/World/FaceCage", ["/World/Body"],
+                 time=1, tolerance=None, name="face", weight_primvar="faceWeight")
+    su.bind_file(d / "face.usda", d / "face.bind.usdc", "/World/FaceCage", ["/World/Body"],
+                 time=1, tolerance=None, weight_primvar="faceWeight")
+    span = f"1:{frames}"
+    one, _ = run(exe + ["deform", str(d / "blend.usdc"), "--frames", span, "-o",
+                        str(d / "blend.deformed.usdc")])
+    body_alone, _ = run(exe + ["deform", str(d / "body.usda"), "--frames", span, "-o",
+                               str(d / "body.deformed.usdc")])
+    face_alone, _ = run(exe + ["deform", str(d / "face.bind.usdc"), "--frames", span, "-o",
+                               str(d / "face.deformed.usdc")])
+    return one, body_alone, face_alone
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=N_POINTS)
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--chain", action="store_true", help="also time a cage riding a cage")
+    ap.add_argument("--blend", action="store_true",
+                    help="also time a bake of two bindings on one prim")
     args = ap.parse_args()
     exe = [sys.executable, "-m", "usd_somigliana.cli"]
-    if args.chain:
+    if args.chain or args.blend:
         import usd_somigliana.usd  # the schema registers before any stage opens
     with tempfile.TemporaryDirectory(prefix="somigliana-bench-usd-") as tmp:
         d = Path(tmp)
@@ -142,6 +193,7 @@ def main() -> int:
         size = {n: os.path.getsize(d / n) / 2**20 for n in ("shot.usdc", "bind.usdc",
                                                              "deformed.usdc")}
         chain = chain_bakes(exe, d, args.frames) if args.chain else None
+        blend = blend_bakes(exe, d, args.frames) if args.blend else None
 
         import usd_somigliana as us
 
@@ -174,6 +226,11 @@ def main() -> int:
         print(f"chain: one bake of the cage and the body {one:6.2f} s; the two bakes it "
               f"replaces {cage:.2f} + {body:.2f} = {cage + body:.2f} s: "
               f"x{one / (cage + body):.2f}")
+    if blend is not None:
+        one, body, face = blend
+        print(f"blend: one bake of two bindings (184 + 736 faces) {one:6.2f} s; the two "
+              f"single-binding bakes {body:.2f} + {face:.2f} = {body + face:.2f} s: "
+              f"x{one / (body + face):.2f}")
     return 0
 
 

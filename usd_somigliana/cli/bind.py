@@ -13,6 +13,7 @@ from .common import existing_file, log_lines, progress, say
 from .options import (
     add_cluster,
     add_parameters,
+    binding_name,
     parameters,
     prim_path,
     prim_paths,
@@ -41,6 +42,11 @@ def add_parser(sub, common) -> None:
                         "stage's start time code when the cage is only time sampled)")
     p.add_argument("--coordinates", choices=KIND_NAMES, default=KIND_NAMES[0],
                    help=f"kind of coordinates (default: {KIND_NAMES[0]})")
+    p.add_argument("--name", type=binding_name, metavar="NAME",
+                   help="add or replace the meshes' binding of this name (its properties "
+                        "are somigliana:NAME:*), beside their other bindings: deform blends "
+                        "a prim's bindings by their --weightPrimvar (default: the unnamed "
+                        "binding, a prim's only or first one)")
     p.add_argument("--outside", choices=OUTSIDE_MODES, default="extend",
                    help="points outside, on, or in an overlap of the cage: bind them anchored "
                         "to their closest face (extend, the default) or refuse them (error)")
@@ -74,14 +80,16 @@ def run(args) -> int:
     tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
     options = dict(time=args.time, coordinates=args.coordinates, progress=progress(),
                    outside=args.outside, tolerance=tolerance, min_ratio=args.min_ratio,
-                   force=args.force, on_estimate=_announce(args), **parameters(args))
+                   force=args.force, on_estimate=_announce(args), name=args.name,
+                   **parameters(args))
     if args.workers is not None or args.scheduler is not None:
         bound = bind_distributed(args.input, args.out, args.cage, args.meshes,
                                  workers=args.workers, scheduler=args.scheduler,
                                  log=log_lines(), **options)
     else:
         bound = bind_file(args.input, args.out, args.cage, args.meshes, **options)
-    say(args, f"bound {', '.join(str(p) for p in bound)} to {args.cage} "
+    which = "" if args.name is None else f" as binding {args.name}"
+    say(args, f"bound {', '.join(str(p) for p in bound)} to {args.cage}{which} "
                f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
     for line in bound.notes:
         print(f"note: {line}", file=sys.stderr)

@@ -22,16 +22,23 @@ def add_parser(sub, common) -> None:
 
 def run(args) -> int:
     from ..usd import binding_summary, bound_prims
+    from ..usd.schema import binding_names
 
     stage = open_stage(args.file)
-    summaries = [binding_summary(p) for p in bound_prims(stage)]
+    summaries = [binding_summary(p, name) for p in bound_prims(stage)
+                 for name in binding_names(p) or [None]]
     if args.json:
         print(json.dumps({"file": args.file, "boundPrims": summaries}, indent=2))
         return 0
     start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
     times = f", time codes {start:g}-{end:g}" if stage.HasAuthoredTimeCodeRange() else ""
-    print(f"{args.file}: {plural(len(summaries), 'bound prim')}{times}")
-    bound = {s["prim"]: s for s in summaries}
+    prims = list(dict.fromkeys(s["prim"] for s in summaries))
+    several = len(prims) != len(summaries)
+    print(f"{args.file}: {plural(len(prims), 'bound prim')}{times}"
+          + (f", {plural(len(summaries), 'binding')}" if several else ""))
+    bound: dict = {}
+    for s in summaries:
+        bound.setdefault(s["prim"], s)
     for s in summaries:
         rides = bound.get(s["cage"]) if isinstance(s["cage"], str) else None
         cage = (f"{s['cage']} (itself bound to {rides['cage']}: deform bakes it first)"
@@ -42,7 +49,8 @@ def run(args) -> int:
         status = "ok" if not s["problems"] else (
             f"{plural(len(s['problems']), 'problem')} (first: {s['problems'][0]}); run "
             f"'{PROG} check {args.file}'")
-        print(f"{s['prim']}\n"
+        title = s["prim"] if s.get("name") is None else f"{s['prim']} [binding {s['name']}]"
+        print(f"{title}\n"
               f"  cage         {cage}\n"
               f"  coordinates  {s['coordinates']}, bound at {when}\n"
               f"  binding      N={s['N']} points, V={s['V']} cage points, F={s['F']} cage "

@@ -6,7 +6,7 @@ import argparse
 import time
 
 from .common import existing_file, say
-from .options import prim_path
+from .options import binding_name, prim_path
 
 
 def _indices(text: str) -> list[int]:
@@ -52,6 +52,9 @@ def add_parser(sub, common) -> None:
                            "against its dense rows (recomputed)")
     what.add_argument("--stretch", metavar="FRAME",
                       help="the area stretch around each point at FRAME (1 at rest)")
+    p.add_argument("--binding", type=binding_name, metavar="NAME",
+                   help="inspect the prim's binding of this name (bind --name; default: its "
+                        "unnamed binding)")
     p.add_argument("-o", "--out", required=True, metavar="OUTPUT", help="the layer to write")
     p.set_defaults(func=run, usage_error=p.error)
 
@@ -63,7 +66,7 @@ def run(args) -> int:
     start = time.perf_counter()
     found = inspect_file(args.input, args.out, args.prim, influence=args.influence,
                          face_influence=args.face_influence, outside=args.outside,
-                         error=args.error, stretch=args.stretch)
+                         error=args.error, stretch=args.stretch, binding=args.binding)
     if found.categories is not None:
         detail = ", ".join(f"{count} {name}" for name, count in found.categories.items())
     else:

@@ -102,6 +102,16 @@ def prim_path(text: str) -> str:
     return text
 
 
+def binding_name(text: str) -> str:
+    """--name / --binding: a binding's name (see :func:`usd_somigliana.usd.check_binding_name`)."""
+    from ..usd.schema import check_binding_name
+
+    try:
+        return check_binding_name(text)
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("name ")) from None
+
+
 def prim_paths(text: str) -> list[str]:
     paths = [p.strip() for p in text.split(",") if p.strip()]
     if not paths:

@@ -27,7 +27,13 @@ except SchemaRegistrationError as _exc:
 from .author import BindResult, bind, resolve_bind_time
 from .cage_check import check_cage, named_cages
 from .cage_repair import make_cage_file, repair_cage_file
-from .evaluate import DeformReport, binding_fingerprint, deform_stage, plan_deform
+from .evaluate import (
+    DeformReport,
+    binding_fingerprint,
+    deform_stage,
+    plan_deform,
+    prim_fingerprint,
+)
 from .files import BoundPrims, StitchReport, bind_file, deform_file, stitch_files
 from .frames import parse_frames, velocity_neighbours
 from .inspection import (
@@ -50,7 +56,15 @@ from .read import (
     read_binding_info,
     read_parameters,
 )
-from .schema import COORDINATE_KINDS, FORMAT_VERSION, PARAMETER_FALLBACKS
+from .schema import (
+    COORDINATE_KINDS,
+    FORMAT_VERSION,
+    NAMED_SCHEMA_NAME,
+    PARAMETER_FALLBACKS,
+    binding_names,
+    check_binding_name,
+    property_name,
+)
 from .stage_geometry import cage_triangles, topology_hash, world_points, world_transform
 from .status import Problem, binding_status
 
@@ -58,6 +72,7 @@ __all__ = [
     "COORDINATE_KINDS",
     "FORMAT_VERSION",
     "INSPECT_PRIMVAR",
+    "NAMED_SCHEMA_NAME",
     "PARAMETER_FALLBACKS",
     "PLUGIN_NAME",
     "SCHEMA_NAME",
@@ -75,10 +90,12 @@ __all__ = [
     "bind",
     "bind_file",
     "binding_fingerprint",
+    "binding_names",
     "binding_status",
     "binding_summary",
     "bound_prims",
     "cage_triangles",
+    "check_binding_name",
     "check_cage",
     "check_lines",
     "deform_file",
@@ -93,6 +110,8 @@ __all__ = [
     "named_cages",
     "parse_frames",
     "plan_deform",
+    "prim_fingerprint",
+    "property_name",
     "read_binding",
     "read_binding_info",
     "read_parameters",

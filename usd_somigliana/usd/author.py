@@ -47,13 +47,17 @@ from .schema import (
     FACE_COORDINATES_SHAPE,
     FORMAT_VERSION_ATTR,
     GEOM_BIND_TRANSFORM,
+    NAMED_SCHEMA_NAME,
     OPTIONAL_BIND_DATA,
     PARAMETERS_BY_ATTRIBUTE,
     REST_POINTS,
     TOLERANCE,
     VERTEX_COORDINATES,
     VERTEX_COORDINATES_SHAPE,
+    binding_view,
+    check_binding_name,
     extension_values,
+    property_name,
     value_type,
 )
 from .specs import set_value
@@ -83,6 +87,7 @@ class _Prepared:
     binding: object
     arrays: dict          # the coordinate data as authored: attribute name -> Vt value
     authored: frozenset  # evaluation parameters that already have a value on the stage
+    name: str | None = None   # the binding's name (None: the unnamed binding)
 
 
 def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
@@ -94,7 +99,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          chunk_size: int | None = None, outside: str = "extend", rows_map=None,
          tolerance: float | None = None, min_ratio: float | None = MIN_RATIO,
          batches_map=None, force: bool = False,
-         on_estimate: Callable[[BindEstimate], None] | None = None) -> dict:
+         on_estimate: Callable[[BindEstimate], None] | None = None,
+         name: str | None = None) -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -179,6 +185,13 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     on_estimate : callable(BindEstimate), optional
         Called with the estimate once it is made and accepted, before anything is computed
         (the command line prints it with ``-v``).
+    name : str, optional
+        Add or replace the prims' binding of this name (``SomiglianaNamedBindingAPI:<name>``,
+        its properties ``somigliana:<name>:*``: docs/schema.md), beside their other
+        bindings; the deformation blends a prim's bindings by their weight primvars. An
+        identifier that is not the first name of a somigliana: property (``cage``,
+        ``compressed``, ...). Default: the unnamed SomiglianaBindingAPI binding, as a
+        prim's only or first binding.
 
     Returns
     -------
@@ -235,6 +248,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         raise ParameterError("stage", f"must be a Usd.Stage; got {type(stage).__name__}")
     time = as_time(time)
     entry = kind(coordinates)
+    name = check_binding_name(name)
     weight_primvar = (weight_primvar.removeprefix("primvars:")
                       if isinstance(weight_primvar, str) else weight_primvar)
     explicit = _explicit_options({"poisson_ratio": poisson_ratio, "bulge": bulge,
@@ -249,7 +263,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     cage_path, paths = _prim_paths(cage_path, mesh_paths)
 
     cage = _read_cage(stage, cage_path, time)
-    prims = _bound_prims(stage, paths, layer)
+    prims = _bound_prims(stage, paths, layer, name)
     matrices = [world_transform(prim, cage.time) for prim in prims]
     pts = [world_points(prim, cage.time) for prim in prims]
     if weight_primvar:
@@ -274,7 +288,9 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
             notes.append(_extension_note(prim, binding.extension, len(x), cage))
         prepared.append(_Prepared(prim=prim, spec_path=map_path(prim.GetPath()),
                                   matrix=matrix, rest=x, binding=binding,
-                                  arrays=item.arrays(), authored=_authored_parameters(prim)))
+                                  arrays=item.arrays(),
+                                  authored=_authored_parameters(binding_view(prim, name)),
+                                  name=name))
     _author_all(layer, prepared, entry, cage, map_path(cage_path), explicit)
     result = BindResult((item.prim.GetPath(), item.binding) for item in prepared)
     result.time = cage.time
@@ -370,7 +386,7 @@ def _read_cage(stage: Usd.Stage, cage_path: Sdf.Path, time) -> _BindCage:
     return _BindCage(cage_path, time, matrix, rest, tuple(notes))
 
 
-def _bound_prims(stage: Usd.Stage, paths: list, layer: Sdf.Layer) -> list:
+def _bound_prims(stage: Usd.Stage, paths: list, layer: Sdf.Layer, name=None) -> list:
     """The prims to bind: present, editable, able to take the schema, and not hidden by a
     stronger layer's bind data."""
     prims = []
@@ -381,13 +397,15 @@ def _bound_prims(stage: Usd.Stage, paths: list, layer: Sdf.Layer) -> list:
         if prim.IsInstanceProxy():
             raise ValueError(f"mesh {p} is an instance proxy and cannot be edited; bind the "
                              f"prim in its prototype or make the instance non-instanceable")
-        can = prim.CanApplyAPI(SCHEMA_NAME)
+        can = (prim.CanApplyAPI(SCHEMA_NAME) if name is None
+               else prim.CanApplyAPI(NAMED_SCHEMA_NAME, name))
         if not can:
             why = getattr(can, "whyNot", "") or (can[1] if isinstance(can, tuple) else "")
-            raise ValueError(f"{SCHEMA_NAME} cannot be applied to {p} (type "
+            schema = SCHEMA_NAME if name is None else f"{NAMED_SCHEMA_NAME}:{name}"
+            raise ValueError(f"{schema} cannot be applied to {p} (type "
                              f"{prim.GetTypeName()!r}): {why}")
         prims.append(prim)
-    _refuse_stronger_opinions(stage, prims, layer)
+    _refuse_stronger_opinions(stage, prims, layer, name)
     return prims
 
 
@@ -431,7 +449,8 @@ def _extension_note(prim: Usd.Prim, extension, n_points: int, cage: _BindCage) -
 
 
 def _authored_parameters(prim: Usd.Prim) -> frozenset:
-    """The evaluation parameters that already have a value on the stage for ``prim``."""
+    """The evaluation parameters (unnamed attribute names) that already have a value on
+    the stage for ``prim`` (or a binding view of it)."""
     return frozenset(name for name in PARAMETERS_BY_ATTRIBUTE
                      if prim.GetAttribute(name) and prim.GetAttribute(name).HasAuthoredValue())
 
@@ -705,18 +724,24 @@ def _map_rows(rows_map, entry, cage, arrays: list, progress, total: int) -> None
         raise ValueError(f"rows_map ended with {left} rows not given")
 
 
-def _apply_schema(prim_spec: Sdf.PrimSpec) -> None:
+def _apply_schema(prim_spec: Sdf.PrimSpec, token: str = SCHEMA_NAME) -> None:
+    """Add ``token`` (the schema, or a named binding's ``SomiglianaNamedBindingAPI:<name>``)
+    to the spec's apiSchemas: prepended for the schema, appended for a named binding, so
+    that a prim's named bindings keep the order they were made in."""
     op = prim_spec.GetInfo("apiSchemas") if prim_spec.HasInfo("apiSchemas") else None
     if op is None:
         op = Sdf.TokenListOp()
     if op.isExplicit:
-        if SCHEMA_NAME not in op.explicitItems:
-            op.explicitItems = list(op.explicitItems) + [SCHEMA_NAME]
+        if token not in op.explicitItems:
+            op.explicitItems = list(op.explicitItems) + [token]
     else:
-        if SCHEMA_NAME in op.deletedItems:
-            op.deletedItems = [x for x in op.deletedItems if x != SCHEMA_NAME]
-        if SCHEMA_NAME not in op.prependedItems and SCHEMA_NAME not in op.appendedItems:
-            op.prependedItems = list(op.prependedItems) + [SCHEMA_NAME]
+        if token in op.deletedItems:
+            op.deletedItems = [x for x in op.deletedItems if x != token]
+        if token not in op.prependedItems and token not in op.appendedItems:
+            if token == SCHEMA_NAME:
+                op.prependedItems = list(op.prependedItems) + [token]
+            else:
+                op.appendedItems = list(op.appendedItems) + [token]
     prim_spec.SetInfo("apiSchemas", op)
 
 
@@ -724,14 +749,19 @@ def _author(layer: Sdf.Layer, item: _Prepared, cage_target: Sdf.Path, common: di
             explicit: dict) -> None:
     """Author one prim's binding with the Sdf API (callers hold an Sdf.ChangeBlock)."""
     prim_spec = Sdf.CreatePrimInLayer(layer, item.spec_path)
-    _apply_schema(prim_spec)
+    binding = item.name
+    _apply_schema(prim_spec, SCHEMA_NAME if binding is None
+                  else f"{NAMED_SCHEMA_NAME}:{binding}")
 
-    rel = prim_spec.relationships.get(CAGE)
+    def named(attribute):
+        return property_name(attribute, binding)
+
+    rel = prim_spec.relationships.get(named(CAGE))
     if rel is None:
-        other = prim_spec.properties.get(CAGE)
+        other = prim_spec.properties.get(named(CAGE))
         if other is not None:
             prim_spec.RemoveProperty(other)
-        rel = Sdf.RelationshipSpec(prim_spec, CAGE, False)
+        rel = Sdf.RelationshipSpec(prim_spec, named(CAGE), False)
     rel.targetPathList.ClearEdits()
     rel.targetPathList.explicitItems = [cage_target]
 
@@ -741,15 +771,15 @@ def _author(layer: Sdf.Layer, item: _Prepared, cage_target: Sdf.Path, common: di
         np.ascontiguousarray(item.rest, dtype=np.float32))
     values.update(item.arrays)
     for name, type_name in BIND_DATA.items():
-        set_value(prim_spec, name, type_name, True, values[name])
+        set_value(prim_spec, named(name), type_name, True, values[name])
     compressed = values[FORMAT_VERSION_ATTR] == COMPRESSED_FORMAT
     for name, type_name in COMPRESSED_DATA.items():
         if compressed:
-            set_value(prim_spec, name, type_name, True, values[name])
-        elif name in prim_spec.properties:      # an earlier compressed binding's
-            prim_spec.RemoveProperty(prim_spec.properties[name])
+            set_value(prim_spec, named(name), type_name, True, values[name])
+        elif named(name) in prim_spec.properties:      # an earlier compressed binding's
+            prim_spec.RemoveProperty(prim_spec.properties[named(name)])
     for name, value in extension_values(item.binding.extension).items():
-        set_value(prim_spec, name, OPTIONAL_BIND_DATA[name], True, value)
+        set_value(prim_spec, named(name), OPTIONAL_BIND_DATA[name], True, value)
 
     for name, entry in PARAMETERS_BY_ATTRIBUTE.items():
         if name in explicit:
@@ -758,18 +788,18 @@ def _author(layer: Sdf.Layer, item: _Prepared, cage_target: Sdf.Path, common: di
             continue  # keep the artist's (possibly animated) value
         else:
             value = entry.usd_fallback
-        set_value(prim_spec, name, value_type(entry), entry.uniform, value)
+        set_value(prim_spec, named(name), value_type(entry), entry.uniform, value)
 
 
-def _refuse_stronger_opinions(stage: Usd.Stage, prims, layer: Sdf.Layer) -> None:
+def _refuse_stronger_opinions(stage: Usd.Stage, prims, layer: Sdf.Layer, name=None) -> None:
     """Refuse to write bind data that a stronger layer of the stage would hide."""
     stack = list(stage.GetLayerStack(includeSessionLayers=True))
     if layer not in stack:
         return
     ours = stack.index(layer)
     for prim in prims:
-        for name in (VERTEX_COORDINATES, REST_POINTS, CAGE_REST_POINTS):
-            attr = prim.GetAttribute(name)
+        for attribute in (VERTEX_COORDINATES, REST_POINTS, CAGE_REST_POINTS):
+            attr = prim.GetAttribute(property_name(attribute, name))
             if not attr:
                 continue
             for spec in attr.GetPropertyStack(Usd.TimeCode.Default()):

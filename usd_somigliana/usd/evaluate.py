@@ -51,7 +51,14 @@ from .bake import (
 )
 from .frames import as_frames, frame_stride, velocity_neighbours
 from .read import BindingInfo, bound_prims, read_binding, read_binding_info, read_parameters
-from .schema import CAGE, OPTIONAL_BIND_DATA, SCHEMA_NAME, is_bound
+from .schema import (
+    CAGE,
+    OPTIONAL_BIND_DATA,
+    SCHEMA_NAME,
+    binding_names,
+    has_binding,
+    property_name,
+)
 from .specs import save_layer
 from .stage_geometry import cage_triangles, describe_time, is_mirror
 
@@ -148,10 +155,16 @@ class _Plan:
     inverses: np.ndarray = None             # (f, 4, 4) world to local
     outputs: Outputs | None = None          # what is written besides the points
     written: bool = True                    # False: a cage evaluated for others only
+    name: str | None = None                 # the binding's name (None: the unnamed one)
+    blended: bool = False                   # one of several bindings of its prim
 
     @property
     def path(self) -> Sdf.Path:
         return self.prim.GetPath()
+
+    @property
+    def label(self) -> str:
+        return self.info.label
 
     @property
     def n(self) -> int:
@@ -192,9 +205,10 @@ def _resolve_prims(stage: Usd.Stage, prims) -> list:
     return out
 
 
-def _cage_of(prim: Usd.Prim) -> Usd.Prim | None:
-    """The prim a bound prim's ``somigliana:cage`` targets (None when it targets nothing)."""
-    rel = prim.GetRelationship(CAGE)
+def _cage_of(prim: Usd.Prim, name: str | None = None) -> Usd.Prim | None:
+    """The prim a bound prim's ``somigliana:cage`` (of its binding ``name``) targets (None
+    when it targets nothing)."""
+    rel = prim.GetRelationship(property_name(CAGE, name))
     targets = rel.GetForwardedTargets() if rel else []
     cage = prim.GetStage().GetPrimAtPath(targets[0]) if targets else None
     return cage if cage else None
@@ -222,9 +236,10 @@ def _with_cages(targets: list) -> tuple[list, set]:
             raise ValueError("the cages form a cycle: " + " -> ".join(map(str, loop))
                              + " (each is bound to the next); no order can evaluate them")
         state[path] = 1
-        cage = _cage_of(prim)
-        if cage is not None and is_bound(cage):
-            visit(cage, path_so_far + [path])
+        for name in binding_names(prim):
+            cage = _cage_of(prim, name)
+            if cage is not None and has_binding(cage):
+                visit(cage, path_so_far + [path])
         state[path] = 2
         order.append(prim)
         if path not in given:
@@ -235,16 +250,26 @@ def _with_cages(targets: list) -> tuple[list, set]:
     return order, added
 
 
-def _plan_prim(prim: Usd.Prim, frames: list, overrides: dict) -> _Plan:
-    """Read and check one bound prim's binding and parameters (nothing is written)."""
+def _plan_prim(prim: Usd.Prim, frames: list, overrides: dict) -> list:
+    """Read and check a bound prim's bindings and parameters (nothing is written): one plan
+    per binding, the unnamed one first, then the named ones in apiSchemas order."""
+    names = binding_names(prim) or [None]
+    plans = [_plan_binding(prim, name, frames, overrides) for name in names]
+    for plan in plans:
+        plan.blended = len(plans) > 1
+    return plans
+
+
+def _plan_binding(prim: Usd.Prim, name, frames: list, overrides: dict) -> _Plan:
+    """The plan of one binding of a prim (see :func:`_plan_prim`)."""
     path = prim.GetPath()
     if prim.IsInstanceProxy():
         raise ValueError(f"{path} is an instance proxy: instancing ignores per-prim "
                          f"overrides, so its deformed points cannot be written; make the "
                          f"instance non-instanceable")
-    info = read_binding_info(prim)  # ValueError naming the prim and every problem
+    info = read_binding_info(prim, name)  # ValueError naming the prim and every problem
     nbytes = info.coordinate_bytes(itemsize=4)  # the float32 binding _unit_binding reads
-    params = [read_parameters(prim, t) for t in frames]
+    params = [read_parameters(prim, t, name=name) for t in frames]
     if overrides:
         params = [replace(p, **overrides) for p in params]
     first = params[0]
@@ -253,7 +278,7 @@ def _plan_prim(prim: Usd.Prim, frames: list, overrides: dict) -> _Plan:
                  keys=[tuple(p.deform_arguments(entry).items()) for p in params],
                  envelope=np.array([p.envelope for p in params], dtype=np.float64),
                  mode=first.mode, weight_name=first.weight_primvar,
-                 stretch_primvars=first.stretch_primvars)
+                 stretch_primvars=first.stretch_primvars, name=name)
     if plan.weight_name:
         primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar(plan.weight_name)
         plan.weights_animated = bool(primvar) and primvar.ValueMightBeTimeVarying()
@@ -270,7 +295,8 @@ def _plan_prim(prim: Usd.Prim, frames: list, overrides: dict) -> _Plan:
         count = 0 if value is None else len(value)
         if count != plan.n:
             raise ValueError(f"{path} has {count} points at {describe_time(t)}, the binding "
-                             f"{plan.n}: its point count changed since bind; rebind")
+                             f"{'' if name is None else name + ' '}{plan.n}: its point count "
+                             f"changed since bind; rebind")
     return plan
 
 
@@ -424,7 +450,7 @@ def binding_fingerprint(info: BindingInfo) -> str:
     _hash_arrays(h, info.rest_points, info.cage_rest_points, info.cage_faces,
                  info.geom_bind_transform, info.cage_bind_transform)
     for name in OPTIONAL_BIND_DATA:
-        attr = info.prim.GetAttribute(name)
+        attr = info.prim.GetAttribute(property_name(name, info.name))
         value = attr.Get() if attr and attr.HasAuthoredValue() else None
         h.update(name.encode())
         if value is not None:
@@ -432,16 +458,42 @@ def binding_fingerprint(info: BindingInfo) -> str:
     return h.hexdigest()
 
 
+def combined_fingerprint(fingerprints: list) -> str:
+    """One prim's fingerprint from [(binding name, binding fingerprint)] of its bindings:
+    the binding's own for a prim with only the unnamed binding (as before named bindings
+    existed), else a SHA-256 of them all."""
+    if len(fingerprints) == 1 and fingerprints[0][0] is None:
+        return fingerprints[0][1]
+    h = hashlib.sha256(b"usd_somigliana bindings 1\0")
+    for name, fp in fingerprints:
+        h.update(f"{name}|{fp}\0".encode())
+    return h.hexdigest()
+
+
+def prim_fingerprint(prim: Usd.Prim) -> str:
+    """The fingerprint a bake records for a bound prim: :func:`binding_fingerprint` of its
+    binding, combined over its bindings when it has several (:func:`combined_fingerprint`).
+
+    Raises
+    ------
+    ValueError
+        If a binding cannot be read.
+    """
+    return combined_fingerprint([(name, binding_fingerprint(read_binding_info(prim, name)))
+                                 for name in binding_names(prim) or [None]])
+
+
 def _fingerprint(plans: list, cages: dict, frames_eval: list, written: tuple,
                  per_second: float) -> tuple[str, dict]:
     """The run's fingerprint and the prims' binding fingerprints (see DeformReport)."""
     h = hashlib.sha256(b"usd_somigliana deform 1\0")
     h.update(repr((list(frames_eval), tuple(written), float(per_second))).encode())
-    bindings = {}
+    per_prim: dict = {}
     for plan in plans:
-        bindings[str(plan.path)] = fp = binding_fingerprint(plan.info)
+        fp = binding_fingerprint(plan.info)
+        per_prim.setdefault(str(plan.path), []).append((plan.name, fp))
         out = plan.outputs
-        h.update(repr((str(plan.path), fp, plan.keys, plan.mode, plan.weight_name,
+        h.update(repr((str(plan.path), plan.name, fp, plan.keys, plan.mode, plan.weight_name,
                        str(plan.info.cage_path), [t.name for t in out.normals],
                        [str(name) for name, _ in out.blocks],
                        out.stretch_rest is not None)).encode())
@@ -457,7 +509,7 @@ def _fingerprint(plans: list, cages: dict, frames_eval: list, written: tuple,
                 _hash_arrays(h, np.asarray(attr.Get(Usd.TimeCode(t)) or [], dtype=np.float32))
             if static is not None:
                 _hash_arrays(h, np.asarray(static, dtype=np.float32))
-        if plan.needs_input:
+        if plan.needs_input or plan.blended:
             query = Usd.AttributeQuery(plan.points_attr)
             for t in frames_eval:
                 _hash_arrays(h, np.asarray(query.Get(Usd.TimeCode(t)), dtype=np.float32))
@@ -466,6 +518,7 @@ def _fingerprint(plans: list, cages: dict, frames_eval: list, written: tuple,
     for path, cage in cages.items():
         h.update(str(path).encode())
         _hash_arrays(h, cage.frames)
+    bindings = {path: combined_fingerprint(fps) for path, fps in per_prim.items()}
     return h.hexdigest(), bindings
 
 
@@ -474,7 +527,7 @@ def _fingerprint(plans: list, cages: dict, frames_eval: list, written: tuple,
 def _unit_binding(plans: list):
     """One binding for several prims on one rest cage: their rows stacked."""
     # float32, as stored: deform then multiplies in float32, with no widened copy in memory
-    bindings = [read_binding(plan.prim, dtype=np.float32)[0] for plan in plans]
+    bindings = [read_binding(plan.prim, dtype=np.float32, name=plan.name)[0] for plan in plans]
     if len(bindings) == 1:
         return bindings[0]
     joined = type(bindings[0]).concatenate(bindings)
@@ -745,7 +798,7 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
     frames = evaluated[written[0]:written[1]]
     report = DeformReport(frames=list(frames))
     # 1. Read and check everything (nothing is written before this block ends).
-    plans = [_plan_prim(prim, evaluated, overrides) for prim in targets]
+    plans = [plan for prim in targets for plan in _plan_prim(prim, evaluated, overrides)]
     for plan in plans:
         plan.written = plan.path not in drivers
     cages: dict = {}
@@ -766,13 +819,16 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
         _read_cage(cage, matrices[cage_path], evaluated,
                    [p for p in plans if p.info.cage_path == cage_path])
     velocities = len(evaluated) > 1
+    outputs: dict = {}                  # one per prim: its first binding decides them
     for plan in plans:
         plan.inverses = _check_invertible(plan.path, matrices[plan.path], evaluated)
-        plan.outputs = plan_outputs(plan.prim, plan.n, frames,
-                                    (lambda text, path=plan.path: report.note(path, text))
-                                    if plan.written else (lambda text: None),
-                                    stretch_rest=_stretch_rest(plan, stretch_primvars),
-                                    velocities=velocities)
+        if plan.path not in outputs:
+            outputs[plan.path] = plan_outputs(
+                plan.prim, plan.n, frames,
+                (lambda text, path=plan.path: report.note(path, text))
+                if plan.written else (lambda text: None),
+                stretch_rest=_stretch_rest(plan, stretch_primvars), velocities=velocities)
+        plan.outputs = outputs[plan.path]
     for cage in cages.values():
         if not cage.bound:
             _cage_samples_note(cage, frames, report)
@@ -783,9 +839,9 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
             if ignored:
                 report.note(plan.path, f"{plan.info.coordinates} coordinates ignore the "
                                        f"{join_words(ignored)} overrides")
-    report.prims = [plan.path for plan in plans if plan.written]
+    report.prims = list(dict.fromkeys(plan.path for plan in plans if plan.written))
     report.cages = list(cages)
-    report.n_points = sum(plan.n for plan in plans if plan.written)
+    report.n_points = sum({plan.path: plan.n for plan in plans if plan.written}.values())
     per_second = stage.GetTimeCodesPerSecond()
     report.fingerprint, report.bindings = _fingerprint(plans, cages, evaluated, written,
                                                        per_second)
@@ -801,11 +857,13 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
     # The prims of a cage after those of the cage it rides on (targets are in that order).
     feeds = {path: (cage, matrices[path]) for path, cage in cages.items() if cage.bound}
     order = list(dict.fromkeys(plan.info.cage_path for plan in plans))
+    blends = {path: _Blend([p for p in plans if p.path == path])
+              for path in dict.fromkeys(p.path for p in plans if p.blended)}
     for cage_path in order:
         for unit in _units([p for p in plans if p.info.cage_path == cage_path]):
             done = _deform_unit(unit, cages[cage_path], evaluated, written, layer, specs,
                                 per_second, save_every if save else None, reporter, done,
-                                feeds)
+                                feeds, blends)
     if save:
         save_layer(layer)
     return report
@@ -813,19 +871,22 @@ def _deform(stage, evaluated, written, layer, targets, overrides, save_every, re
 
 def _deform_unit(unit: list, cage: _Cage, frames: list, written: tuple, layer: Sdf.Layer,
                  specs: dict, per_second: float, save_every: int | None, reporter,
-                 done: int, feeds: dict) -> int:
+                 done: int, feeds: dict, blends: dict) -> int:
     """Deform one unit over all frames and write its prims' samples; a prim that is the
     cage of others (in ``feeds``: path -> (its _Cage, its world transforms)) leaves its
-    written points, in world space, as that cage's frames, as a bake of it read back would."""
+    written points, in world space, as that cage's frames, as a bake of it read back would.
+    A binding of a prim with several (in ``blends``: path -> _Blend) adds its share to the
+    prim's blend, which is written (and fed) once its last binding is in."""
     binding = _unit_binding(unit)
     offsets = np.cumsum([0] + [plan.n for plan in unit])
     n_total = int(offsets[-1])
     step = max(1, BATCH_BYTES // max(1, 3 * 8 * n_total))
     if save_every is not None:
         step = min(step, save_every)
-    velocities = {plan.path: Velocities(frames, per_second, written) for plan in unit}
+    velocities = {plan.path: Velocities(frames, per_second, written)
+                  for plan in unit if not plan.blended}
     for plan in unit:
-        if plan.path in feeds:
+        if plan.path in feeds and not plan.blended:
             feeds[plan.path][0].frames = np.empty((len(frames), plan.n, 3))
     keys = unit[0].keys
     unsaved = 0
@@ -837,7 +898,7 @@ def _deform_unit(unit: list, cage: _Cage, frames: list, written: tuple, layer: S
             try:
                 world[idx] = deform(binding, cage.frames[a:b][idx], **dict(key))
             except ValueError as exc:
-                raise ValueError(f"deforming {', '.join(str(p.path) for p in unit)} at "
+                raise ValueError(f"deforming {', '.join(p.label for p in unit)} at "
                                  f"{describe_time(frames[a + idx[0]])}: {exc}") from exc
         bad = ~np.isfinite(world).all(axis=(1, 2))
         if bad.any():
@@ -845,12 +906,12 @@ def _deform_unit(unit: list, cage: _Cage, frames: list, written: tuple, layer: S
             _raise_not_finite(unit, binding, offsets, cage, t)
         samples = []  # (path, time, value): built with Usd reads, written with Sdf only
         for plan, lo, hi in zip(unit, offsets[:-1], offsets[1:]):
+            if plan.blended:
+                blends[plan.path].add(plan, world[:, lo:hi], binding.points[lo:hi], frames, a)
+                continue
             local = _finish_prim(plan, world[:, lo:hi], binding.points[lo:hi], frames, a)
             if plan.path in feeds:
-                fed, matrices = feeds[plan.path]
-                m = matrices[a:b]
-                fed.frames[a:b] = (np.asarray(local, dtype=np.float64) @ m[:, :3, :3]
-                                   + m[:, None, 3, :3])
+                _feed(feeds[plan.path], local, a, b)
             if plan.written:
                 samples += prim_samples(plan.outputs, specs[plan.path], local, frames, a,
                                         velocities[plan.path])
@@ -861,4 +922,85 @@ def _deform_unit(unit: list, cage: _Cage, frames: list, written: tuple, layer: S
             unsaved = 0
         done += (b - a) * len(unit)
         reporter(done)
+    for plan in unit:
+        blend = blends.get(plan.path) if plan.blended else None
+        if blend is not None and blend.done(plan):
+            blend.finish(frames, written, per_second, layer, specs, feeds, step)
+            del blends[plan.path]
     return done
+
+
+def _feed(feed: tuple, local: np.ndarray, a: int, b: int) -> None:
+    """Store a bound cage's output points of frames a .. b - 1 as its world-space frames."""
+    fed, matrices = feed
+    if fed.frames is None:
+        fed.frames = np.empty((len(matrices), local.shape[1], 3))
+    m = matrices[a:b]
+    fed.frames[a:b] = np.asarray(local, dtype=np.float64) @ m[:, :3, :3] + m[:, None, 3, :3]
+
+
+class _Blend:
+    """The bindings of one prim blended (docs/theory.md, "Several bindings"): each binding
+    adds ``envelope w (target - input)`` with its weight ``w`` (its primvar, or 1), held as
+    the sum of ``envelope w x`` (x: its deformed points in replace mode, its displacement in
+    additive mode) and the sum of ``envelope w`` over the replace-mode bindings (the share
+    of the input they take the place of); the result is ``input + (sum - share input) /
+    max(1, sum of w)``. A prim with one binding is not blended: its weight stays a mask."""
+
+    def __init__(self, plans: list):
+        self.plans = plans
+        self.pending = {id(p) for p in plans}
+        self.first = plans[0]
+        self.moved = None           # (f, n, 3) float64: the sum of envelope w x
+        self.share = None           # (f, n): the sum of envelope w over replace bindings
+        self.weight = None          # (f, n): the sum of w
+
+    def add(self, plan: _Plan, world: np.ndarray, rest: np.ndarray, frames: list, a: int):
+        """Add one binding's world-space deformed points of frames a .. a + m - 1."""
+        f, n = len(frames), plan.n
+        if self.moved is None:
+            self.moved = np.zeros((f, n, 3))
+            self.share, self.weight = np.zeros((f, n)), np.zeros((f, n))
+        for j in range(world.shape[0]):
+            i = a + j
+            inv = plan.inverses[i]
+            if plan.mode == "replace":
+                x = world[j] @ inv[:3, :3] + inv[3, :3]
+            else:
+                x = (world[j] - rest) @ inv[:3, :3]
+            w = np.ones(n)
+            if plan.weight_name:
+                w = plan.info.weights(frames[i]) if plan.weights_animated else plan.weights
+            ew = plan.envelope[i] * w
+            self.moved[i] += ew[:, None] * x
+            if plan.mode == "replace":
+                self.share[i] += ew
+            self.weight[i] += w
+
+    def done(self, plan: _Plan) -> bool:
+        """Mark a binding's unit finished; True once every binding of the prim is in."""
+        self.pending.discard(id(plan))
+        return not self.pending
+
+    def finish(self, frames: list, written: tuple, per_second: float, layer, specs: dict,
+               feeds: dict, step: int) -> None:
+        """Write the blended points (and feed the prim as a cage) frame batch by batch."""
+        plan = self.first
+        query = Usd.AttributeQuery(plan.points_attr)
+        velocities = Velocities(frames, per_second, written)
+        for a in range(0, len(frames), step):
+            check_terminated()
+            b = min(len(frames), a + step)
+            local = np.empty((b - a, plan.n, 3), dtype=np.float32)
+            for j in range(b - a):
+                i = a + j
+                own = np.asarray(query.Get(Usd.TimeCode(frames[i])),
+                                 dtype=np.float64).reshape(-1, 3)
+                scale = 1.0 / np.maximum(1.0, self.weight[i])
+                local[j] = own + (self.moved[i] - self.share[i][:, None] * own) * scale[:, None]
+            if plan.path in feeds:
+                _feed(feeds[plan.path], local, a, b)
+            if plan.written:
+                write_samples(layer, prim_samples(plan.outputs, specs[plan.path], local,
+                                                  frames, a, velocities))
+        self.moved = self.share = self.weight = None

@@ -264,7 +264,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
               progress: bool | Callable[[int, int], None] | None = None,
               outside: str = "extend", rows_map=None, tolerance: float | None = None,
               min_ratio: float | None = MIN_RATIO, batches_map=None,
-              force: bool = False, on_estimate=None) -> list:
+              force: bool = False, on_estimate=None, name: str | None = None) -> list:
     """Bind prims of a USD file to a cage, into a new file that sublayers the input.
 
     Parameters
@@ -303,6 +303,9 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
         computes anything, and nothing is left at ``output_path``.
     on_estimate : callable(BindEstimate), optional
         As in :func:`usd_somigliana.usd.bind`.
+    name : str, optional
+        As in :func:`usd_somigliana.usd.bind`: add or replace the named binding
+        (``bind --name``), beside the prims' other bindings.
 
     Returns
     -------
@@ -334,7 +337,8 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
                           weight_primvar=weight_primvar, mode=mode, progress=progress,
                           outside=outside,
                           rows_map=rows_map, tolerance=tolerance, min_ratio=min_ratio,
-                          batches_map=batches_map, force=force, on_estimate=on_estimate)
+                          batches_map=batches_map, force=force, on_estimate=on_estimate,
+                          name=name)
         finally:
             del stage
     bound = BoundPrims(result)

@@ -38,6 +38,7 @@ from .evaluate import deform_stage
 from .files import check_paths, new_layer, open_input
 from .frames import parse_frames
 from .read import read_binding
+from .schema import binding_view, check_binding_name
 
 __all__ = ["INSPECT_PRIMVAR", "Inspection", "author_inspection", "inspect_error", "inspect_face_influence",
            "inspect_file", "inspect_influence", "inspect_outside", "inspect_stretch"]
@@ -192,7 +193,8 @@ def inspect_stretch(stage: Usd.Stage, prim: Usd.Prim, frame) -> np.ndarray:
 
 
 def inspect_file(input_path, output_path, prim_path, *, influence=None, face_influence=None,
-                 outside: bool = False, error: bool = False, stretch=None) -> Inspection:
+                 outside: bool = False, error: bool = False, stretch=None,
+                 binding: str | None = None) -> Inspection:
     """Inspect one bound prim of a file (exactly one of the keyword modes) and write the
     values as an override layer at ``output_path`` that sublayers the input, atomically.
 
@@ -211,7 +213,9 @@ def inspect_file(input_path, output_path, prim_path, *, influence=None, face_inf
     error : bool
         A compressed binding's error per point (:func:`inspect_error`).
     stretch : float or str, optional
-        A frame (:func:`inspect_stretch`).
+        A frame (:func:`inspect_stretch`): the prim's deformation, all its bindings blended.
+    binding : str, optional
+        The named binding to inspect (``inspect --binding``); default the unnamed one.
 
     Returns
     -------
@@ -227,6 +231,8 @@ def inspect_file(input_path, output_path, prim_path, *, influence=None, face_inf
     prim = stage.GetPrimAtPath(str(prim_path))
     if not prim:
         raise ValueError(f"{prim_path} does not exist on the stage of {source}")
+    whole = prim
+    prim = binding_view(prim, check_binding_name(binding))
     categories = None
     if modes["influence"]:
         vertices = np.asarray(influence, dtype=np.int64).ravel()
@@ -245,7 +251,7 @@ def inspect_file(input_path, output_path, prim_path, *, influence=None, face_inf
         values = inspect_error(prim)
         what = "compressed binding's error per point over the cage's largest extent"
     else:
-        values = inspect_stretch(stage, prim, stretch)
+        values = inspect_stretch(stage, whole, stretch)
         what = f"area stretch at frame {stretch}"
     if categories is not None:
         colors = srgb_to_linear(CATEGORY_COLORS[category])

@@ -46,7 +46,12 @@ from .schema import (
     VERTEX_COORDINATES,
     VERTEX_COORDINATES_SHAPE,
     WEIGHT_PRIMVAR,
-    is_bound,
+    BindingView,
+    binding_label,
+    binding_names,
+    binding_view,
+    check_binding_name,
+    property_name,
 )
 from .stage_geometry import DEFAULT_TIME, as_prim_path, as_time, describe_time, world_points
 from .status import binding_status, inspect_binding, weight_values
@@ -90,8 +95,9 @@ BindingParameters = make_dataclass(
 BindingParameters.__doc__ = _parameters_doc()
 
 
-def read_parameters(prim: Usd.Prim, time=DEFAULT_TIME) -> BindingParameters:
-    """The evaluation parameters of a bound prim at a time code.
+def read_parameters(prim: Usd.Prim, time=DEFAULT_TIME, *,
+                    name: str | None = None) -> BindingParameters:
+    """The evaluation parameters of a bound prim's binding at a time code.
 
     Unauthored parameters take the schema fallbacks
     (:data:`usd_somigliana.usd.PARAMETER_FALLBACKS`), also when the schema plugin is not
@@ -103,6 +109,8 @@ def read_parameters(prim: Usd.Prim, time=DEFAULT_TIME) -> BindingParameters:
         A prim with SomiglianaBindingAPI applied.
     time : Usd.TimeCode or float, optional
         The time code (default: the default time); the parameters may be animated.
+    name : str, optional
+        The named binding's parameters (``somigliana:<name>:*``); default the unnamed one.
 
     Returns
     -------
@@ -115,15 +123,17 @@ def read_parameters(prim: Usd.Prim, time=DEFAULT_TIME) -> BindingParameters:
         attribute and the time (``parameter`` is the attribute's path).
     """
     time = as_time(time)
+    view = binding_view(prim, check_binding_name(name))
     values = {}
     for entry in PARAMETERS:
-        attr = prim.GetAttribute(entry.attribute)
+        attr = view.GetAttribute(entry.attribute)
         value = attr.Get(time) if attr else None
         if value is None:
             value = entry.usd_fallback
         problem = entry.usd_problem(value)
         if problem:
-            raise ParameterError(str(prim.GetPath().AppendProperty(entry.attribute)),
+            where = view.GetPath().AppendProperty(property_name(entry.attribute, name))
+            raise ParameterError(str(where),
                                  f"at {describe_time(time)} {problem}")
         values[entry.name] = entry.to_usd(entry.from_usd(value))
     return BindingParameters(**values)
@@ -159,6 +169,8 @@ class BindingInfo:
         The tolerance of a compressed (formatVersion 2) binding; None for a dense one.
     stored_bytes : int
         Bytes of the stored coordinate arrays (dense, or the compressed layout's).
+    name : str or None
+        The binding's name (None: the unnamed SomiglianaBindingAPI binding).
     """
 
     prim: Usd.Prim
@@ -175,6 +187,7 @@ class BindingInfo:
     rest_points: np.ndarray
     tolerance: float | None = None
     stored_bytes: int = 0
+    name: str | None = None
 
     @property
     def compressed(self) -> bool:
@@ -184,6 +197,11 @@ class BindingInfo:
     @property
     def path(self) -> Sdf.Path:
         return self.prim.GetPath()
+
+    @property
+    def label(self) -> str:
+        """The prim path, with the binding's name for a named one (for messages)."""
+        return binding_label(self.prim.GetPath(), self.name)
 
     @property
     def cage_path(self) -> Sdf.Path:
@@ -198,7 +216,7 @@ class BindingInfo:
 
     def parameters(self, time=DEFAULT_TIME) -> BindingParameters:
         """The evaluation parameters at ``time`` (see :func:`read_parameters`)."""
-        return read_parameters(self.prim, time)
+        return read_parameters(self.prim, time, name=self.name)
 
     def cage_points(self, time=DEFAULT_TIME) -> np.ndarray:
         """(V, 3) float64 world-space cage points at ``time`` (same order as the rest)."""
@@ -218,16 +236,17 @@ class BindingInfo:
             point, or has values outside [0, 1].
         """
         time = as_time(time)
-        attr = self.prim.GetAttribute(WEIGHT_PRIMVAR)      # uniform: no need to read the
+        view = binding_view(self.prim, self.name)
+        attr = view.GetAttribute(WEIGHT_PRIMVAR)            # uniform: no need to read the
         name = str(attr.Get() or "") if attr else ""        # other parameters at ``time``
         if not name:
             return None
-        return weight_values(self.prim, name, len(self.rest_points), time)
+        return weight_values(view, name, len(self.rest_points), time)
 
 
 
 
-def read_binding(prim: Usd.Prim, *, dtype=np.float64):
+def read_binding(prim: Usd.Prim, *, dtype=np.float64, name: str | None = None):
     """Rebuild the numpy binding of a bound prim from its stored data.
 
     Parameters
@@ -239,6 +258,9 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64):
         Precision of the coordinate arrays of the returned binding. float32 keeps the stored
         values as they are (half the memory; :func:`usd_somigliana.deform` then evaluates in
         float32 by default), float64 widens them once.
+    name : str, optional
+        The named binding to read (``SomiglianaNamedBindingAPI:<name>``); default the
+        unnamed SomiglianaBindingAPI one.
 
     Returns
     -------
@@ -259,7 +281,7 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64):
         :meth:`BindingInfo.parameters`); the message lists every problem.
     """
     dtype = check_dtype(dtype)
-    info, stored = _read_info(prim)
+    info, stored = _read_info(prim, name)
     if info.compressed:
 
         binding = CompressedBinding.from_layout(
@@ -289,16 +311,19 @@ def _extension(values: dict):
                      distance=np.asarray(values[EXTENDED_DISTANCES], dtype=np.float64))
 
 
-def read_binding_info(prim: Usd.Prim) -> BindingInfo:
-    """The bind data of a bound prim except the coordinate arrays (checked as by
-    :func:`read_binding`, but nothing large is copied)."""
-    return _read_info(prim)[0]
+def read_binding_info(prim: Usd.Prim, name: str | None = None) -> BindingInfo:
+    """The bind data of a bound prim's binding (``name``: a named one) except the coordinate
+    arrays (checked as by :func:`read_binding`, but nothing large is copied)."""
+    return _read_info(prim, name)[0]
 
 
-def _read_info(prim: Usd.Prim):
-    stored, problems = inspect_binding(prim)
+def _read_info(prim: Usd.Prim, name: str | None = None):
+    if isinstance(prim, BindingView):           # a view names its binding itself
+        prim, name = prim.prim, prim.name
+    name = check_binding_name(name)
+    stored, problems = inspect_binding(prim, name)
     if problems or stored is None:
-        raise ValueError(f"cannot read the binding of {prim.GetPath()}: "
+        raise ValueError(f"cannot read the binding of {binding_label(prim.GetPath(), name)}: "
                          + "; ".join(problems))
     values = stored.values
     info = BindingInfo(
@@ -311,7 +336,7 @@ def _read_info(prim: Usd.Prim):
         cage_bind_transform=np.array(values[CAGE_BIND_TRANSFORM], dtype=np.float64),
         rest_points=np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3),
         tolerance=float(values[TOLERANCE]) if stored.compressed else None,
-        stored_bytes=stored_bytes(values, stored.compressed))
+        stored_bytes=stored_bytes(values, stored.compressed), name=name)
     return info, stored
 
 
@@ -322,30 +347,41 @@ def stored_bytes(values: dict, compressed: bool) -> int:
     return 4 * sum(len(values[name]) for name in names if values.get(name) is not None)
 
 
-def bound_prims(stage: Usd.Stage, root=Sdf.Path.absoluteRootPath) -> list:
-    """Prims under ``root`` (default: the whole stage) with SomiglianaBindingAPI applied.
+def bound_prims(stage: Usd.Stage, root=Sdf.Path.absoluteRootPath, *,
+                name: str | None = None) -> list:
+    """Prims under ``root`` (default: the whole stage) with a binding applied: the unnamed
+    SomiglianaBindingAPI or any SomiglianaNamedBindingAPI; with ``name``, those holding the
+    binding of that name.
 
     Works without the schema plugin (it reads the ``apiSchemas`` metadata); instance
     proxies are included.
     """
+    name = check_binding_name(name)
     start = stage.GetPrimAtPath(as_prim_path(root, "root")
                                 if root != Sdf.Path.absoluteRootPath else root)
     if not start:
         raise ParameterError("root", f"{root} does not exist on the stage")
-    return [p for p in Usd.PrimRange(start, Usd.TraverseInstanceProxies()) if is_bound(p)]
+    found = []
+    for p in Usd.PrimRange(start, Usd.TraverseInstanceProxies()):
+        names = binding_names(p)
+        if names and (name is None or name in names):
+            found.append(p)
+    return found
 
 
 # --- description -------------------------------------------------------------------------
 
-def binding_summary(prim: Usd.Prim) -> dict:
-    """What ``usdsomigliana info`` says about one bound prim, as plain JSON values.
+def binding_summary(prim: Usd.Prim, name: str | None = None) -> dict:
+    """What ``usdsomigliana info`` says about one binding of a prim (``name``: a named
+    one), as plain JSON values.
 
     Read attribute by attribute, so that a broken binding is still described.
 
     Returns
     -------
     dict
-        ``prim``, ``cage`` (a path, or the list of targets when there is not exactly one),
+        ``prim``, ``name`` (the binding's, None for the unnamed one), ``cage`` (a path, or
+        the list of targets when there is not exactly one),
         ``coordinates``, ``bindTime`` (None for the default time), ``N``, ``V``, ``F``,
         ``bytes`` (the stored coordinate arrays), ``denseBytes`` (their dense size;
         ``MB`` and ``denseMB`` are the same in units of 1e6 bytes, kept for older scripts),
@@ -354,13 +390,16 @@ def binding_summary(prim: Usd.Prim) -> dict:
         "authored"[, "timeSamples"]}``, only the parameters the coordinate kind reads and
         those of every kind) and ``problems`` (:func:`usd_somigliana.usd.binding_status`).
     """
-    def get(name):
-        attr = prim.GetAttribute(name)
+    binding = check_binding_name(name)
+    view = binding_view(prim, binding)
+
+    def get(attribute):
+        attr = view.GetAttribute(attribute)
         return attr.Get() if attr else None
 
     compressed = get(FORMAT_VERSION_ATTR) == COMPRESSED_FORMAT
 
-    rel = prim.GetRelationship(CAGE)
+    rel = view.GetRelationship(CAGE)
     targets = [str(t) for t in rel.GetTargets()] if rel else []
     vshape = list(get(VERTEX_COORDINATES_SHAPE) or [])
     fshape = list(get(FACE_COORDINATES_SHAPE) or [])
@@ -369,13 +408,13 @@ def binding_summary(prim: Usd.Prim) -> dict:
     stored = (stored_bytes({a: get(a) for a in COMPRESSED_ARRAYS.values()}, True)
               if compressed else 4 * n_values)
     bind_time = get(BIND_TIME)
-    name = get(COORDINATES)
-    used = set(kind(name).parameters) if name in COORDINATE_KINDS else None
+    coordinates = get(COORDINATES)
+    used = set(kind(coordinates).parameters) if coordinates in COORDINATE_KINDS else None
     parameters = {}
     for entry in PARAMETERS:
         if used is not None and entry.scope == "deform" and entry.name not in used:
             continue  # authored on every binding, but this kind does not read it
-        attr = prim.GetAttribute(entry.attribute)
+        attr = view.GetAttribute(entry.attribute)
         value = attr.Get() if attr and attr.HasAuthoredValue() else None
         item = {"value": entry.usd_fallback if value is None else _plain(value),
                 "authored": value is not None}
@@ -384,8 +423,9 @@ def binding_summary(prim: Usd.Prim) -> dict:
         parameters[entry.usd_name] = item
     return {
         "prim": str(prim.GetPath()),
+        "name": binding,
         "cage": targets[0] if len(targets) == 1 else targets,
-        "coordinates": name,
+        "coordinates": coordinates,
         "bindTime": None if bind_time is None or math.isnan(bind_time) else bind_time,
         "N": vshape[0] if vshape else None,
         "V": vshape[1] if len(vshape) > 1 else None,
@@ -397,8 +437,8 @@ def binding_summary(prim: Usd.Prim) -> dict:
         "storage": "compressed" if compressed else "dense",
         "tolerance": _plain(get(TOLERANCE)) if compressed else None,
         "parameters": parameters,
-        "extended": extended_summary(prim),
-        "problems": binding_status(prim),
+        "extended": extended_summary(view),
+        "problems": binding_status(prim, binding),
     }
 
 

@@ -78,6 +78,7 @@ def world_transform(prim: Usd.Prim, time=DEFAULT_TIME) -> np.ndarray:
     ValueError
         If the prim is not Xformable.
     """
+    prim = getattr(prim, "prim", prim)          # a binding view's prim
     xformable = UsdGeom.Xformable(prim)
     if not xformable:
         raise ValueError(f"{prim.GetPath()} is not Xformable (type {prim.GetTypeName()!r})")
@@ -110,6 +111,7 @@ def world_points(prim: Usd.Prim, time=DEFAULT_TIME) -> np.ndarray:
         If the prim is not point-based or has no points at ``time``.
     """
     time = as_time(time)
+    prim = getattr(prim, "prim", prim)          # a binding view's prim
     based = UsdGeom.PointBased(prim)
     if not based:
         raise ValueError(f"{prim.GetPath()} is not a point-based prim (type "

@@ -51,7 +51,11 @@ from .schema import (
     VERTEX_COORDINATES,
     VERTEX_COORDINATES_SHAPE,
     WEIGHT_PRIMVAR,
+    BindingView,
+    binding_view,
     is_bound,
+    property_name,
+    usd_prim,
 )
 from .stage_geometry import cage_triangles, describe_time, is_mirror, topology_hash
 
@@ -115,7 +119,12 @@ class StoredBinding:
         return self.bind_time if self.bind_time is not None else Usd.TimeCode.Default()
 
     def attr_path(self, name: str) -> Sdf.Path:
-        return self.prim.GetPath().AppendProperty(name)
+        return self.prim.GetPath().AppendProperty(property_name(name, self.name))
+
+    @property
+    def name(self) -> str | None:
+        """The binding's name (None: the unnamed binding)."""
+        return self.prim.name if isinstance(self.prim, BindingView) else None
 
     @property
     def n_points(self) -> int | None:
@@ -357,7 +366,8 @@ def cage_target(prim: Usd.Prim) -> tuple[Usd.Prim | None, str | None]:
     relationship: not exactly one target, or a target that does not exist)."""
     rel = prim.GetRelationship(CAGE)
     targets = rel.GetTargets() if rel else []
-    where = prim.GetPath().AppendProperty(CAGE)
+    where = prim.GetPath().AppendProperty(
+        property_name(CAGE, prim.name if isinstance(prim, BindingView) else None))
     if len(targets) != 1:
         return None, f"{where} has {len(targets)} targets; expected exactly one cage Mesh"
     cage = prim.GetStage().GetPrimAtPath(targets[0])
@@ -443,7 +453,7 @@ class PointCountChanged(Checker):
             problems.append(self.problem(
                 f"cage {stored.cage.GetPath()} has {stored.cage_point_count} points at {when}, "
                 f"the binding {v}; rebind"))
-        based = UsdGeom.PointBased(stored.prim)
+        based = UsdGeom.PointBased(usd_prim(stored.prim))
         own = based.GetPointsAttr().Get(stored.time) if based else None
         if n is not None and (own is None or len(own) != n):
             problems.append(self.problem(
@@ -550,13 +560,14 @@ class _Unreadable(Exception):
 
 
 def _run(prim, structural_only: bool) -> tuple[StoredBinding | None, list[Problem]]:
-    if not isinstance(prim, Usd.Prim):
+    if not isinstance(usd_prim(prim), Usd.Prim):
         raise ParameterError("prim", f"must be a Usd.Prim; got {type(prim).__name__}")
     if not prim:
         return None, [Problem("InvalidBinding", f"{prim.GetPath()}: prim does not exist")]
     if not is_bound(prim):
+        schema = prim.schema if isinstance(prim, BindingView) else SCHEMA_NAME
         return None, [Problem("InvalidBinding",
-                              f"{prim.GetPath()} does not have {SCHEMA_NAME} applied")]
+                              f"{prim.GetPath()} does not have {schema} applied")]
     stored = StoredBinding(prim=prim)
     problems: list[Problem] = []
     for checker in CHECKERS:
@@ -571,16 +582,18 @@ def _run(prim, structural_only: bool) -> tuple[StoredBinding | None, list[Proble
     return stored, problems
 
 
-def inspect_binding(prim: Usd.Prim) -> tuple[StoredBinding | None, list[Problem]]:
-    """Read the bind data of a prim; return it with every problem that prevents using it.
+def inspect_binding(prim: Usd.Prim, name: str | None = None
+                    ) -> tuple[StoredBinding | None, list[Problem]]:
+    """Read the bind data of a prim's binding ``name`` (None: the unnamed one); return it
+    with every problem that prevents using it.
 
     Runs the structural checkers (all but ParameterOutOfRange). The stored binding is None
     when there is nothing to read (not a bound prim, another format version).
     """
-    return _run(prim, structural_only=True)
+    return _run(binding_view(prim, name) if name is not None else prim, structural_only=True)
 
 
-def binding_status(prim: Usd.Prim) -> list[Problem]:
+def binding_status(prim: Usd.Prim, name: str | None = None) -> list[Problem]:
     """Problems of a stored binding, as one readable string each (empty: the binding is usable).
 
     Checks that the schema is applied and the bind data are complete and of this format
@@ -596,13 +609,17 @@ def binding_status(prim: Usd.Prim) -> list[Problem]:
     ----------
     prim : Usd.Prim
         The prim to check.
+    name : str, optional
+        The named binding to check (``SomiglianaNamedBindingAPI:<name>``); default the
+        unnamed SomiglianaBindingAPI one.
 
     Returns
     -------
     list of Problem
         One message per problem (a ``str`` naming the prim or attribute, with its ``kind``).
     """
-    return _run(prim, structural_only=False)[1]
+    return _run(binding_view(prim, name) if name is not None else prim,
+                structural_only=False)[1]
 
 
 def weight_values(prim: Usd.Prim, name: str, n: int, time) -> np.ndarray:
@@ -615,8 +632,9 @@ def weight_values(prim: Usd.Prim, name: str, n: int, time) -> np.ndarray:
         then what is wrong): no authored primvar of that name, not float[], not vertex (or
         varying) interpolation, not one value per bound point, or values outside [0, 1].
     """
-    primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
-    where = f"{prim.GetPath().AppendProperty(WEIGHT_PRIMVAR)} = {name!r}"
+    binding = prim.name if isinstance(prim, BindingView) else None
+    where = f"{prim.GetPath().AppendProperty(property_name(WEIGHT_PRIMVAR, binding))} = {name!r}"
+    primvar = UsdGeom.PrimvarsAPI(usd_prim(prim)).GetPrimvar(name)
 
     def fail(sep, detail):
         raise ParameterError(where, detail, sep=sep)

@@ -68,12 +68,22 @@ from pxr import Gf, Usd, UsdGeom, UsdValidation
 from ..util import tolerances as tol
 from ..util.text import plural
 from .cage_check import cage_users, check_cage
-from .evaluate import binding_fingerprint
+from .evaluate import prim_fingerprint
 from .files import CHUNK_DATA, recorded_chunk_data
 from .read import extended_summary, read_binding_info
-from .schema import BIND_TIME, CAGE_REST_POINTS, REST_POINTS, SCHEMA_NAME, is_bound
+from .schema import (
+    BIND_TIME,
+    CAGE_REST_POINTS,
+    REST_POINTS,
+    SCHEMA_NAME,
+    WEIGHT_PRIMVAR,
+    binding_names,
+    binding_view,
+    has_binding,
+    is_bound,
+)
 from .stage_geometry import cage_triangles, describe_time, is_mirror, world_points, world_transform
-from .status import binding_status, cage_target
+from .status import binding_status, cage_target, weight_values
 
 __all__ = [
     "KEYWORD",
@@ -93,10 +103,11 @@ _REST_POSE = f"{KEYWORD}:RestPoseValidator"
 _NOT_APPLIED = f"{KEYWORD}:SchemaNotAppliedValidator"
 _CAGE_FIT = f"{KEYWORD}:CageFitValidator"
 _BAKE = f"{KEYWORD}:BakeValidator"
+_BLEND = f"{KEYWORD}:BlendValidator"
 
 #: The registered validator names, in the order :func:`validate` runs them.
 VALIDATOR_NAMES = (_CAGE, _BINDING, _CAGE_ANIMATION, _REST_POSE, _NOT_APPLIED, _CAGE_FIT,
-                   _BAKE)
+                   _BAKE, _BLEND)
 
 _ERROR = UsdValidation.ValidationErrorType.Error
 _WARN = UsdValidation.ValidationErrorType.Warn
@@ -276,7 +287,7 @@ def _check_rest_pose(prim: Usd.Prim, _time_range=None):
 
 
 def _check_schema_applied(prim: Usd.Prim, _time_range=None):
-    if is_bound(prim):
+    if has_binding(prim):
         return []
     names = [n for n in prim.GetPropertyNames() if n.startswith("somigliana:")]
     if not names:
@@ -304,10 +315,10 @@ def _check_cage_fit(prim: Usd.Prim, _time_range=None):
 
 
 def _check_bake(prim: Usd.Prim, _time_range=None):
-    if not is_bound(prim):
+    if not has_binding(prim):
         return []
     try:
-        current = binding_fingerprint(read_binding_info(prim))
+        current = prim_fingerprint(prim)
     except ValueError:
         return []  # an unreadable binding: the BindingValidator reports it
     path = str(prim.GetPath())
@@ -341,6 +352,54 @@ def _check_bake(prim: Usd.Prim, _time_range=None):
     return errors
 
 
+def _check_blend(prim: Usd.Prim, _time_range=None):
+    """A prim with several bindings: warn where their weights add up to zero (those points
+    keep their input points)."""
+    names = binding_names(prim)
+    if len(names) < 2:
+        return []
+    total, n = None, None
+    for name in names:
+        try:
+            info = read_binding_info(prim, name)
+        except ValueError:
+            return []       # the BindingValidator reports it
+        n = len(info.rest_points)
+        view = binding_view(prim, name)
+        attr = view.GetAttribute(WEIGHT_PRIMVAR)
+        primvar = str(attr.Get() or "") if attr else ""
+        try:
+            w = (weight_values(view, primvar, n, info.bind_time) if primvar
+                 else np.ones(n))
+        except ValueError:
+            return []       # out of range or missing: the BindingValidator reports it
+        if len(w) != n or (total is not None and len(total) != n):
+            return []
+        total = w if total is None else total + w
+    zero = np.flatnonzero(total <= 0.0)
+    if not zero.size:
+        return []
+    labels = ", ".join("(unnamed)" if name is None else name for name in names)
+    return [_error("BlendWeightsZero", _WARN, prim,
+                   f"{prim.GetPath()}: the weights of its bindings ({labels}) add up to zero "
+                   f"on {plural(int(zero.size), 'point')} at bind time (first: point "
+                   f"{int(zero[0])}); no binding moves those points, which keep their input "
+                   f"points")]
+
+
+def _each_binding(check):
+    """A prim validator running ``check`` on each binding of the prim (a binding view for a
+    named one; messages about a named binding say its name)."""
+    def run(prim: Usd.Prim, time_range=None):
+        errors = []
+        for name in binding_names(prim):
+            errors += check(binding_view(prim, name), time_range)
+        return errors
+    run.__name__ = check.__name__
+    run.__doc__ = check.__doc__
+    return run
+
+
 def _chunk_binding(path: str, prim_path: str) -> str | None:
     """The binding fingerprint a chunk layer records for a prim, or None (no such chunk)."""
     return dict(recorded_chunk_data(path).get("bindings") or {}).get(prim_path)
@@ -364,6 +423,8 @@ _DOCS = {
                 "its size or in an overlap."),
     _BAKE: ("Bound prims: the bakes in the layer stack (and the chunks of stitched ones) "
             "were computed from the binding the stage holds, and every chunk exists."),
+    _BLEND: ("Prims with several bindings: their weights do not add up to zero on any point "
+             "at bind time (such points keep their input points)."),
 }
 
 #: The stage validators (the others are prim validators).
@@ -372,12 +433,13 @@ _STAGE_TASKS = (_CAGE,)
 #: name -> (task, time dependent?)
 _TASKS = {
     _CAGE: (_check_cages, False),
-    _BINDING: (_check_binding, False),
-    _CAGE_ANIMATION: (_check_cage_animation, True),
-    _REST_POSE: (_check_rest_pose, False),
+    _BINDING: (_each_binding(_check_binding), False),
+    _CAGE_ANIMATION: (_each_binding(_check_cage_animation), True),
+    _REST_POSE: (_each_binding(_check_rest_pose), False),
     _NOT_APPLIED: (_check_schema_applied, False),
-    _CAGE_FIT: (_check_cage_fit, False),
+    _CAGE_FIT: (_each_binding(_check_cage_fit), False),
     _BAKE: (_check_bake, False),
+    _BLEND: (_check_blend, False),
 }
 
 
