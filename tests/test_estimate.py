@@ -9,6 +9,7 @@ with measured binds.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import tracemalloc
 from pathlib import Path
@@ -20,7 +21,7 @@ from pxr import Sdf, Usd, UsdGeom, Vt
 
 import usd_somigliana.usd as su
 from usd_somigliana import compression, estimate
-from usd_somigliana.estimate import SLOW_MIN_RATIO, estimate_bind
+from usd_somigliana.estimate import ESTIMATE_SLACK, estimate_bind
 from usd_somigliana.geometry.cage import validate_cage
 from usd_somigliana.kinds import KINDS
 from usd_somigliana.usd import schema
@@ -160,7 +161,7 @@ def test_the_default_stores_dense_where_compression_cannot_pay():
     x = _grid(10)
     plan = compression.leaf_plan("somigliana", validate_cage(v, f), x)
     e = estimate_bind(len(x), len(v), len(f), tolerance=1e-5, leaves=plan)
-    assert not e.compressed and e.ratio < SLOW_MIN_RATIO
+    assert not e.compressed
     assert e.compressed_seconds > e.dense_seconds and "slower" in e.reason
     assert estimate_bind(len(x), len(v), len(f), tolerance=1e-5, leaves=plan,
                          min_ratio=None).compressed
@@ -174,6 +175,26 @@ def test_the_default_stores_dense_where_compression_cannot_pay():
     assert spec.default == schema.DENSE_FORMAT
 
 
+def test_the_default_never_binds_slower_than_dense_unless_dense_cannot_fit():
+    """40,000 points in a 1,000-face cage (measured 6.4x smaller compressed and 2.7x slower
+    to bind): estimated slower than dense, but by less than the estimate's error, so the
+    bind is to time its first leaves (speed_check) rather than trust the estimate; where
+    the dense bind would not fit in the free memory and the compressed one would,
+    compression is the only way and needs no check; --min-ratio 1 (below the default)
+    compresses whenever it is smaller, unchecked. Beyond the estimate's error the default
+    stores dense at once (the wide cage of the test above)."""
+    e = estimate_bind(40_000, 502, 1000, tolerance=1e-5)
+    assert e.dense_seconds < e.compressed_seconds < ESTIMATE_SLACK * e.dense_seconds
+    assert e.compressed and e.speed_check and e.compressed_bytes * 4 < e.dense_bytes
+    tight = (e.dense_peak_bytes + e.compressed_peak_bytes) // 2
+    cramped = estimate_bind(40_000, 502, 1000, tolerance=1e-5, free_bytes=tight)
+    assert cramped.compressed and not cramped.speed_check
+    roomy = estimate_bind(40_000, 502, 1000, tolerance=1e-5, free_bytes=2 * e.dense_peak_bytes)
+    assert roomy.compressed and roomy.speed_check
+    anyway = estimate_bind(40_000, 502, 1000, tolerance=1e-5, min_ratio=1.0)
+    assert anyway.compressed and not anyway.speed_check
+
+
 def test_the_estimate_compresses_where_compression_pays():
     """bench_scale.py's scene: 300,000 points on a bumpy surface in a 1,000-face cage
     (measured 14x smaller, and faster than dense)."""
@@ -185,8 +206,45 @@ def test_the_estimate_compresses_where_compression_pays():
     x = bumpy_surface(300_000)
     plan = compression.leaf_plan("somigliana", validate_cage(v, f), x)
     e = estimate_bind(len(x), len(v), len(f), tolerance=1e-5, leaves=plan)
-    assert e.compressed and e.ratio >= SLOW_MIN_RATIO and not e.reason
-    assert e.peak_bytes < e.dense_peak_bytes
+    assert e.compressed and not e.reason and e.peak_bytes < e.dense_peak_bytes
+    # estimated slower than dense by less than the estimate's error: the bind times its
+    # first leaves against the dense kernel before it goes on
+    assert e.compressed_seconds < ESTIMATE_SLACK * e.dense_seconds
+    assert e.speed_check == (e.compressed_seconds > e.dense_seconds)
+
+
+def test_a_bind_whose_first_leaves_are_slower_than_dense_stores_dense(monkeypatch):
+    """The path of a compression estimated slower within the estimate's error: the bind
+    asks its first leaves (timed against the dense kernel, here replaced by a verdict so
+    that the test does not depend on the machine's speed) and stores dense with the
+    reason; a verdict of faster keeps the compression."""
+    from usd_somigliana.compression import build
+
+    v, f = icosphere(2)
+    x = _grid(20) * 0.8                          # 8,000 points: several leaves
+    stage = _stage(v, f, x)
+    asked = []
+
+    def verdict(*args):
+        asked.append(args[-1])
+        return "would bind about 3.0x slower than dense (timed on its first 4 leaves)"
+
+    monkeypatch.setattr(build, "_slower_than_dense", verdict)
+    slow = estimate_bind(len(x), len(v), len(f), tolerance=1e-5)
+    monkeypatch.setattr("usd_somigliana.usd.author.estimate_bind",
+                        lambda *a, **k: dataclasses.replace(
+                            slow, speed_check=True, compressed=True, reason="",
+                            parts=(dataclasses.replace(slow, speed_check=True,
+                                                       compressed=True, reason=""),)))
+    layer = Sdf.Layer.CreateAnonymous()
+    result = su.bind(stage, CAGE, BODY, layer=layer, tolerance=1e-5)
+    note = result.storage[Sdf.Path(BODY)]
+    assert asked and "3.0x slower than dense" in note and "stored dense" in note
+    assert not isinstance(result[Sdf.Path(BODY)], compression.CompressedBinding)
+    monkeypatch.setattr(build, "_slower_than_dense", lambda *args: None)
+    layer = Sdf.Layer.CreateAnonymous()
+    result = su.bind(stage, CAGE, BODY, layer=layer, tolerance=1e-5, min_ratio=1.0)
+    assert isinstance(result[Sdf.Path(BODY)], compression.CompressedBinding)
 
 
 def test_a_compressed_bind_in_a_wide_cage_has_a_bounded_working_set():

@@ -51,7 +51,8 @@ from .util.memory import free_memory
 from .util.text import size_text
 
 __all__ = [
-    "SLOW_MIN_RATIO",
+    "ESTIMATE_SLACK",
+    "SLOW_COMPRESSION",
     "BindEstimate",
     "check_free_memory",
     "estimate_bind",
@@ -148,12 +149,22 @@ NEAR_SURFACE = 3.5
 
 # --- the decision ------------------------------------------------------------------------
 
-#: A compression predicted slower than the dense bind is stored only where it is predicted
-#: at least this many times smaller (with ``min_ratio`` at least :data:`MIN_RATIO`): below
-#: it the bind costs more time for a file that is still large. Measured: 1,728 points in a
-#: 20,480-face cage were 2.1x smaller and 2.5x slower; meshes hugging their cages 2-4x and
-#: slower; 40,000 points in a 1,000-face cage 6.4x and 2.7x slower.
-SLOW_MIN_RATIO = 4.0
+#: By default (``min_ratio`` at least :data:`MIN_RATIO`) a compression predicted slower
+#: than the dense bind is not stored, however much smaller it would be: the default bind
+#: never takes longer than a dense one. The exception is a dense bind that would not fit
+#: in the free memory (``free_bytes``) where the compressed one would: that one is stored
+#: compressed, slower or not, as no dense bind could run. Measured before this rule, the
+#: default stored slower compressions from 4x smaller: meshes hugging their cages bound
+#: 2-4x slower for files 2-5x smaller (beast, 113,546 points in 416 faces: 5.5x smaller,
+#: 3.1-3.9x slower).
+SLOW_COMPRESSION = "only where the dense bind would not fit in the free memory"
+
+#: The estimate of a compressed bind's time errs long, up to this factor (measured: the
+#: 300,000-point scene of bench_scale.py estimated 1.09x the dense bind, measured faster).
+#: A compression estimated slower by less is not refused on the estimate: the bind times
+#: its first leaves against the dense kernel on the same points and decides on that
+#: (``BindEstimate.speed_check``, :func:`usd_somigliana.compression.compress`).
+ESTIMATE_SLACK = 2.0
 
 
 @dataclass(frozen=True)
@@ -186,6 +197,10 @@ class BindEstimate:
         ``would not be 2x smaller than dense (about 1.6x)``.
     parts : tuple of BindEstimate
         One estimate per prim, when there are several.
+    speed_check : bool
+        Compressed, though estimated slower than dense by less than
+        :data:`ESTIMATE_SLACK`: the bind times its first leaves against the dense kernel
+        on the same points and stores dense if compression is slower.
     """
 
     kind: str
@@ -205,6 +220,7 @@ class BindEstimate:
     compressed_peak_bytes: int | None = None
     reason: str = ""
     parts: tuple = field(default=(), repr=False)
+    speed_check: bool = False
 
     @property
     def ratio(self) -> float | None:
@@ -236,7 +252,7 @@ def _seconds_text(seconds: float) -> str:
 def estimate_bind(n_points, n_cage_vertices: int, n_cage_faces: int,
                   kind: str = "somigliana", tolerance: float | None = None, *,
                   min_ratio: float | None = MIN_RATIO, leaves=None,
-                  threads: int | None = None) -> BindEstimate:
+                  threads: int | None = None, free_bytes: int | None = None) -> BindEstimate:
     """Predict a bind's time, peak memory and stored size before it starts.
 
     Parameters
@@ -253,14 +269,19 @@ def estimate_bind(n_points, n_cage_vertices: int, n_cage_faces: int,
     min_ratio : float >= 1 or None, default 2
         As :func:`usd_somigliana.usd.bind`: a prim predicted less than this many times
         smaller compressed is stored dense; and, with ``min_ratio`` at least the default,
-        one whose compressed bind is predicted slower than dense unless it is at least
-        :data:`SLOW_MIN_RATIO` times smaller. None compresses every prim.
+        one whose compressed bind is predicted slower than dense, unless its dense bind
+        would not fit in ``free_bytes`` (:data:`SLOW_COMPRESSION`). None compresses every
+        prim.
     leaves : LeafPlan, or sequence of them (or None) per prim, optional
         :func:`usd_somigliana.compression.leaf_plan` of the points: their leaves, whether
         each is built from samples, and how far each is from each column group. None
         assumes points on a sphere well inside a round cage (:data:`ASSUMED_DEPTH`).
     threads : int > 0, optional
         Cores the bind runs on (default: those numba uses).
+    free_bytes : int, optional
+        The memory free for the bind (:func:`free_memory`; the USD bind passes it): a dense
+        bind whose peak would exceed it leaves compression the only way, slower or not.
+        None: not considered (a slower compression is never chosen by default).
 
     Returns
     -------
@@ -301,7 +322,8 @@ def estimate_bind(n_points, n_cage_vertices: int, n_cage_faces: int,
         threads = thread_count()
     threads = max(1, int(threads))
     parts = [_one_prim(entry, int(n), int(n_cage_vertices), int(n_cage_faces), tolerance,
-                       min_ratio, plan, threads) for n, plan in zip(counts, plans)]
+                       min_ratio, plan, threads, free_bytes)
+             for n, plan in zip(counts, plans)]
     if not several:
         return parts[0]
     return _sum(parts)
@@ -314,7 +336,7 @@ def _is_count(value) -> bool:
 
 
 def _one_prim(entry, n: int, V: int, F: int, tolerance, min_ratio, plan,
-              threads: int) -> BindEstimate:
+              threads: int, free_bytes: int | None = None) -> BindEstimate:
     nv, nf = entry.field_counts(3)
     width = nv * V + nf * F
     speed = CALIBRATION_CORES / threads
@@ -336,18 +358,24 @@ def _one_prim(entry, n: int, V: int, F: int, tolerance, min_ratio, plan,
         if ratio * RATIO_ERROR < min_ratio:
             reason = (f"would not be {min_ratio:g}x smaller than dense (about {ratio:.1f}x, "
                       f"estimated)")
-        elif (min_ratio >= MIN_RATIO and seconds > dense_seconds
-              and ratio < max(min_ratio, SLOW_MIN_RATIO)):
-            reason = (f"would be only about {ratio:.1f}x smaller than dense, and their bind "
-                      f"about {seconds / max(dense_seconds, 1e-9):.1f}x slower (a slower "
-                      f"compression is stored from {max(min_ratio, SLOW_MIN_RATIO):g}x "
-                      f"smaller, estimated)")
+        elif (min_ratio >= MIN_RATIO and seconds > ESTIMATE_SLACK * dense_seconds
+              and not (free_bytes is not None and dense_peak > free_bytes >= peak)):
+            reason = (f"would bind about {seconds / max(dense_seconds, 1e-9):.1f}x slower "
+                      f"than dense, for a file about {ratio:.1f}x smaller (the default never "
+                      f"binds slower than dense: a slower compression is stored "
+                      f"{SLOW_COMPRESSION}, estimated; min_ratio=None or --min-ratio 1 "
+                      f"compresses anyway)")
     chosen = not reason
+    # slower on the estimate but within its error: the bind measures its first leaves
+    speed_check = bool(chosen and min_ratio is not None and min_ratio >= MIN_RATIO and n
+                       and seconds > dense_seconds
+                       and not (free_bytes is not None and dense_peak > free_bytes >= peak))
     return BindEstimate(compressed=chosen, seconds=seconds if chosen else dense_seconds,
                         peak_bytes=peak if chosen else dense_peak,
                         stored_bytes=stored if chosen else dense_bytes,
                         compressed_bytes=stored, compressed_seconds=seconds,
-                        compressed_peak_bytes=peak, reason=reason, **common)
+                        compressed_peak_bytes=peak, reason=reason, speed_check=speed_check,
+                        **common)
 
 
 def _dense_working(step: int, width: int, F: int) -> int:
@@ -452,7 +480,7 @@ def _sum(parts: list) -> BindEstimate:
         compressed_seconds=total("compressed_seconds"),
         compressed_peak_bytes=compressed_peak,
         reason="; ".join(reasons) if not any(p.compressed for p in parts) else "",
-        parts=tuple(parts))
+        parts=tuple(parts), speed_check=any(p.speed_check for p in parts))
 
 
 def check_free_memory(estimate: BindEstimate, force: bool = False,

@@ -59,7 +59,9 @@ def add_parser(sub, common) -> None:
     group.add_argument("--min-ratio", type=ratio, default=MIN_RATIO, metavar="R",
                        dest="min_ratio",
                        help=f"store a prim dense unless compression makes it R times "
-                            f"smaller (default {MIN_RATIO:g}; 1: whenever it is smaller)")
+                            f"smaller (default {MIN_RATIO:g}, and then also where it would "
+                            f"bind slower than dense, unless dense does not fit in memory; "
+                            f"1: whenever it is smaller)")
     add_parameters(p, "stored on the binding", stored=False)
     add_cluster(p, "compute (and compress) the coordinate rows block by block",
                  "(the bind layer is written here)")

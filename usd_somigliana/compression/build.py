@@ -44,7 +44,8 @@ SAMPLE_LEAVES = 4
 
 def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=None,
              label: str = "compressed bind", min_ratio: float | None = None,
-             map_batches=None) -> CompressedBinding | None:
+             map_batches=None, speed_check: float | None = None,
+             why: list | None = None) -> CompressedBinding | None:
     """Compute and compress the rows of prepared points, one leaf at a time.
 
     What is bounded: for every checked point and every probe motion of the cage (a
@@ -93,11 +94,22 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
         order until every batch is given. Default: here, the batches side by side on one
         thread per core; either way the batches (:data:`LEAF_BATCH` leaves) and seeds are
         the same, and so are the blocks.
+    speed_check : float, optional
+        Give up (return None) when compressing would take longer than the dense bind:
+        after the :data:`SAMPLE_LEAVES` first leaves, their time (and the compressor's set
+        up) is set against the dense kernel's on the same points, both extrapolated to
+        every point, with ``speed_check`` seconds per stored byte added to each (writing
+        the arrays). None: no such check.
+    why : list, optional
+        Receives, when the compression gives up, why (a clause after "its coordinates").
 
     Returns
     -------
-    CompressedBinding, or None when ``min_ratio`` is not reached
+    CompressedBinding, or None when ``min_ratio`` or ``speed_check`` is not met
     """
+    import time
+
+    started = time.perf_counter()
     cage, pts = prepared.cage, prepared.evaluated
     compressor = _Compressor(entry, cage, tolerance, dtype, prepared.geometry)
     leaves = kd_leaves(pts, leaf_points(compressor.width)) if len(pts) else []
@@ -116,11 +128,23 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     itemsize = np.dtype(dtype).itemsize
     report = make_progress(progress, len(pts), label)
     done = 0
+    set_up = time.perf_counter() - started         # the compressor's (probe coefficients)
     try:
         for phase, batches in enumerate(phases):
             if phase == 1 and min_ratio is not None and sample and batches:
                 dense = sum(len(leaves[i]) for i in sample) * compressor.width * itemsize
                 if dense < min_ratio * sum(packed_bytes(blocks[i]) for i in sample):
+                    if why is not None:
+                        why.append(f"would not be {min_ratio:g}x smaller than dense")
+                    return None
+            if phase == 1 and speed_check is not None and sample and batches:
+                slower = _slower_than_dense(compressor, pts, [leaves[i] for i in sample],
+                                            [blocks[i] for i in sample], len(pts), set_up,
+                                            time.perf_counter() - started - set_up,
+                                            speed_check)
+                if slower:
+                    if why is not None:
+                        why.append(slower)
                     return None
             jobs = [(batch, [pts[leaves[i]] for i in batch]) for batch in batches]
             for indices, packed in map_batches(jobs):
@@ -141,8 +165,37 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
                                 prepared.extension)
     del blocks
     if min_ratio is not None and binding.ratio < min_ratio:
+        if why is not None:
+            why.append(f"would not be {min_ratio:g}x smaller than dense")
         return None
     return binding
+
+
+def _slower_than_dense(compressor, pts, sample: list, packed: list, n: int, set_up: float,
+                       elapsed: float, byte_seconds: float) -> str | None:
+    """Why compressing ``n`` points would take longer than binding them dense, judged on
+    the sample leaves already compressed (in ``elapsed`` seconds, after ``set_up``), or
+    None when it would not: the dense kernel is timed on the same points."""
+    import time
+
+    index = np.concatenate(sample)
+    m = len(index)
+    rows = np.empty((min(m, 256), compressor.width))
+    start = time.perf_counter()
+    for a in range(0, m, len(rows)):
+        chunk = rows[:min(len(rows), m - a)]
+        with _KERNEL_LOCK:
+            compressor.entry.rows(compressor.cage, compressor.geometry,
+                                  pts[index[a:a + len(chunk)]], chunk)
+        chunk.astype(np.float32)
+    dense_rate = (time.perf_counter() - start) / m
+    stored = sum(packed_bytes(leaf) for leaf in packed) / m
+    dense = n * (dense_rate + byte_seconds * 4 * compressor.width)
+    compressed = set_up + elapsed / m * n + byte_seconds * stored * n
+    if compressed <= dense:
+        return None
+    return (f"would bind about {compressed / dense:.1f}x slower than dense (timed on its "
+            f"first {len(sample)} leaves, {m} points, against the dense kernel on them)")
 
 
 def _local_batches(compressor, jobs):

@@ -18,7 +18,13 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 from ..binding.extension import OUTSIDE_MODES
 from ..compression import MIN_RATIO, check_tolerance, compress, leaf_plan
 from ..coordinates import coordinate_chunks, prepare_points
-from ..estimate import BindEstimate, check_free_memory, estimate_bind
+from ..estimate import (
+    STORE_BYTE_SECONDS,
+    BindEstimate,
+    check_free_memory,
+    estimate_bind,
+    free_memory,
+)
 from ..geometry.cage import thin_faces, validate_cage
 from ..geometry.mesh import polygon_shape_problems
 from ..kinds import kind
@@ -168,9 +174,10 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         many times smaller than dense ones is stored dense (exact) instead (judged by the
         estimate, then on a few leaves first, so hopeless compressions stop early; the
         result's ``storage`` says which). With ``min_ratio`` at least the default, so is a
-        prim whose compressed bind is estimated slower than the dense one unless it is
-        :data:`usd_somigliana.estimate.SLOW_MIN_RATIO` (4) times smaller. None compresses
-        every prim.
+        prim whose compressed bind is estimated slower than the dense one (the default
+        bind never takes longer than a dense one), unless the dense bind would not fit in
+        the free memory (:data:`usd_somigliana.estimate.SLOW_COMPRESSION`). None
+        compresses every prim.
     batches_map : callable(kind name, cage points, cage triangles, tolerance, dtype, jobs), optional
         With ``tolerance``: compresses every prim's leaves elsewhere (a cluster: see
         :func:`usd_somigliana.farm.bind_distributed`), given the rest cage's (V, 3) points
@@ -429,8 +436,11 @@ def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_
         if tolerance is not None and not part.compressed:
             storage[prim.GetPath()] = item.dense_note(prim.GetPath(), tolerance, part.reason)
         elif tolerance is not None:
+            # estimated slower than dense within the estimate's error: timed on the first
+            # leaves (here; a cluster's times are not this machine's)
+            check = STORE_BYTE_SECONDS if part.speed_check and batches_map is None else None
             storage[prim.GetPath()] = item.compress(prim.GetPath(), tolerance, min_ratio,
-                                                    report, batches_map)
+                                                    report, batches_map, check)
         if item.compressed is None and rows_map is None:
             item.compute(chunk_size, report)
         done += item.n
@@ -481,7 +491,8 @@ def _estimate(entry, cage, points: list, tolerance, min_ratio) -> BindEstimate:
     if tolerance is not None:
         leaves = [leaf_plan(entry.name, cage, x) for x in points]
     return estimate_bind([len(x) for x in points], cage.n_vertices, cage.n_faces,
-                         entry.name, tolerance, min_ratio=min_ratio, leaves=leaves)
+                         entry.name, tolerance, min_ratio=min_ratio, leaves=leaves,
+                         free_bytes=free_memory() if tolerance is not None else None)
 
 
 def _animated_points_notes(prims) -> list:
@@ -623,19 +634,23 @@ class _CoordinateArrays:
         return (f"{path}: compressed within {tolerance:g}, its coordinates {reason} "
                 f"({self.n} points): stored dense and exact (formatVersion {DENSE_FORMAT})")
 
-    def compress(self, path, tolerance: float, min_ratio, progress, batches_map) -> str:
+    def compress(self, path, tolerance: float, min_ratio, progress, batches_map,
+                 speed_check=None) -> str:
         """Compress the rows (float32 blocks); the note that says how it went."""
+        why: list = []
         self.compressed = compress(self.entry, self.prepared, tolerance, dtype=np.float32,
                                    progress=progress, min_ratio=min_ratio,
+                                   speed_check=speed_check, why=why,
                                    label=f"{self.entry.name} compressed bind",
                                    map_batches=None if batches_map is None else
                                    lambda jobs: batches_map(self.entry.name, self.cage.points,
                                                             self.cage.faces, tolerance,
                                                             np.float32, jobs))
         if self.compressed is None:
-            return (f"{path}: compressed within {tolerance:g}, its coordinates would not be "
-                    f"{min_ratio:g}x smaller than dense ({self.n} points): stored dense and "
-                    f"exact (formatVersion {DENSE_FORMAT})")
+            reason = why[0] if why else f"would not be {min_ratio:g}x smaller than dense"
+            return (f"{path}: compressed within {tolerance:g}, its coordinates {reason} "
+                    f"({self.n} points): stored dense and exact (formatVersion "
+                    f"{DENSE_FORMAT})")
         stored, dense = stored_bytes(self.arrays(), True), self.dense_bytes
         return (f"{path}: coordinates compressed within {tolerance:g} of the cage's extent: "
                 f"{size_text(stored)} instead of {size_text(dense)} dense "
