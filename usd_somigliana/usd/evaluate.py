@@ -940,27 +940,32 @@ def _feed(feed: tuple, local: np.ndarray, a: int, b: int) -> None:
 
 
 class _Blend:
-    """The bindings of one prim blended (docs/theory.md, "Several bindings"): each binding
-    adds ``envelope w (target - input)`` with its weight ``w`` (its primvar, or 1), held as
-    the sum of ``envelope w x`` (x: its deformed points in replace mode, its displacement in
-    additive mode) and the sum of ``envelope w`` over the replace-mode bindings (the share
-    of the input they take the place of); the result is ``input + (sum - share input) /
-    max(1, sum of w)``. A prim with one binding is not blended: its weight stays a mask."""
+    """The bindings of one prim blended (docs/theory.md section 12): each binding adds
+    ``envelope w (target - input)`` with its weight ``w`` (its primvar, or 1). Held: the
+    sum of ``envelope w x`` over the bindings (x: the deformed points in replace mode, the
+    displacement in additive mode), float32 like the points written, so that a blend holds
+    about the size of its result; and each binding's mode, envelopes and weights (per point,
+    or per frame where animated), from which the share of the input the replace bindings
+    take and the sum of the weights come when the prim is written: ``input + (sum - share
+    input) / max(1, sum of w)``. A prim with one binding is not blended (its weight stays
+    the mask it always was)."""
 
     def __init__(self, plans: list):
         self.plans = plans
         self.pending = {id(p) for p in plans}
         self.first = plans[0]
-        self.moved = None           # (f, n, 3) float64: the sum of envelope w x
-        self.share = None           # (f, n): the sum of envelope w over replace bindings
-        self.weight = None          # (f, n): the sum of w
+        self.moved = None           # (f, n, 3) float32: the sum of envelope w x
+
+    @staticmethod
+    def _weights(plan: _Plan, frames: list, i: int) -> np.ndarray:
+        if not plan.weight_name:
+            return np.ones(plan.n)
+        return plan.info.weights(frames[i]) if plan.weights_animated else plan.weights
 
     def add(self, plan: _Plan, world: np.ndarray, rest: np.ndarray, frames: list, a: int):
         """Add one binding's world-space deformed points of frames a .. a + m - 1."""
-        f, n = len(frames), plan.n
         if self.moved is None:
-            self.moved = np.zeros((f, n, 3))
-            self.share, self.weight = np.zeros((f, n)), np.zeros((f, n))
+            self.moved = np.zeros((len(frames), plan.n, 3), dtype=np.float32)
         for j in range(world.shape[0]):
             i = a + j
             inv = plan.inverses[i]
@@ -968,14 +973,8 @@ class _Blend:
                 x = world[j] @ inv[:3, :3] + inv[3, :3]
             else:
                 x = (world[j] - rest) @ inv[:3, :3]
-            w = np.ones(n)
-            if plan.weight_name:
-                w = plan.info.weights(frames[i]) if plan.weights_animated else plan.weights
-            ew = plan.envelope[i] * w
+            ew = plan.envelope[i] * self._weights(plan, frames, i)
             self.moved[i] += ew[:, None] * x
-            if plan.mode == "replace":
-                self.share[i] += ew
-            self.weight[i] += w
 
     def done(self, plan: _Plan) -> bool:
         """Mark a binding's unit finished; True once every binding of the prim is in."""
@@ -996,11 +995,17 @@ class _Blend:
                 i = a + j
                 own = np.asarray(query.Get(Usd.TimeCode(frames[i])),
                                  dtype=np.float64).reshape(-1, 3)
-                scale = 1.0 / np.maximum(1.0, self.weight[i])
-                local[j] = own + (self.moved[i] - self.share[i][:, None] * own) * scale[:, None]
+                share, weight = np.zeros(plan.n), np.zeros(plan.n)
+                for p in self.plans:
+                    w = self._weights(p, frames, i)
+                    weight += w
+                    if p.mode == "replace":
+                        share += p.envelope[i] * w
+                scale = 1.0 / np.maximum(1.0, weight)
+                local[j] = own + (self.moved[i] - share[:, None] * own) * scale[:, None]
             if plan.path in feeds:
                 _feed(feeds[plan.path], local, a, b)
             if plan.written:
                 write_samples(layer, prim_samples(plan.outputs, specs[plan.path], local,
                                                   frames, a, velocities))
-        self.moved = self.share = self.weight = None
+        self.moved = None
