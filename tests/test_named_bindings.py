@@ -114,6 +114,9 @@ def test_a_prim_holds_its_bindings_side_by_side(bound):
     assert [p.GetPath() for p in su.bound_prims(stage, name="face")] == \
         [Sdf.Path(demo.LIMB_PATH)]
     assert su.bound_prims(stage, name="hand") == []
+    # the check of cages sees the named binding's cage too
+    assert [p.GetPath() for p in su.named_cages(stage)] == sorted(
+        [Sdf.Path(demo.CAGE_PATH), Sdf.Path(FACE)])
     with pytest.raises(ValueError, match=r"\[binding hand\].*SomiglianaNamedBindingAPI:hand"):
         su.read_binding(prim, name="hand")
 

@@ -19,7 +19,7 @@ from ..geometry.mesh import polygon_shape_problems
 from ..util import tolerances as tol
 from ..util.checks import ParameterError
 from .author import resolve_bind_time
-from .schema import CAGE
+from .schema import CAGE, binding_view, property_name
 from .stage_geometry import (
     DEFAULT_TIME,
     as_prim_path,
@@ -42,8 +42,9 @@ STAGE_KINDS = ("missing", "notAMesh", "invalidFaces", "noPoints", "untriangulabl
 
 
 def cage_users(stage: Usd.Stage) -> dict[Sdf.Path, list[Usd.Prim]]:
-    """Every prim a ``somigliana:cage`` relationship targets, with the prims whose
-    relationship does.
+    """Every prim a ``somigliana:cage`` relationship (or a named binding's
+    ``somigliana:<name>:cage``) targets, with the prims whose relationship does (a
+    :class:`usd_somigliana.usd.schema.BindingView` for a named binding's).
 
     Every prim of the stage counts (instance proxies included), whether or not it has
     SomiglianaBindingAPI applied and whether or not its binding is complete; targets that
@@ -67,13 +68,25 @@ def cage_users(stage: Usd.Stage) -> dict[Sdf.Path, list[Usd.Prim]]:
         raise ParameterError("stage", f"must be a Usd.Stage; got {type(stage).__name__}")
     users: dict[Sdf.Path, list[Usd.Prim]] = {}
     for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()):
-        rel = prim.GetRelationship(CAGE)
-        if not rel:
-            continue
-        for target in dict.fromkeys(rel.GetTargets()):
-            if target.IsPrimPath() and stage.GetPrimAtPath(target):
-                users.setdefault(target, []).append(prim)
+        for name in _cage_relationships(prim):
+            rel = prim.GetRelationship(property_name(CAGE, name))
+            user = binding_view(prim, name)
+            for target in dict.fromkeys(rel.GetTargets()):
+                if target.IsPrimPath() and stage.GetPrimAtPath(target):
+                    users.setdefault(target, []).append(user)
     return {path: users[path] for path in sorted(users)}
+
+
+def _cage_relationships(prim: Usd.Prim) -> list:
+    """The bindings (None: the unnamed one, or a name) whose cage relationship the prim
+    has, applied or not: ``somigliana:cage`` and every ``somigliana:<name>:cage``."""
+    out = []
+    for rel in prim.GetRelationships():
+        parts = rel.GetName().split(":")
+        if parts[0] != CAGE.split(":")[0] or parts[-1] != "cage" or len(parts) > 3:
+            continue
+        out.append(None if len(parts) == 2 else parts[1])
+    return out
 
 
 def named_cages(stage: Usd.Stage) -> list[Usd.Prim]:
