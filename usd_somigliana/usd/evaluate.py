@@ -399,10 +399,9 @@ def _animation_span(targets: list) -> tuple | None:
     ancestors; None when nothing is time sampled."""
     prims = list(targets)
     for prim in targets:
-        rel = prim.GetRelationship(CAGE)
-        for path in (rel.GetForwardedTargets() if rel else []):
-            cage = prim.GetStage().GetPrimAtPath(path)
-            if cage:
+        for name in binding_names(prim) or [None]:
+            cage = _cage_of(prim, name)
+            if cage is not None:
                 prims.append(cage)
     times: list = []
     for prim in prims:
