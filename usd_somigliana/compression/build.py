@@ -11,7 +11,7 @@ from ..kinds import kind
 from ..util.progress import make_progress
 from ..util.signals import check_terminated
 from .layout import CompressedBinding, pack_leaf, packed_bytes
-from .leaves import column_groups, kd_leaves, leaf_points, samples_kind
+from .leaves import MIN_POINTS, column_groups, kd_leaves, leaf_points, samples_kind
 from .low_rank import REFINEMENTS, checked_blocks, low_rank
 from .probes import probe_coefficients
 from .sampled import SampledLeaves
@@ -35,6 +35,21 @@ MIN_RATIO = 2.0
 #: Leaves one batch compresses (one task of a cluster; the ranks of a leaf's blocks are
 #: the first guesses of the next leaf's in the batch).
 LEAF_BATCH = 8
+
+
+#: The speed check stores dense only where the timed leaves say compression would take
+#: more than this many times the dense bind: its two sides are models (the first leaves
+#: extrapolated, the dense kernel plus a cost per stored byte). Measured through
+#: ``usdsomigliana bind``: 100,000 points on a bumpy surface in a 1,000-face cage read
+#: 1.3-1.6x and bound compressed in 0.66x the dense time (21 s against 32 s); the beast of
+#: the shared assets (113,546 points, 416 faces) read 3.8-4.0x and bound 3.1-3.9x slower;
+#: the armadillo (60,002 points, 864 faces) read 2.4-2.6x.
+SAMPLE_SLACK = 2.0
+
+
+#: Points the speed check times the dense kernel on (a spread subset of the leaves it
+#: compressed first): enough for the kernels' parallel loop, few against a bind.
+SPEED_POINTS = 512
 
 
 #: Leaves compressed first, spread over the points, to estimate the saving before the rest
@@ -96,10 +111,10 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
         the same, and so are the blocks.
     speed_check : float, optional
         Give up (return None) when compressing would take longer than the dense bind:
-        after the :data:`SAMPLE_LEAVES` first leaves, their time (and the compressor's set
-        up) is set against the dense kernel's on the same points, both extrapolated to
-        every point, with ``speed_check`` seconds per stored byte added to each (writing
-        the arrays). None: no such check.
+        after the first sample leaves (one per thread, so that both sides use every
+        core), their time (and the compressor's set up) is set against the dense kernel's
+        on the same points, both extrapolated to every point, with ``speed_check`` seconds
+        per stored byte added to each (writing the arrays). None: no such check.
     why : list, optional
         Receives, when the compression gives up, why (a clause after "its coordinates").
 
@@ -119,7 +134,10 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
                         .round().astype(int).tolist())) if leaves else []
     sampled = set(sample)
     rest = [i for i in range(len(leaves)) if i not in sampled]
-    phases = [[[i] for i in sample],
+    # the sample leaves first, each its own batch: with a speed check, one per thread
+    # first (what the check times), then the others; the blocks are the same either way
+    first = min(thread_count(), len(sample)) if speed_check is not None else len(sample)
+    phases = [[[i] for i in sample[:first]], [[i] for i in sample[first:]],
               [rest[a:a + LEAF_BATCH] for a in range(0, len(rest), LEAF_BATCH)]]
     if map_batches is None:
         def map_batches(jobs):
@@ -128,23 +146,30 @@ def compress(entry, prepared, tolerance: float, *, dtype=np.float64, progress=No
     itemsize = np.dtype(dtype).itemsize
     report = make_progress(progress, len(pts), label)
     done = 0
+    if speed_check is not None and sample:
+        # load the kernels and libraries a leaf uses (once a process) before the first
+        # leaves are timed: a part of the first sample leaf, large enough to be built from
+        # samples as the leaves are (not kept)
+        part = pts[leaves[sample[0]][:MIN_POINTS]]
+        compressor.leaves([part], [0])
     set_up = time.perf_counter() - started         # the compressor's (probe coefficients)
     try:
         for phase, batches in enumerate(phases):
-            if phase == 1 and min_ratio is not None and sample and batches:
-                dense = sum(len(leaves[i]) for i in sample) * compressor.width * itemsize
-                if dense < min_ratio * sum(packed_bytes(blocks[i]) for i in sample):
-                    if why is not None:
-                        why.append(f"would not be {min_ratio:g}x smaller than dense")
-                    return None
-            if phase == 1 and speed_check is not None and sample and batches:
-                slower = _slower_than_dense(compressor, pts, [leaves[i] for i in sample],
-                                            [blocks[i] for i in sample], len(pts), set_up,
+            if phase == 1 and speed_check is not None and (batches or phases[2]):
+                timed = sample[:first]
+                slower = _slower_than_dense(compressor, pts, [leaves[i] for i in timed],
+                                            [blocks[i] for i in timed], len(pts), set_up,
                                             time.perf_counter() - started - set_up,
                                             speed_check)
                 if slower:
                     if why is not None:
                         why.append(slower)
+                    return None
+            if phase == 2 and min_ratio is not None and sample and batches:
+                dense = sum(len(leaves[i]) for i in sample) * compressor.width * itemsize
+                if dense < min_ratio * sum(packed_bytes(blocks[i]) for i in sample):
+                    if why is not None:
+                        why.append(f"would not be {min_ratio:g}x smaller than dense")
                     return None
             jobs = [(batch, [pts[leaves[i]] for i in batch]) for batch in batches]
             for indices, packed in map_batches(jobs):
@@ -180,19 +205,18 @@ def _slower_than_dense(compressor, pts, sample: list, packed: list, n: int, set_
 
     index = np.concatenate(sample)
     m = len(index)
-    rows = np.empty((min(m, 256), compressor.width))
+    # the dense kernel on a spread subset of those points (its time per point is even)
+    timed = index[np.linspace(0, m - 1, min(m, SPEED_POINTS)).astype(np.int64)]
+    rows = np.empty((len(timed), compressor.width))
     start = time.perf_counter()
-    for a in range(0, m, len(rows)):
-        chunk = rows[:min(len(rows), m - a)]
-        with _KERNEL_LOCK:
-            compressor.entry.rows(compressor.cage, compressor.geometry,
-                                  pts[index[a:a + len(chunk)]], chunk)
-        chunk.astype(np.float32)
-    dense_rate = (time.perf_counter() - start) / m
+    with _KERNEL_LOCK:
+        compressor.entry.rows(compressor.cage, compressor.geometry, pts[timed], rows)
+    rows.astype(np.float32)
+    dense_rate = (time.perf_counter() - start) / len(timed)
     stored = sum(packed_bytes(leaf) for leaf in packed) / m
     dense = n * (dense_rate + byte_seconds * 4 * compressor.width)
     compressed = set_up + elapsed / m * n + byte_seconds * stored * n
-    if compressed <= dense:
+    if compressed <= SAMPLE_SLACK * dense:
         return None
     return (f"would bind about {compressed / dense:.1f}x slower than dense (timed on its "
             f"first {len(sample)} leaves, {m} points, against the dense kernel on them)")
