@@ -354,12 +354,14 @@ def _one_prim(entry, n: int, V: int, F: int, tolerance, min_ratio, plan,
     stored, seconds, peak = _compressed(entry, n, V, F, width, plan, threads, speed)
     ratio = dense_bytes / max(1, stored)
     reason = ""
+    # no dense bind could run, a compressed one can: compression, slower or not
+    only_compressed = free_bytes is not None and dense_peak > free_bytes >= peak
     if min_ratio is not None and n:
         if ratio * RATIO_ERROR < min_ratio:
             reason = (f"would not be {min_ratio:g}x smaller than dense (about {ratio:.1f}x, "
                       f"estimated)")
         elif (min_ratio >= MIN_RATIO and seconds > ESTIMATE_SLACK * dense_seconds
-              and not (free_bytes is not None and dense_peak > free_bytes >= peak)):
+              and not only_compressed):
             reason = (f"would bind about {seconds / max(dense_seconds, 1e-9):.1f}x slower "
                       f"than dense, for a file about {ratio:.1f}x smaller (the default never "
                       f"binds slower than dense: a slower compression is stored "
@@ -369,7 +371,7 @@ def _one_prim(entry, n: int, V: int, F: int, tolerance, min_ratio, plan,
     # slower on the estimate but within its error: the bind measures its first leaves
     speed_check = bool(chosen and min_ratio is not None and min_ratio >= MIN_RATIO and n
                        and seconds > dense_seconds
-                       and not (free_bytes is not None and dense_peak > free_bytes >= peak))
+                       and not only_compressed)
     return BindEstimate(compressed=chosen, seconds=seconds if chosen else dense_seconds,
                         peak_bytes=peak if chosen else dense_peak,
                         stored_bytes=stored if chosen else dense_bytes,

@@ -590,6 +590,15 @@ def _raise_not_finite(unit: list, binding, offsets, cage: _Cage, t: float) -> No
                      f"degenerate there?)")
 
 
+def _local(plan: _Plan, world: np.ndarray, rest: np.ndarray, i: int) -> np.ndarray:
+    """A binding's (n, 3) result at frame i in the prim's local space: its deformed points
+    (mode replace) or its displacement of the rest points (mode additive)."""
+    inv = plan.inverses[i]
+    if plan.mode == "replace":
+        return world @ inv[:3, :3] + inv[3, :3]
+    return (world - rest) @ inv[:3, :3]
+
+
 def _finish_prim(plan: _Plan, world: np.ndarray, rest: np.ndarray, frames: list, a: int):
     """(m, n, 3) float32 local output points of one prim for frames a .. a + m - 1.
 
@@ -603,11 +612,7 @@ def _finish_prim(plan: _Plan, world: np.ndarray, rest: np.ndarray, frames: list,
     for j in range(m):
         i = a + j
         t = frames[i]
-        inv = plan.inverses[i]
-        if plan.mode == "replace":
-            moved = world[j] @ inv[:3, :3] + inv[3, :3]
-        else:
-            moved = (world[j] - rest) @ inv[:3, :3]
+        moved = _local(plan, world[j], rest, i)
         if not needs_input:
             out[j] = moved
             continue
@@ -967,11 +972,7 @@ class _Blend:
             self.moved = np.zeros((len(frames), plan.n, 3), dtype=np.float32)
         for j in range(world.shape[0]):
             i = a + j
-            inv = plan.inverses[i]
-            if plan.mode == "replace":
-                x = world[j] @ inv[:3, :3] + inv[3, :3]
-            else:
-                x = (world[j] - rest) @ inv[:3, :3]
+            x = _local(plan, world[j], rest, i)
             ew = plan.envelope[i] * self._weights(plan, frames, i)
             self.moved[i] += ew[:, None] * x
 

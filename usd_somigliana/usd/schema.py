@@ -42,6 +42,7 @@ __all__ = [
     "property_name",
     "usd_prim",
     "value_type",
+    "view_name",
 ]
 
 #: The newest layout of the bind data, ``somigliana:formatVersion``: 1 stores the coordinate
@@ -254,6 +255,12 @@ def binding_view(prim, name: str | None = None):
 def usd_prim(prim):
     """The Usd.Prim of a prim or of a :class:`BindingView`."""
     return prim.prim if isinstance(prim, BindingView) else prim
+
+
+def view_name(prim) -> str | None:
+    """The binding a prim or a :class:`BindingView` reads: None (the unnamed one) or the
+    view's name."""
+    return prim.name if isinstance(prim, BindingView) else None
 
 
 def binding_names(prim) -> list:

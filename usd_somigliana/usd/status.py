@@ -56,6 +56,7 @@ from .schema import (
     is_bound,
     property_name,
     usd_prim,
+    view_name,
 )
 from .stage_geometry import cage_triangles, describe_time, is_mirror, topology_hash
 
@@ -124,7 +125,7 @@ class StoredBinding:
     @property
     def name(self) -> str | None:
         """The binding's name (None: the unnamed binding)."""
-        return self.prim.name if isinstance(self.prim, BindingView) else None
+        return view_name(self.prim)
 
     @property
     def n_points(self) -> int | None:
@@ -367,7 +368,7 @@ def cage_target(prim: Usd.Prim) -> tuple[Usd.Prim | None, str | None]:
     rel = prim.GetRelationship(CAGE)
     targets = rel.GetTargets() if rel else []
     where = prim.GetPath().AppendProperty(
-        property_name(CAGE, prim.name if isinstance(prim, BindingView) else None))
+        property_name(CAGE, view_name(prim)))
     if len(targets) != 1:
         return None, f"{where} has {len(targets)} targets; expected exactly one cage Mesh"
     cage = prim.GetStage().GetPrimAtPath(targets[0])
@@ -590,7 +591,7 @@ def inspect_binding(prim: Usd.Prim, name: str | None = None
     Runs the structural checkers (all but ParameterOutOfRange). The stored binding is None
     when there is nothing to read (not a bound prim, another format version).
     """
-    return _run(binding_view(prim, name) if name is not None else prim, structural_only=True)
+    return _run(binding_view(prim, name), structural_only=True)
 
 
 def binding_status(prim: Usd.Prim, name: str | None = None) -> list[Problem]:
@@ -618,8 +619,7 @@ def binding_status(prim: Usd.Prim, name: str | None = None) -> list[Problem]:
     list of Problem
         One message per problem (a ``str`` naming the prim or attribute, with its ``kind``).
     """
-    return _run(binding_view(prim, name) if name is not None else prim,
-                structural_only=False)[1]
+    return _run(binding_view(prim, name), structural_only=False)[1]
 
 
 def weight_values(prim: Usd.Prim, name: str, n: int, time) -> np.ndarray:
@@ -632,8 +632,8 @@ def weight_values(prim: Usd.Prim, name: str, n: int, time) -> np.ndarray:
         then what is wrong): no authored primvar of that name, not float[], not vertex (or
         varying) interpolation, not one value per bound point, or values outside [0, 1].
     """
-    binding = prim.name if isinstance(prim, BindingView) else None
-    where = f"{prim.GetPath().AppendProperty(property_name(WEIGHT_PRIMVAR, binding))} = {name!r}"
+    where = (f"{prim.GetPath().AppendProperty(property_name(WEIGHT_PRIMVAR, view_name(prim)))}"
+             f" = {name!r}")
     primvar = UsdGeom.PrimvarsAPI(usd_prim(prim)).GetPrimvar(name)
 
     def fail(sep, detail):
