@@ -211,7 +211,7 @@ def _slower_than_dense(compressor, pts, sample: list, packed: list, n: int, set_
     start = time.perf_counter()
     with _KERNEL_LOCK:
         compressor.entry.rows(compressor.cage, compressor.geometry, pts[timed], rows)
-    rows.astype(np.float32)
+    rows.astype(np.float32)                 # a dense bind stores them as float32: timed too
     dense_rate = (time.perf_counter() - start) / len(timed)
     stored = sum(packed_bytes(leaf) for leaf in packed) / m
     dense = n * (dense_rate + byte_seconds * 4 * compressor.width)
