@@ -7,8 +7,12 @@ Prints, for 39,000 points inside a 94-vertex, 184-face cage:
 - in the same run, the paper's 3n^2 quadrature with n = 50 (7,500 points per face) on a subset
   of points, scaled up to the full point count, with its own partition-of-unity error;
 - Green and mean value coordinates on the same scene, and the peak memory;
+- the kernels alone, warm: the lanes kernel (what binds use) writing float64 and float32
+  rows, against the one-point-at-a-time kernel in the same run, in ns per (point, face) pair
+  on all cores (the goal: 35 ns), and the winding-number pass every bind makes first;
 - the float32 bind of the scene in a fresh process (the kernels loaded from the on-disk
-  cache, as a command line's first bind), the bind call alone and the whole process.
+  cache, as a command line's first bind), the bind call alone and the whole process (the
+  goal: a bind call under 0.4 s).
 Never asserts anything. Run: python benchmarks/bench_bind.py [--points N] [--subset M]
 """
 
@@ -78,6 +82,32 @@ def fresh_bind(n: int) -> tuple[float, float]:
     return float(out.stdout.split()[-1]), time.perf_counter() - start
 
 
+def kernel_lines(v, f, x) -> None:
+    """Print the kernels' warm ns per pair: lanes (float64, float32), one point at a time,
+    and the winding numbers."""
+    from usd_somigliana.geometry.cage import validate_cage
+    from usd_somigliana.kernels import lanes3d, rows3d
+
+    cage = validate_cage(v, f)
+    geo = rows3d.face_geometry(cage)
+    pairs = len(x) * len(f)
+    width = 10 * len(v) + 7 * len(f)
+    out64, out32 = np.empty((len(x), width)), np.empty((len(x), width), np.float32)
+    times = {}
+    for name, fn, out in (("lanes, float64 rows", lanes3d.somigliana_chunk, out64),
+                          ("lanes, float32 rows", lanes3d.somigliana_chunk, out32),
+                          ("one point at a time", rows3d.somigliana_rows_scalar, out64)):
+        _, times[name] = warm_best(fn, cage, geo, x, out, repeat=3)
+    _, times["winding numbers"] = warm_best(rows3d.classify, cage, geo, x, repeat=3)
+    base = times["one point at a time"]
+    for name, t in times.items():
+        print(f"kernel       {name:20s} {t:6.3f} s, {t / pairs * 1e9:6.1f} ns per pair "
+              f"({base / t:4.1f}x the one-point kernel)")
+    best = min(times["lanes, float64 rows"], times["lanes, float32 rows"]) / pairs * 1e9
+    print(f"goal         kernel <= 35 ns per pair: {'met' if best <= 35 else 'NOT met'} "
+          f"({best:.1f} ns)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=N_POINTS)
@@ -116,6 +146,8 @@ def main() -> int:
           f"(10V + 7F = {10 * len(v) + 7 * F} numbers per point)")
     del T
 
+    kernel_lines(v, f, x)
+
     g, tg = warm_best(us.green_coordinates, v, f, x)
     m, tm = warm_best(us.mean_value_coordinates, v, f, x)
     print(f"green        warm {tg:6.3f} s; max |sum phi - 1| = "
@@ -146,6 +178,9 @@ def main() -> int:
     print("fresh process float32 bind (kernels from the cache): bind call "
           + ", ".join(f"{b:.2f}" for b, _ in fresh) + " s; whole process "
           + ", ".join(f"{w:.2f}" for _, w in fresh) + " s")
+    quickest = min(b for b, _ in fresh)
+    print(f"goal         fresh float32 bind call < 0.4 s: "
+          f"{'met' if quickest < 0.4 else 'NOT met'} ({quickest:.2f} s)")
     return 0
 
 

@@ -37,7 +37,7 @@ from scene import HUGGING, hugging_asset
 
 from usd_somigliana.compression.build import TRUNCATION
 from usd_somigliana.geometry.cage import validate_cage
-from usd_somigliana.kernels import rows3d
+from usd_somigliana.kernels import lanes3d, rows3d
 
 NV, NF = 10, 7
 
@@ -81,7 +81,7 @@ def assembled(cage, geometry, faces_of_cage, x, faces):
     of the vertices they touch and their own face columns."""
     faces = np.sort(faces)
     terms = np.empty((len(x), 37 * len(faces)))
-    rows3d.somigliana_face_terms(cage, geometry, x, faces, terms)
+    lanes3d.somigliana_face_terms(cage, geometry, x, faces, terms)
     vertices, slot = np.unique(faces_of_cage[faces], return_inverse=True)
     slot = slot.reshape(-1, 3)
     out = np.zeros((len(x), NV * len(vertices) + NF * len(faces)))
@@ -110,7 +110,7 @@ def study(name, subdivisions, eta, leaf, face_leaf, tolerance, mesh_subdivisions
     pair(tree(x, np.arange(N), leaf), tree(cv[cf].mean(axis=1), np.arange(F), face_leaf),
          eta, blocks)
     sample = np.empty((min(N, 200), 37 * F))
-    rows3d.somigliana_face_terms(cage, geometry, x[:: max(1, N // 200)][:200],
+    lanes3d.somigliana_face_terms(cage, geometry, x[:: max(1, N // 200)][:200],
                                  np.arange(F), sample)
     threshold = TRUNCATION * tolerance * float(np.abs(sample).max())
     near = far_h = 0

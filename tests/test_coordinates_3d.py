@@ -100,6 +100,7 @@ def test_green_coordinates_reproduce_linear_functions(bound):
 
 def test_outside_points_sum_to_zero():
     """Outside the cage sum_i T_i = 0 (the kernel itself, without the inside check)."""
+    from usd_somigliana.kernels import lanes3d
     from usd_somigliana.kernels import rows3d as k3
 
     v, f = cages.icosphere(1)
@@ -108,7 +109,7 @@ def test_outside_points_sum_to_zero():
     d = rng.standard_normal((40, 3))
     x = d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(1.05, 4.0, (40, 1))
     out = np.empty((len(x), 10 * len(v) + 7 * len(f)))
-    k3.somigliana_chunk(cage, k3.face_geometry(cage), x, out)
+    lanes3d.somigliana_chunk(cage, k3.face_geometry(cage), x, out)
     from usd_somigliana.binding.objects import SomiglianaBinding
 
     T = SomiglianaBinding(cage=cage, points=x, data=out).vertex_matrices(0.3)
@@ -304,6 +305,7 @@ def test_face_terms_sum_to_the_rows_and_subsets_are_exact(name):
     """Each face's own kernel terms (per corner, then per face) summed into the corners'
     vertices are the full rows, and a subset of the faces gives the same numbers bit for bit
     (what a compressed bind computes for only the faces it needs)."""
+    from usd_somigliana.kernels import lanes3d
     from usd_somigliana.kernels import rows3d as k3
     from usd_somigliana.kinds import kind
 
@@ -319,7 +321,7 @@ def test_face_terms_sum_to_the_rows_and_subsets_are_exact(name):
     def terms(faces):
         if name == "somigliana":
             out = np.empty((len(x), 37 * len(faces)))
-            k3.somigliana_face_terms(cage, geo, x, faces, out)
+            lanes3d.somigliana_face_terms(cage, geo, x, faces, out)
             return out
         phi, psi = np.empty((len(x), 3 * len(faces))), np.empty((len(x), len(faces)))
         k3.green_face_terms(cage, geo, x, faces, phi, psi)

@@ -19,6 +19,26 @@ IDENTITY_RTOL = 1e-12
 #: there to better than 1e-9 (measured), far above round-off.
 QUADRATURE_FAR_RTOL = 1e-8
 
+#: The lanes kernel (kernels/lanes3d.py) against the one-point-at-a-time kernel, each stored
+#: number relative to the sum of the magnitudes of the face terms it adds up (the scale of its
+#: round-off: outside the cage and next to it those terms cancel): the two differ by the
+#: polynomial arctangent (within 3 ulps) and by where selects replace branches and fused
+#: multiply-adds fall. A face's terms come out of products with its hat gradients (1 / edge
+#: length) that cancel, so a term carries more than its own ulps: measured up to 2e-13, and
+#: the one-point kernel alone moved by as much between two processes (where the compiler's
+#: vector loops take their scalar path depends on the arrays' addresses).
+LANES_RTOL = 1e-12
+
+#: Winding numbers of points down to 1e-6 of the cage size from it (tests/cages.py's near
+#: points): the solid angle of a face the point nearly touches is ill-conditioned (its
+#: determinant cancels, relative error eps / distance), measured up to 2.6e-12 off 1 over
+#: 2,000 points (7.4e-12 with the C library's arctangent and per-point loops).
+WINDING_NEAR = 1e-11
+
+#: The polynomial arctangent against the C library's, in units in the last place of the
+#: result: measured 3 over 2 million pairs spread over 40 orders of magnitude.
+ATAN2_ULPS = 4
+
 #: Float32 evaluation (deformation default precision): sums of ~10V + 7F float32 products
 #: of size O(1) lose about sqrt(B) * 6e-8; relative to the cage size 1e-5 is safe.
 FLOAT32_EVAL = 1e-5

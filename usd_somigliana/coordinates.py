@@ -232,19 +232,22 @@ def block_rows(kind_name: str, cage_points, cage_faces, points, *,
     return out
 
 
-def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel):
+def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel,
+                any_dtype: bool = False):
     """Allocate ``(n, w)`` outputs of ``dtype`` and fill them chunk by chunk.
 
     ``kernel(start, stop, *outs)`` writes float64 rows of points start..stop into ``outs``
     (one C-contiguous float64 array per width). For float64 storage those are slices of the
     results; for float32 they are one reused float64 chunk buffer each, rounded into the
-    results, so the working set stays O(chunk) and the results take half the memory.
-    Progress (see :func:`usd_somigliana.util.progress.make_progress`) is reported after every
-    chunk.
+    results, so the working set stays O(chunk) and the results take half the memory. A
+    kernel that computes in float64 and rounds as it stores (``any_dtype``) gets slices of
+    the results in either dtype, so the results are written once. Progress (see
+    :func:`usd_somigliana.util.progress.make_progress`) is reported after every chunk.
     """
     outs = [populated_empty((n, w), dtype=dtype) for w in widths]
     step = _step(chunk_size, sum(widths))
-    scratch = None if dtype == np.float64 else [np.empty((min(step, n), w)) for w in widths]
+    direct = any_dtype or dtype == np.float64
+    scratch = None if direct else [np.empty((min(step, n), w)) for w in widths]
     report = make_progress(progress, n, label)
     for a, b in _chunks(n, step):
         check_terminated()
@@ -341,7 +344,7 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     >>> bool(np.allclose(T.sum(axis=1), np.eye(3)))
     True
     """
-    from .kernels import rows3d as k3
+    from .kernels import lanes3d
 
     dtype = check_dtype(dtype)
     tolerance = check_tolerance(tolerance)
@@ -351,7 +354,8 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
     cage, geo, pts, at, ext = _prepare_3d(cage_points, cage_faces, points, chunk_size, outside)
     (data,) = fill_chunks(pts.shape[0], [10 * cage.n_vertices + 7 * cage.n_faces], dtype,
                           chunk_size, progress, "somigliana bind",
-                          lambda a, b, out: k3.somigliana_chunk(cage, geo, at[a:b], out))
+                          lambda a, b, out: lanes3d.somigliana_chunk(cage, geo, at[a:b], out),
+                          any_dtype=True)
     return _extended(SomiglianaBinding(cage=cage, points=pts, data=data), ext)
 
 

@@ -15,9 +15,9 @@ import numpy as np
 
 def somigliana_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
     """Write the (m, 10 V + 7 F) float64 Somigliana rows of ``points`` into ``out``."""
-    from ..kernels import rows3d as k3
+    from ..kernels import lanes3d
 
-    k3.somigliana_chunk(cage, geo, points, out)
+    lanes3d.somigliana_chunk(cage, geo, points, out)
 
 
 def green_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
@@ -41,10 +41,10 @@ def mean_value_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
 def somigliana_face_terms(cage, geo, points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(m, 37 len(faces)) Somigliana terms of sorted ``faces`` at ``points`` (3 corners x
     10 vertex fields, then 7 face fields, per face)."""
-    from ..kernels import rows3d as k3
+    from ..kernels import lanes3d
 
     out = np.empty((len(points), 37 * len(faces)))
-    k3.somigliana_face_terms(cage, geo, points, faces, out)
+    lanes3d.somigliana_face_terms(cage, geo, points, faces, out)
     return out
 
 

@@ -1,7 +1,7 @@
 """Compressed leaves computed from a sample of their entries (Somigliana and Green kinds).
 
 A leaf's rows are sums of each cage face's own terms (its three corners' vertex terms and
-its face terms; :func:`usd_somigliana.kernels.rows3d.somigliana_face_terms`). The terms of a
+its face terms; :func:`usd_somigliana.kernels.lanes3d.somigliana_face_terms`). The terms of a
 face far from the leaf, compared with the leaf's size, are smooth over the leaf, and the
 far terms of all faces span nearly the same few functions of the point there: a few far
 faces' terms span them all, and their values at a few well-chosen points determine them

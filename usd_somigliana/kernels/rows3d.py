@@ -7,12 +7,18 @@ the face are shared: the distance from the point to every cage vertex is compute
 every 1D edge integral (f2, E3, E3s, E3ss, ER) once per undirected edge, for the two faces
 that use it.
 
+The Somigliana rows here go one point at a time: binds use the same per-face closed forms
+(``face_terms`` and what it calls) in SIMD lanes, from :mod:`.lanes3d`, and these rows are what
+that kernel is tested against. The winding numbers run in lanes here (``_classify_block``),
+with the polynomial arctangent ``atan2_poly``.
+
 Nothing here is compiled at import: the numba functions compile on first call (or load from
 their on-disk cache).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +38,77 @@ INV_8PI = 1.0 / (8.0 * np.pi)
 #: is ill-conditioned (error eps * L / distance); split at the shared foot point, the two
 #: faces of the edge make opposite errors that cancel, so sum_f Omega_f = 4 pi to round-off.
 SPLIT_RATIO2 = 0.1 ** 2
+
+#: Points per block of the kernels that run in SIMD lanes (the rows in lanes3d, the winding
+#: numbers here): the stride of the lane axis of their scratch. Blocks of 32 let the
+#: compiler run 8-wide vectors several times per loop; blocks of 8 and 16 measured 1.3x and
+#: 1.1x slower per (point, face) pair on the paper's scene, and a block's scratch (about
+#: (10 V + 7 F) * 256 bytes) still sits in a core's cache. A block's lanes past the last point
+#: are not computed.
+LANES = 32
+
+#: (atan(sqrt z) / sqrt z - 1) / z = -1/3 + z/5 - ... on 0 <= z <= tan(pi/8)^2: the least
+#: squares fit of degree 11 on 400 Chebyshev nodes (computed with 40 digits), largest error
+#: 1.9e-17 there. ``atan2_poly`` is within 3 units in the last place of the C library's.
+ATAN_POLY = (-0.3333333333333333, 0.1999999999999981, -0.14285714285661172,
+             0.11111111105277102, -0.09090908759150944, 0.07692296528186224,
+             -0.06666427474809959, 0.05878957114602006, -0.05230650466327199,
+             0.04552443484766285, -0.0345913892781874, 0.01630779074543549)
+_A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7, _A8, _A9, _A10, _A11 = ATAN_POLY
+TAN_PI_8 = math.sqrt(2.0) - 1.0
+
+
+@njit(cache=True, inline="always", fastmath=FM, error_model="numpy")
+def atan2_poly(y, x):
+    """atan2(y, x) without a branch: reduced to atan(r), |r| <= tan(pi/8), by the octant
+    symmetries, then a polynomial."""
+    ax = abs(x)
+    ay = abs(y)
+    swap = ay > ax
+    hi = ay if swap else ax
+    lo = ax if swap else ay
+    t = lo / hi if hi > 0.0 else 0.0
+    big = t > TAN_PI_8
+    r = (t - 1.0) / (t + 1.0) if big else t          # atan t = pi/4 + atan r
+    z = r * r
+    p = _A11
+    p = p * z + _A10
+    p = p * z + _A9
+    p = p * z + _A8
+    p = p * z + _A7
+    p = p * z + _A6
+    p = p * z + _A5
+    p = p * z + _A4
+    p = p * z + _A3
+    p = p * z + _A2
+    p = p * z + _A1
+    p = p * z + _A0
+    a = r + r * z * p
+    a = a + 0.25 * np.pi if big else a
+    a = 0.5 * np.pi - a if swap else a
+    a = np.pi - a if math.copysign(1.0, x) < 0.0 else a      # x = -0 included, as in C
+    return math.copysign(a, y)
+
+
+@njit(cache=True, fastmath=FM, error_model="numpy")
+def atan2_array(y, x, out):
+    """``out = atan2_poly(y, x)`` over 1-D arrays (for the tests)."""
+    for i in range(y.shape[0]):
+        out[i] = atan2_poly(y[i], x[i])
+
+
+@njit(cache=True, error_model="numpy")
+def solid_angle_lanes(d0x, d0y, d0z, r0, d1x, d1y, d1z, r1, d2x, d2y, d2z, r2):
+    """Van Oosterom & Strackee as _solid_angle, with the polynomial arctangent and no branch.
+    Not fused into multiply-adds (nor inlined before the compiler's own inlining, which keeps
+    that): the determinant of a point near a face plane cancels, and fused products round
+    it 10x worse there."""
+    det = (d0x * (d1y * d2z - d1z * d2y) + d0y * (d1z * d2x - d1x * d2z)
+           + d0z * (d1x * d2y - d1y * d2x))
+    den = (r0 * r1 * r2 + (d0x * d1x + d0y * d1y + d0z * d1z) * r2
+           + (d0x * d2x + d0y * d2y + d0z * d2z) * r1 + (d1x * d2x + d1y * d2y + d1z * d2z) * r0)
+    w = 2.0 * atan2_poly(det, den)
+    return 0.0 if (det == 0.0) & (den <= 0.0) else w
 
 
 @dataclass(frozen=True)
@@ -153,7 +230,7 @@ def _point_distances(x, pts, d, R):
 
 
 @njit(cache=True, fastmath=FM)
-def _edge_integrals(d, R, edges, edge_dir, edge_len, full, eq):
+def edge_integrals(d, R, edges, edge_dir, edge_len, full, eq):
     """1D integrals along every undirected edge, from its first to its second vertex.
 
     eq[e] = f2, E3, E3s, E3ss, ER, R+ - R-  (s the arclength from the foot of the point),
@@ -216,7 +293,189 @@ def _edge_integrals(d, R, edges, edge_dir, edge_len, full, eq):
         eq[e, 5] = dR
 
 
-@njit(cache=True, parallel=True, nogil=True, fastmath=FM)
+@njit(cache=True, inline="always", fastmath=FM, error_model="numpy")
+def edge_terms(h, t, f2, E3, E3s, E3ss, dR, tx, ty, mx, my):
+    """One face edge's share of the 20 in-plane sums of docs/theory.md section 4 (``E3s`` and
+    ``dR`` carry the edge's orientation in the face): K0, I1 (2), I2 (4), A1 (2), J2 (4), J0,
+    then sum m_a (t^2 m_b m_c hE3 + t (m_b tau_c + tau_b m_c) hE3s + tau_b tau_c hE3ss) for
+    (a, bc) = (x, xx), (x, xy), (x, yy), (y, xx), (y, xy), (y, yy)."""
+    hE3 = h * E3
+    hE3s = h * E3s
+    hE3ss = h * E3ss
+    vx = t * mx * f2 + tx * dR
+    vy = t * my * f2 + ty * dR
+    wx = t * mx * hE3 + tx * hE3s
+    wy = t * my * hE3 + ty * hE3s
+    tt = t * t * hE3
+    cxx = tt * mx * mx + 2.0 * t * mx * tx * hE3s + tx * tx * hE3ss
+    cxy = tt * mx * my + t * (mx * ty + tx * my) * hE3s + tx * ty * hE3ss
+    cyy = tt * my * my + 2.0 * t * my * ty * hE3s + ty * ty * hE3ss
+    return (t * f2, -mx * f2, -my * f2, -mx * vx, -mx * vy, -my * vx, -my * vy,
+            -mx * hE3, -my * hE3, -mx * wx, -mx * wy, -my * wx, -my * wy, t * hE3,
+            -mx * cxx, -mx * cxy, -mx * cyy, -my * cxx, -my * cxy, -my * cyy)
+
+
+@njit(cache=True, inline="always", fastmath=FM)
+def _rotate_sym(u, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn):
+    """Q^T L Q for a symmetric L given in the face frame; ``u`` the 9 entries of Q row by row
+    (rows u1, u2, n). Returns the global xx, yy, zz, xy, xz, yz entries."""
+    w00 = Lxx * u[0] + Lxy * u[3] + Lxn * u[6]
+    w01 = Lxx * u[1] + Lxy * u[4] + Lxn * u[7]
+    w02 = Lxx * u[2] + Lxy * u[5] + Lxn * u[8]
+    w10 = Lxy * u[0] + Lyy * u[3] + Lyn * u[6]
+    w11 = Lxy * u[1] + Lyy * u[4] + Lyn * u[7]
+    w12 = Lxy * u[2] + Lyy * u[5] + Lyn * u[8]
+    w20 = Lxn * u[0] + Lyn * u[3] + Lnn * u[6]
+    w21 = Lxn * u[1] + Lyn * u[4] + Lnn * u[7]
+    w22 = Lxn * u[2] + Lyn * u[5] + Lnn * u[8]
+    return (u[0] * w00 + u[3] * w10 + u[6] * w20, u[1] * w01 + u[4] * w11 + u[7] * w21,
+            u[2] * w02 + u[5] * w12 + u[8] * w22, u[0] * w01 + u[3] * w11 + u[6] * w21,
+            u[0] * w02 + u[3] * w12 + u[6] * w22, u[1] * w02 + u[4] * w12 + u[7] * w22)
+
+
+@njit(cache=True, inline="always", fastmath=FM, error_model="numpy")
+def _corner_write(dst, col, r, alpha, gx, gy, omega, hI1x, hI1y, I1x, I1y, I2xx, I2s, I2yy, u,
+                  a, b, c):
+    """The 10 numbers of one face corner (hat function alpha, in-plane gradient g) into
+    ``dst[r:r + 10, col]``: its scalar, w = (alpha I1 + I2 g) x n / 4pi, and its Sigma."""
+    ax = alpha * I1x + I2xx * gx + I2s * gy
+    ay = alpha * I1y + I2s * gx + I2yy * gy
+    al = alpha * INV_4PI
+    bx = gx * INV_4PI
+    by = gy * INV_4PI
+    dst[r, col] = (alpha * omega - (gx * hI1x + gy * hI1y)) * INV_4PI
+    dst[r + 1, col] = (ay * u[0] - ax * u[3]) * INV_4PI
+    dst[r + 2, col] = (ay * u[1] - ax * u[4]) * INV_4PI
+    dst[r + 3, col] = (ay * u[2] - ax * u[5]) * INV_4PI
+    for k in range(6):
+        dst[r + 4 + k, col] = al * a[k] + bx * b[k] + by * c[k]
+
+
+@njit(cache=True, inline="always", fastmath=FM, error_model="numpy")
+def face_write(dst, col, u, g, h, omega, px, py, s0, s1, s2):
+    """One face's 37 numbers at one point into ``dst[0:37, col]``: its 7 face numbers, then
+    10 per corner. ``u`` the face frame (9), ``g`` the corners' hat gradients (6), (px, py, h)
+    the point in the face frame, ``omega`` the face's solid angle, s0..s2 its edges' sums."""
+    ah = abs(h)
+    aw = abs(omega)
+    K0 = -ah * aw + s0[0] + s1[0] + s2[0]
+    I1x = s0[1] + s1[1] + s2[1]
+    I1y = s0[2] + s1[2] + s2[2]
+    # I2 = K0 I - sum m (t m f2 + tau dR)^T
+    I2xx = s0[3] + s1[3] + s2[3] + K0
+    I2s = 0.5 * (s0[4] + s1[4] + s2[4] + s0[5] + s1[5] + s2[5])
+    I2yy = s0[6] + s1[6] + s2[6] + K0
+    A1x = s0[7] + s1[7] + s2[7]
+    A1y = s0[8] + s1[8] + s2[8]
+    J2xx = -omega + s0[9] + s1[9] + s2[9]
+    J2s = 0.5 * (s0[10] + s1[10] + s2[10] + s0[11] + s1[11] + s2[11])
+    J2yy = -omega + s0[12] + s1[12] + s2[12]
+    J0 = -omega + s0[13] + s1[13] + s2[13]
+    hI1x = h * I1x
+    hI1y = h * I1y
+    # J3[a][b][c] + delta_ab h I1_c + delta_ac h I1_b (j3yxx and j3xyy receive no delta term)
+    j3xxx = s0[14] + s1[14] + s2[14] + 2.0 * hI1x
+    j3xxy = s0[15] + s1[15] + s2[15] + hI1y
+    j3xyy = s0[16] + s1[16] + s2[16]
+    j3yxx = s0[17] + s1[17] + s2[17]
+    j3yxy = s0[18] + s1[18] + s2[18] + hI1x
+    j3yyy = s0[19] + s1[19] + s2[19] + 2.0 * hI1y
+    # face terms: psi and Hb = (K0 I - M) / 8pi, M = int r r^T / R^3, in the face frame:
+    # in-plane I2, in-plane/normal -h I1, normal/normal |h||Omega|
+    dst[0, col] = K0 * INV_4PI
+    gf = _rotate_sym(u, (K0 - I2xx) * INV_8PI, (K0 - I2yy) * INV_8PI, (K0 - ah * aw) * INV_8PI,
+                     -I2s * INV_8PI, hI1x * INV_8PI, hI1y * INV_8PI)
+    for k in range(6):
+        dst[1 + k, col] = gf[k]
+    # Sigma_k (local) = alpha_k M0 + g_kx Mx + g_ky My, each rotated once per face: in-plane
+    # alpha J2 + J3 g ; in-plane/normal -h (alpha A1 + J2 g) ; normal/normal alpha J0 + h^2 g.A1
+    a = _rotate_sym(u, J2xx, J2yy, J0, J2s, -h * A1x, -h * A1y)
+    b = _rotate_sym(u, j3xxx, j3yxy, h * h * A1x, 0.5 * (j3xxy + j3yxx), -h * J2xx, -h * J2s)
+    c = _rotate_sym(u, j3xxy, j3yyy, h * h * A1y, 0.5 * (j3xyy + j3yxy), -h * J2s, -h * J2yy)
+    _corner_write(dst, col, 7, 1.0 + g[0] * px + g[1] * py, g[0], g[1], omega, hI1x, hI1y,
+                  I1x, I1y, I2xx, I2s, I2yy, u, a, b, c)
+    _corner_write(dst, col, 17, g[2] * px + g[3] * py, g[2], g[3], omega, hI1x, hI1y,
+                  I1x, I1y, I2xx, I2s, I2yy, u, a, b, c)
+    _corner_write(dst, col, 27, g[4] * px + g[5] * py, g[4], g[5], omega, hI1x, hI1y,
+                  I1x, I1y, I2xx, I2s, I2yy, u, a, b, c)
+
+
+@njit(cache=True)
+def face_constants(f, frame, grad, loc, etau, em):
+    """Face f's constants as tuples: its frame (9), hat gradients (6), corner locations (6),
+    and per edge (tau, m) (12)."""
+    u = (frame[f, 0, 0], frame[f, 0, 1], frame[f, 0, 2], frame[f, 1, 0], frame[f, 1, 1],
+         frame[f, 1, 2], frame[f, 2, 0], frame[f, 2, 1], frame[f, 2, 2])
+    g = (grad[f, 0, 0], grad[f, 0, 1], grad[f, 1, 0], grad[f, 1, 1], grad[f, 2, 0], grad[f, 2, 1])
+    lc = (loc[f, 0, 0], loc[f, 0, 1], loc[f, 1, 0], loc[f, 1, 1], loc[f, 2, 0], loc[f, 2, 1])
+    tm = (etau[f, 0, 0], etau[f, 0, 1], em[f, 0, 0], em[f, 0, 1], etau[f, 1, 0], etau[f, 1, 1],
+          em[f, 1, 0], em[f, 1, 1], etau[f, 2, 0], etau[f, 2, 1], em[f, 2, 0], em[f, 2, 1])
+    return u, g, lc, tm
+
+
+@njit(cache=True, fastmath=FM, error_model="numpy")
+def face_terms(f, faces, face_edges, face_sign, frame, loc, grad, etau, em, edge_len, d, R, eq,
+               dst, col):
+    """Face f's 37 numbers at one point (``d``, ``R``, ``eq`` its scratch from
+    _point_distances and edge_integrals) into ``dst[0:37, col]``, split at the foot of the
+    point on a nearby edge (see edge_integrals)."""
+    i0 = faces[f, 0]
+    omega = _face_solid_angle(f, faces, face_edges, d, R, eq)
+    # local coordinates of x: p = ((x - t0).u1, (x - t0).u2), h = (x - t0).n
+    js = -1
+    for j in range(3):
+        if eq[face_edges[f, j], 6] != 0.0:
+            js = j
+            break
+    t_split = 0.0
+    if js < 0:
+        px = -(d[i0, 0] * frame[f, 0, 0] + d[i0, 1] * frame[f, 0, 1] + d[i0, 2] * frame[f, 0, 2])
+        py = -(d[i0, 0] * frame[f, 1, 0] + d[i0, 1] * frame[f, 1, 1] + d[i0, 2] * frame[f, 1, 2])
+        h = -(d[i0, 0] * frame[f, 2, 0] + d[i0, 1] * frame[f, 2, 1] + d[i0, 2] * frame[f, 2, 2])
+    else:
+        # Close to the interior of edge js: take x = c - (c - x) with c the foot on that edge,
+        # so h and t of that edge come from the shared vector c - x and the two faces of the
+        # edge see one consistent point (their singular terms cancel).
+        es = face_edges[f, js]
+        sigma = eq[es, 11] if face_sign[f, js] > 0 else edge_len[es] - eq[es, 11]
+        dcu = eq[es, 7] * frame[f, 0, 0] + eq[es, 8] * frame[f, 0, 1] + eq[es, 9] * frame[f, 0, 2]
+        dcv = eq[es, 7] * frame[f, 1, 0] + eq[es, 8] * frame[f, 1, 1] + eq[es, 9] * frame[f, 1, 2]
+        h = -(eq[es, 7] * frame[f, 2, 0] + eq[es, 8] * frame[f, 2, 1] + eq[es, 9] * frame[f, 2, 2])
+        px = loc[f, js, 0] + sigma * etau[f, js, 0] - dcu
+        py = loc[f, js, 1] + sigma * etau[f, js, 1] - dcv
+        t_split = dcu * em[f, js, 0] + dcv * em[f, js, 1]
+    u, g, lc, tm = face_constants(f, frame, grad, loc, etau, em)
+    e0 = face_edges[f, 0]
+    e1 = face_edges[f, 1]
+    e2 = face_edges[f, 2]
+    g0 = float(face_sign[f, 0])
+    g1 = float(face_sign[f, 1])
+    g2 = float(face_sign[f, 2])
+    t0 = t_split if js == 0 else (lc[0] - px) * tm[2] + (lc[1] - py) * tm[3]
+    t1 = t_split if js == 1 else (lc[2] - px) * tm[6] + (lc[3] - py) * tm[7]
+    t2 = t_split if js == 2 else (lc[4] - px) * tm[10] + (lc[5] - py) * tm[11]
+    s0 = edge_terms(h, t0, eq[e0, 0], eq[e0, 1], g0 * eq[e0, 2], eq[e0, 3], g0 * eq[e0, 5],
+                     tm[0], tm[1], tm[2], tm[3])
+    s1 = edge_terms(h, t1, eq[e1, 0], eq[e1, 1], g1 * eq[e1, 2], eq[e1, 3], g1 * eq[e1, 5],
+                     tm[4], tm[5], tm[6], tm[7])
+    s2 = edge_terms(h, t2, eq[e2, 0], eq[e2, 1], g2 * eq[e2, 2], eq[e2, 3], g2 * eq[e2, 5],
+                     tm[8], tm[9], tm[10], tm[11])
+    face_write(dst, col, u, g, h, omega, px, py, s0, s1, s2)
+
+
+@njit(cache=True)
+def add_face(row, fo, fcol, base, slots, f):
+    """Set face f's 7 numbers and add its corners' 10 numbers each (``fo[:, fcol]``) into a
+    row (``base`` where its face numbers start)."""
+    for k in range(7):
+        row[base + k] = fo[k, fcol]
+    for c in range(3):
+        vb = 10 * slots[f, c]
+        for k in range(10):
+            row[vb + k] += fo[7 + 10 * c + k, fcol]
+
+
+@njit(cache=True, parallel=True, nogil=True, fastmath=FM, error_model="numpy")
 def _somigliana_kernel(pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc, grad,
                        etau, em, edge_dir, edge_len, out):
     V = pts.shape[0]
@@ -224,202 +483,19 @@ def _somigliana_kernel(pts, x_all, faces, slots, edges, face_edges, face_sign, f
     E = edges.shape[0]
     off = out.shape[1] - 7 * F           # 10 numbers per vertex slot, then 7 per face
     for q in prange(x_all.shape[0]):
-        x = x_all[q]
         d = np.empty((V, 3))
         R = np.empty(V)
         eq = np.empty((E, 12))
-        _point_distances(x, pts, d, R)
-        _edge_integrals(d, R, edges, edge_dir, edge_len, True, eq)
+        fo = np.empty((37, 1))
+        _point_distances(x_all[q], pts, d, R)
+        edge_integrals(d, R, edges, edge_dir, edge_len, True, eq)
         row = out[q]
         for k in range(off):
             row[k] = 0.0
         for f in range(F):
-            i0 = faces[f, 0]
-            omega = _face_solid_angle(f, faces, face_edges, d, R, eq)
-            # local coordinates of x: p = ((x - t0).u1, (x - t0).u2), h = (x - t0).n
-            js = -1
-            for j in range(3):
-                if eq[face_edges[f, j], 6] != 0.0:
-                    js = j
-                    break
-            if js < 0:
-                px = -(d[i0, 0] * frame[f, 0, 0] + d[i0, 1] * frame[f, 0, 1]
-                       + d[i0, 2] * frame[f, 0, 2])
-                py = -(d[i0, 0] * frame[f, 1, 0] + d[i0, 1] * frame[f, 1, 1]
-                       + d[i0, 2] * frame[f, 1, 2])
-                h = -(d[i0, 0] * frame[f, 2, 0] + d[i0, 1] * frame[f, 2, 1]
-                      + d[i0, 2] * frame[f, 2, 2])
-            else:
-                # Close to the interior of edge js: take x = c - (c - x) with c the foot on that
-                # edge, so h and t of that edge come from the shared vector c - x and the two
-                # faces of the edge see one consistent point (their singular terms cancel).
-                es = face_edges[f, js]
-                sigma = eq[es, 11] if face_sign[f, js] > 0 else edge_len[es] - eq[es, 11]
-                dcu = eq[es, 7] * frame[f, 0, 0] + eq[es, 8] * frame[f, 0, 1] + eq[es, 9] * frame[f, 0, 2]
-                dcv = eq[es, 7] * frame[f, 1, 0] + eq[es, 8] * frame[f, 1, 1] + eq[es, 9] * frame[f, 1, 2]
-                h = -(eq[es, 7] * frame[f, 2, 0] + eq[es, 8] * frame[f, 2, 1]
-                      + eq[es, 9] * frame[f, 2, 2])
-                px = loc[f, js, 0] + sigma * etau[f, js, 0] - dcu
-                py = loc[f, js, 1] + sigma * etau[f, js, 1] - dcv
-                t_split = dcu * em[f, js, 0] + dcv * em[f, js, 1]
-            hI0 = -omega
-            ah = abs(h)
-            aw = abs(omega)
-            K0 = -ah * aw
-            I1x = 0.0
-            I1y = 0.0
-            I2xx = 0.0
-            I2xy = 0.0
-            I2yx = 0.0
-            I2yy = 0.0
-            A1x = 0.0
-            A1y = 0.0
-            J2xx = hI0
-            J2xy = 0.0
-            J2yx = 0.0
-            J2yy = hI0
-            J0 = hI0
-            # J3[a][b][c] for a, b, c in {x, y}: 8 entries accumulated explicitly
-            j3xxx = 0.0
-            j3xxy = 0.0
-            j3xyy = 0.0
-            j3yxx = 0.0
-            j3yxy = 0.0
-            j3yyy = 0.0
-            for j in range(3):
-                e = face_edges[f, j]
-                sg = face_sign[f, j]
-                f2 = eq[e, 0]
-                hE3 = h * eq[e, 1]
-                hE3s = h * sg * eq[e, 2]
-                hE3ss = h * eq[e, 3]
-                dR = sg * eq[e, 5]
-                tx = etau[f, j, 0]
-                ty = etau[f, j, 1]
-                mx = em[f, j, 0]
-                my = em[f, j, 1]
-                if j == js:
-                    t = t_split
-                else:
-                    t = (loc[f, j, 0] - px) * mx + (loc[f, j, 1] - py) * my
-                K0 += t * f2
-                I1x -= mx * f2
-                I1y -= my * f2
-                # I2 = K0 I - sum m (t m f2 + tau dR)^T   (K0 I added after the loop)
-                vx = t * mx * f2 + tx * dR
-                vy = t * my * f2 + ty * dR
-                I2xx -= mx * vx
-                I2xy -= mx * vy
-                I2yx -= my * vx
-                I2yy -= my * vy
-                A1x -= mx * hE3
-                A1y -= my * hE3
-                wx = t * mx * hE3 + tx * hE3s
-                wy = t * my * hE3 + ty * hE3s
-                J2xx -= mx * wx
-                J2xy -= mx * wy
-                J2yx -= my * wx
-                J2yy -= my * wy
-                J0 += t * hE3
-                # sum over edges of m_a (t^2 m_b m_c hE3 + t (m_b tau_c + tau_b m_c) hE3s
-                #                         + tau_b tau_c hE3ss), needed for bc = xx, xy, yy
-                tt = t * t * hE3
-                cxx = tt * mx * mx + 2.0 * t * mx * tx * hE3s + tx * tx * hE3ss
-                cxy = tt * mx * my + t * (mx * ty + tx * my) * hE3s + tx * ty * hE3ss
-                cyy = tt * my * my + 2.0 * t * my * ty * hE3s + ty * ty * hE3ss
-                j3xxx -= mx * cxx
-                j3xxy -= mx * cxy
-                j3xyy -= mx * cyy
-                j3yxx -= my * cxx
-                j3yxy -= my * cxy
-                j3yyy -= my * cyy
-            I2xx += K0
-            I2yy += K0
-            I2s = 0.5 * (I2xy + I2yx)
-            J2s = 0.5 * (J2xy + J2yx)
-            hI1x = h * I1x
-            hI1y = h * I1y
-            # + delta_ab h I1_c + delta_ac h I1_b
-            j3xxx += 2.0 * hI1x
-            j3xxy += hI1y
-            j3yxy += hI1x
-            j3yyy += 2.0 * hI1y
-            # (j3yxx and j3xyy receive no delta term)
-
-            # ---- face terms: psi and Hb = (K0 I - M) / 8pi, M = int r r^T / R^3 ----
-            # M local: in-plane I2, in-plane/normal -h I1, normal/normal |h||Omega|
-            Lxx = (K0 - I2xx) * INV_8PI
-            Lyy = (K0 - I2yy) * INV_8PI
-            Lnn = (K0 - ah * aw) * INV_8PI
-            Lxy = -I2s * INV_8PI
-            Lxn = hI1x * INV_8PI
-            Lyn = hI1y * INV_8PI
-            u = frame[f]
-            base = off + 7 * f
-            row[base] = K0 * INV_4PI
-            g0, g1, g2, g3, g4, g5 = _rotate_sym(u, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn)
-            row[base + 1] = g0
-            row[base + 2] = g1
-            row[base + 3] = g2
-            row[base + 4] = g3
-            row[base + 5] = g4
-            row[base + 6] = g5
-            # Sigma_k (local) = alpha_k M0 + g_kx Mx + g_ky My, each rotated once per face:
-            # in-plane alpha J2 + J3 g ; in-plane/normal -h (alpha A1 + J2 g) ;
-            # normal/normal alpha J0 + h^2 g.A1
-            a0, a1, a2, a3, a4, a5 = _rotate_sym(u, J2xx, J2yy, J0, J2s, -h * A1x, -h * A1y)
-            b0, b1, b2, b3, b4, b5 = _rotate_sym(u, j3xxx, j3yxy, h * h * A1x, 0.5 * (j3xxy + j3yxx), -h * J2xx,
-                             -h * J2s)
-            c0, c1, c2, c3, c4, c5 = _rotate_sym(u, j3xxy, j3yyy, h * h * A1y, 0.5 * (j3xyy + j3yxy), -h * J2s,
-                             -h * J2yy)
-
-            # ---- vertex terms ----
-            for k in range(3):
-                gx = grad[f, k, 0]
-                gy = grad[f, k, 1]
-                alpha = (1.0 if k == 0 else 0.0) + gx * px + gy * py
-                vb = 10 * slots[f, k]
-                row[vb] += (alpha * omega - (gx * hI1x + gy * hI1y)) * INV_4PI
-                # a (in-plane) = alpha I1 + I2 g ;  w = a x n / 4pi = (a_y u1 - a_x u2) / 4pi
-                ax = alpha * I1x + I2xx * gx + I2s * gy
-                ay = alpha * I1y + I2s * gx + I2yy * gy
-                for c in range(3):
-                    row[vb + 1 + c] += (ay * frame[f, 0, c] - ax * frame[f, 1, c]) * INV_4PI
-                al = alpha * INV_4PI
-                bx = gx * INV_4PI
-                by = gy * INV_4PI
-                row[vb + 4] += al * a0 + bx * b0 + by * c0
-                row[vb + 5] += al * a1 + bx * b1 + by * c1
-                row[vb + 6] += al * a2 + bx * b2 + by * c2
-                row[vb + 7] += al * a3 + bx * b3 + by * c3
-                row[vb + 8] += al * a4 + bx * b4 + by * c4
-                row[vb + 9] += al * a5 + bx * b5 + by * c5
-
-
-@njit(cache=True, inline="always", fastmath=FM)
-def _rotate_sym(u, Lxx, Lyy, Lnn, Lxy, Lxn, Lyn):
-    """Q^T L Q for a symmetric L given in the face frame (Q rows u1, u2, n = u[0..2]).
-
-    Returns the global xx, yy, zz, xy, xz, yz entries as a tuple (no allocation).
-    """
-    # W = L Q (rows a = x, y, n of the local frame; columns c = global x, y, z)
-    w00 = Lxx * u[0, 0] + Lxy * u[1, 0] + Lxn * u[2, 0]
-    w01 = Lxx * u[0, 1] + Lxy * u[1, 1] + Lxn * u[2, 1]
-    w02 = Lxx * u[0, 2] + Lxy * u[1, 2] + Lxn * u[2, 2]
-    w10 = Lxy * u[0, 0] + Lyy * u[1, 0] + Lyn * u[2, 0]
-    w11 = Lxy * u[0, 1] + Lyy * u[1, 1] + Lyn * u[2, 1]
-    w12 = Lxy * u[0, 2] + Lyy * u[1, 2] + Lyn * u[2, 2]
-    w20 = Lxn * u[0, 0] + Lyn * u[1, 0] + Lnn * u[2, 0]
-    w21 = Lxn * u[0, 1] + Lyn * u[1, 1] + Lnn * u[2, 1]
-    w22 = Lxn * u[0, 2] + Lyn * u[1, 2] + Lnn * u[2, 2]
-    # G = Q^T W
-    gxx = u[0, 0] * w00 + u[1, 0] * w10 + u[2, 0] * w20
-    gyy = u[0, 1] * w01 + u[1, 1] * w11 + u[2, 1] * w21
-    gzz = u[0, 2] * w02 + u[1, 2] * w12 + u[2, 2] * w22
-    gxy = u[0, 0] * w01 + u[1, 0] * w11 + u[2, 0] * w21
-    gxz = u[0, 0] * w02 + u[1, 0] * w12 + u[2, 0] * w22
-    gyz = u[0, 1] * w02 + u[1, 1] * w12 + u[2, 1] * w22
-    return gxx, gyy, gzz, gxy, gxz, gyz
+            face_terms(f, faces, face_edges, face_sign, frame, loc, grad, etau, em, edge_len,
+                       d, R, eq, fo, 0)
+            add_face(row, fo, 0, off + 7 * f, slots, f)
 
 
 @njit(cache=True, parallel=True, nogil=True)
@@ -434,7 +510,7 @@ def _green_kernel(pts, x_all, faces, slots, edges, face_edges, frame, loc, grad,
         R = np.empty(V)
         eq = np.empty((E, 12))
         _point_distances(x, pts, d, R)
-        _edge_integrals(d, R, edges, edge_dir, edge_len, False, eq)
+        edge_integrals(d, R, edges, edge_dir, edge_len, False, eq)
         for v in range(phi.shape[1]):
             phi[q, v] = 0.0
         for f in range(F):
@@ -461,46 +537,59 @@ def _green_kernel(pts, x_all, faces, slots, edges, face_edges, frame, loc, grad,
                 phi[q, slots[f, k]] += (alpha * omega - h * (gx * I1x + gy * I1y)) * INV_4PI
 
 
+@njit(cache=True, fastmath=FM, error_model="numpy")
+def _classify_block(q0, pts, x_all, faces, frame, grad, eps, winding, on_cage):
+    """Winding numbers and on-cage flags of points q0 .. q0 + LANES, in lanes (see lanes3d)."""
+    n = min(LANES, x_all.shape[0] - q0)
+    xs = np.empty((3, LANES))
+    w = np.zeros(LANES)
+    on = np.zeros(LANES)
+    for lane in range(n):
+        for c in range(3):
+            xs[c, lane] = x_all[q0 + lane, c]
+    for f in range(faces.shape[0]):
+        a = pts[faces[f, 0]]
+        b = pts[faces[f, 1]]
+        c = pts[faces[f, 2]]
+        ax, ay, az, bx, by, bz, cx, cy, cz = a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2]
+        u = frame[f]
+        g = grad[f]
+        u0x, u0y, u0z, u1x, u1y, u1z = u[0, 0], u[0, 1], u[0, 2], u[1, 0], u[1, 1], u[1, 2]
+        nx, ny, nz = u[2, 0], u[2, 1], u[2, 2]
+        g0x, g0y, g1x, g1y, g2x, g2y = g[0, 0], g[0, 1], g[1, 0], g[1, 1], g[2, 0], g[2, 1]
+        # alpha_k / |g_k| is the signed distance to the edge opposite corner k
+        m0 = -eps * math.sqrt(g0x * g0x + g0y * g0y)
+        m1 = -eps * math.sqrt(g1x * g1x + g1y * g1y)
+        m2 = -eps * math.sqrt(g2x * g2x + g2y * g2y)
+        for lane in range(n):
+            d0x = ax - xs[0, lane]
+            d0y = ay - xs[1, lane]
+            d0z = az - xs[2, lane]
+            d1x = bx - xs[0, lane]
+            d1y = by - xs[1, lane]
+            d1z = bz - xs[2, lane]
+            d2x = cx - xs[0, lane]
+            d2y = cy - xs[1, lane]
+            d2z = cz - xs[2, lane]
+            w[lane] += solid_angle_lanes(
+                d0x, d0y, d0z, np.sqrt(d0x * d0x + d0y * d0y + d0z * d0z),
+                d1x, d1y, d1z, np.sqrt(d1x * d1x + d1y * d1y + d1z * d1z),
+                d2x, d2y, d2z, np.sqrt(d2x * d2x + d2y * d2y + d2z * d2z))
+            h = -(d0x * nx + d0y * ny + d0z * nz)
+            px = -(d0x * u0x + d0y * u0y + d0z * u0z)
+            py = -(d0x * u1x + d0y * u1y + d0z * u1z)
+            hit = ((abs(h) <= eps) & (1.0 + g0x * px + g0y * py >= m0)
+                   & (g1x * px + g1y * py >= m1) & (g2x * px + g2y * py >= m2))
+            on[lane] = 1.0 if hit else on[lane]
+    for lane in range(n):
+        winding[q0 + lane] = w[lane] * INV_4PI
+        on_cage[q0 + lane] = on[lane] != 0.0
+
+
 @njit(cache=True, parallel=True)
 def _classify_kernel(pts, x_all, faces, frame, grad, eps, winding, on_cage):
-    F = faces.shape[0]
-    for q in prange(x_all.shape[0]):
-        x = x_all[q]
-        w = 0.0
-        on = False
-        for f in range(F):
-            i0 = faces[f, 0]
-            i1 = faces[f, 1]
-            i2 = faces[f, 2]
-            d0x = pts[i0, 0] - x[0]
-            d0y = pts[i0, 1] - x[1]
-            d0z = pts[i0, 2] - x[2]
-            d1x = pts[i1, 0] - x[0]
-            d1y = pts[i1, 1] - x[1]
-            d1z = pts[i1, 2] - x[2]
-            d2x = pts[i2, 0] - x[0]
-            d2y = pts[i2, 1] - x[1]
-            d2z = pts[i2, 2] - x[2]
-            r0 = np.sqrt(d0x * d0x + d0y * d0y + d0z * d0z)
-            r1 = np.sqrt(d1x * d1x + d1y * d1y + d1z * d1z)
-            r2 = np.sqrt(d2x * d2x + d2y * d2y + d2z * d2z)
-            w += _solid_angle(d0x, d0y, d0z, r0, d1x, d1y, d1z, r1, d2x, d2y, d2z, r2)
-            h = -(d0x * frame[f, 2, 0] + d0y * frame[f, 2, 1] + d0z * frame[f, 2, 2])
-            if abs(h) <= eps and not on:
-                px = -(d0x * frame[f, 0, 0] + d0y * frame[f, 0, 1] + d0z * frame[f, 0, 2])
-                py = -(d0x * frame[f, 1, 0] + d0y * frame[f, 1, 1] + d0z * frame[f, 1, 2])
-                inside = True
-                for k in range(3):
-                    gx = grad[f, k, 0]
-                    gy = grad[f, k, 1]
-                    alpha = (1.0 if k == 0 else 0.0) + gx * px + gy * py
-                    # alpha / |g| is the signed distance to the edge opposite vertex k
-                    if alpha < -eps * np.sqrt(gx * gx + gy * gy):
-                        inside = False
-                if inside:
-                    on = True
-        winding[q] = w * INV_4PI
-        on_cage[q] = on
+    for b in prange((x_all.shape[0] + LANES - 1) // LANES):
+        _classify_block(b * LANES, pts, x_all, faces, frame, grad, eps, winding, on_cage)
 
 
 def classify(cage: Cage, geo: FaceGeometry, points: np.ndarray):
@@ -523,8 +612,11 @@ def winding_numbers(cage_points, cage_faces, points) -> np.ndarray:
     return classify(cage, face_geometry(cage), pts)[0]
 
 
-def somigliana_chunk(cage: Cage, geo: FaceGeometry, points: np.ndarray, out: np.ndarray) -> None:
-    """Fill ``out`` (n, 10 V + 7 F) with the stored Somigliana integrals of ``points``."""
+def somigliana_rows_scalar(cage: Cage, geo: FaceGeometry, points: np.ndarray,
+                           out: np.ndarray) -> None:
+    """Fill ``out`` (n, 10 V + 7 F) with the stored Somigliana integrals of ``points``, one point
+    at a time: the per-point form that :func:`.lanes3d.somigliana_chunk` (what binds use) is
+    tested against."""
     if points.shape[0] == 0:
         return
     _somigliana_kernel(cage.points, points, cage.faces, cage.faces, cage.edges, cage.face_edges,
@@ -541,7 +633,7 @@ def green_chunk(cage: Cage, geo: FaceGeometry, points: np.ndarray, phi: np.ndarr
                   geo.frame, geo.loc, geo.grad, geo.em, geo.edge_dir, geo.edge_len, phi, psi)
 
 
-def _sub_mesh(cage: Cage, faces: np.ndarray):
+def sub_mesh(cage: Cage, faces: np.ndarray):
     """The kernels' mesh arguments for a subset of the faces (sorted indices), the faces keeping
     their vertices, edges and geometry: (points, faces, corner slots, edges, face edges)."""
     verts, local_faces = np.unique(cage.faces[faces], return_inverse=True)
@@ -552,20 +644,6 @@ def _sub_mesh(cage: Cage, faces: np.ndarray):
             local_edges.reshape(-1, 3).astype(np.int64)), edges
 
 
-def somigliana_face_terms(cage: Cage, geo: FaceGeometry, points: np.ndarray,
-                          faces: np.ndarray, out: np.ndarray) -> None:
-    """Fill ``out`` (n, 37 len(faces)) with each listed face's own terms of the Somigliana
-    integrals of ``points``: first 10 numbers per face corner (face i, corner j at
-    ``10 (3 i + j)``), which the full rows sum into the corner's vertex, then the 7 face
-    numbers per face. ``faces`` is sorted; the numbers are the full kernel's."""
-    if points.shape[0] == 0:
-        return
-    mesh, edges = _sub_mesh(cage, faces)
-    _somigliana_kernel(mesh[0], points, *mesh[1:], cage.face_edge_sign[faces], geo.frame[faces],
-                       geo.loc[faces], geo.grad[faces], geo.etau[faces], geo.em[faces],
-                       geo.edge_dir[edges], geo.edge_len[edges], out)
-
-
 def green_face_terms(cage: Cage, geo: FaceGeometry, points: np.ndarray, faces: np.ndarray,
                      phi: np.ndarray, psi: np.ndarray) -> None:
     """Fill ``phi`` (n, 3 len(faces)) with each listed face's corner terms of the Green
@@ -573,6 +651,6 @@ def green_face_terms(cage: Cage, geo: FaceGeometry, points: np.ndarray, faces: n
     face coordinate; ``faces`` is sorted."""
     if points.shape[0] == 0:
         return
-    mesh, edges = _sub_mesh(cage, faces)
+    mesh, edges = sub_mesh(cage, faces)
     _green_kernel(mesh[0], points, *mesh[1:], geo.frame[faces], geo.loc[faces], geo.grad[faces],
                   geo.em[faces], geo.edge_dir[edges], geo.edge_len[edges], phi, psi)
