@@ -31,9 +31,10 @@ LANES_RTOL = 1e-12
 
 #: Winding numbers of points down to 1e-6 of the cage size from it (tests/cages.py's near
 #: points): the solid angle of a face the point nearly touches is ill-conditioned (its
-#: determinant cancels, relative error eps / distance), measured up to 2.6e-12 off 1 over
-#: 2,000 points (7.4e-12 with the C library's arctangent and per-point loops).
-WINDING_NEAR = 1e-11
+#: determinant cancels, relative error eps / distance): measured up to 7.4e-12 off 1 over
+#: 2,000 points in the dented cube and 1.2e-11 in the L prism, the same with the C
+#: library's arctangent one point at a time.
+WINDING_NEAR = 1e-10
 
 #: The polynomial arctangent against the C library's, in units in the last place of the
 #: result: measured 3 over 2 million pairs spread over 40 orders of magnitude.

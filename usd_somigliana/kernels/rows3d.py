@@ -97,12 +97,11 @@ def atan2_array(y, x, out):
         out[i] = atan2_poly(y[i], x[i])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def solid_angle_lanes(d0x, d0y, d0z, r0, d1x, d1y, d1z, r1, d2x, d2y, d2z, r2):
-    """Van Oosterom & Strackee as _solid_angle, with the polynomial arctangent and no branch.
-    Not fused into multiply-adds (nor inlined before the compiler's own inlining, which keeps
-    that): the determinant of a point near a face plane cancels, and fused products round
-    it 10x worse there."""
+    """Van Oosterom & Strackee as _solid_angle, with the polynomial arctangent and no branch
+    (inlined, so that the lanes' loops stay free of calls: it takes the caller's fast-math
+    flags)."""
     det = (d0x * (d1y * d2z - d1z * d2y) + d0y * (d1z * d2x - d1x * d2z)
            + d0z * (d1x * d2y - d1y * d2x))
     den = (r0 * r1 * r2 + (d0x * d1x + d0y * d1y + d0z * d1z) * r2
@@ -537,7 +536,7 @@ def _green_kernel(pts, x_all, faces, slots, edges, face_edges, frame, loc, grad,
                 phi[q, slots[f, k]] += (alpha * omega - h * (gx * I1x + gy * I1y)) * INV_4PI
 
 
-@njit(cache=True, fastmath=FM, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _classify_block(q0, pts, x_all, faces, frame, grad, eps, winding, on_cage):
     """Winding numbers and on-cage flags of points q0 .. q0 + LANES, in lanes (see lanes3d)."""
     n = min(LANES, x_all.shape[0] - q0)
