@@ -169,3 +169,28 @@ def test_populated_arrays_are_plain_writable_arrays_that_free_their_mapping():
         del big, root
         gc.collect()
         assert ref() is None
+
+
+@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="needs Linux's /proc")
+@pytest.mark.parametrize("path", ["huge pages", "small pages", "one write per page"])
+def test_populated_arrays_are_mapped_in_before_they_are_written(monkeypatch, path):
+    """A large populated_empty array is resident as it is returned, whether its chunks come in
+    huge pages, fall back to small ones after a slow chunk, or (kernels without
+    MADV_POPULATE_WRITE) are written one page at a time."""
+    import mmap
+
+    from usd_somigliana.util import memory
+
+    if path == "small pages":
+        monkeypatch.setattr(memory, "SMALL_PAGE_SECONDS", 0.0)     # every chunk is slow
+    if path == "one write per page":
+        monkeypatch.setattr(memory, "MADV_POPULATE_WRITE", -1)     # refused: EINVAL
+
+    def resident() -> int:
+        return int(Path("/proc/self/statm").read_text().split()[1]) * mmap.PAGESIZE
+
+    before = resident()
+    big = memory.populated_empty((memory.POPULATE_BYTES + memory.POPULATE_CHUNK // 2,),
+                                 np.uint8)
+    assert resident() - before >= 0.95 * big.nbytes
+    assert not big.any()

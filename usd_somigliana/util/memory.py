@@ -4,8 +4,11 @@ what is still free.
 A new large array gets its pages one fault at a time as it is first written: measured on a
 2-core virtual machine, first writes of 663 MiB took 0.8-1.9 s, as long as the bind that
 fills them, where the same writes into mapped-in pages took 0.03 s and the mapping 0.28 s.
-:func:`populated_empty` maps large arrays in with ``MAP_POPULATE`` (Linux), so the kernel
-fills the page tables in one pass.
+:func:`populated_empty` maps large arrays in before they are written (Linux): chunk by
+chunk in transparent huge pages, 2 MiB each, which map in about 8x faster than 4 KiB ones
+(331 MiB: 0.015-0.025 s against 0.11-0.15 s), as long as they come at least as quickly
+as small pages would; the system may stop to compact memory for them (measured once
+0.9 s for 331 MiB, 7 s for 2 GiB), so from the first chunk that comes slower, small pages.
 
 Many small arrays freed one after another (the leaves of a compressed binding as they move
 into a layer's arrays) leave their pages in the C allocator's free lists: the process keeps
@@ -28,23 +31,57 @@ __all__ = ["POPULATE_BYTES", "free_memory", "populated_empty", "release_free_mem
 #: the allocator, whose pages are often in use already).
 POPULATE_BYTES = 64 * 2 ** 20
 
+#: :func:`populated_empty` maps its pages in chunks of this many bytes (a multiple of the
+#: 2 MiB huge page), timing each.
+POPULATE_CHUNK = 32 * 2 ** 20
+
+#: Seconds per byte small (4 KiB) pages take to map in (measured 0.11-0.15 s for 331 MiB on
+#: a 2-core virtual machine): a chunk of huge pages that takes longer ends their use.
+SMALL_PAGE_SECONDS = 4e-10
+
+#: ``madvise`` advice that maps pages in for writing (Linux 5.14), not in every Python's
+#: mmap module.
+MADV_POPULATE_WRITE = getattr(mmap, "MADV_POPULATE_WRITE", 23)
+
 
 def populated_empty(shape, dtype=np.float64) -> np.ndarray:
     """``np.empty(shape, dtype)``, C-contiguous, with its pages mapped in up front when it
-    is large (:data:`POPULATE_BYTES`) and the system has ``MAP_POPULATE`` (Linux): an
-    anonymous private mapping the array owns, returned to the system when the array and its
-    views are gone. Elsewhere, or if the mapping fails, plain ``np.empty``."""
+    is large (:data:`POPULATE_BYTES`) on Linux: an anonymous private mapping the array owns,
+    returned to the system when the array and its views are gone, mapped in huge pages while
+    they come quickly (see the module's notes). Elsewhere, or if the mapping fails, plain
+    ``np.empty``."""
     dtype = np.dtype(dtype)
     count = int(np.prod(shape, dtype=np.int64))
     nbytes = count * dtype.itemsize
-    populate = getattr(mmap, "MAP_POPULATE", 0)
-    if nbytes < POPULATE_BYTES or not populate:
+    if nbytes < POPULATE_BYTES or not getattr(mmap, "MAP_POPULATE", 0):
         return np.empty(shape, dtype=dtype)
     try:
-        mapped = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | populate)
+        mapped = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
     except (OSError, ValueError):
         return np.empty(shape, dtype=dtype)
+    _map_in(mapped, nbytes)
     return np.frombuffer(mapped, dtype=dtype, count=count).reshape(shape)
+
+
+def _map_in(mapped: mmap.mmap, nbytes: int) -> None:
+    """Map in a fresh mapping's pages chunk by chunk, in huge pages until a chunk of them
+    comes slower than small pages would."""
+    import time
+
+    huge = hasattr(mmap, "MADV_HUGEPAGE")
+    pages = np.frombuffer(mapped, dtype=np.uint8)
+    for start in range(0, nbytes, POPULATE_CHUNK):
+        length = min(POPULATE_CHUNK, nbytes - start)
+        began = time.perf_counter()
+        try:
+            if huge:
+                mapped.madvise(mmap.MADV_HUGEPAGE, start, length)
+            mapped.madvise(MADV_POPULATE_WRITE, start, length)
+        except OSError:                     # older kernels: one write per page
+            pages[start:start + length:mmap.PAGESIZE] = 0
+        if huge and time.perf_counter() - began > SMALL_PAGE_SECONDS * length:
+            huge = False
+
 
 #: Where Linux says how much memory can be had without swapping.
 MEMINFO = "/proc/meminfo"
