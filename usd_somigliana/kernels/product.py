@@ -4,8 +4,9 @@ A frame reads the whole binding once: (N, B) rows times (B, k) coefficients, k =
 variant) or 12 (local) per frame. BLAS's gemm is built for wide products; with a narrow k it
 reads the rows at a fraction of the rate the memory streams them. :func:`rows_times` reads
 each block of eight rows once, while it is in cache, against three coefficient columns at a
-time (twelve sums held in registers, vectorised along the row), so the rows come from memory
-once, and a column range whose coefficients are all zero is not read at all (the local
+time (24 sums held in registers, vectorised along the row), or each block of four rows
+against six columns at a time where the columns come in sixes (the local variant's 12 per
+frame), so the rows come from memory once, and a column range whose coefficients are all zero is not read at all (the local
 variant's face rows meet 3 of the 12 columns). Wide batches (k of a few hundred) are faster
 in BLAS: :data:`usd_somigliana.kernels.STREAM_COLUMNS` chooses.
 
@@ -28,28 +29,131 @@ _FAST = {"reassoc", "contract"}
 ROWS = 8
 
 
-@nb.njit(parallel=True, fastmath=_FAST, cache=True)
-def rows_times(rows, first, coefficients_t, columns, out, zero):
+#: Columns at a time where they come in sixes: four rows against six columns keep 24 sums
+#: too, and read each row half as often as three at a time (measured 1.2-1.5x faster for 12
+#: columns, float32 and float64).
+SIX = 6
+
+
+def rows_times(rows, first, coefficients_t, columns, out, zero) -> None:
     """``out[:, columns] += rows[:, first:first + w] @ coefficients_t.T``.
 
     rows (N, W) and out (N, K) C-contiguous; coefficients_t (k, w) C-contiguous, of the
     rows' dtype; columns (k,) int64, distinct, in [0, K); ``zero`` a zero of the dtype (the
-    sums' type). Parallel over blocks of :data:`ROWS` rows; each block meets three
-    coefficient columns at a time.
+    sums' type). Parallel over blocks of rows: four rows against six coefficient columns at
+    a time when k is a multiple of six, eight against three otherwise.
     """
+    kernel = _rows_by_six if coefficients_t.shape[0] % SIX == 0 else _rows_by_three
+    kernel(rows, first, coefficients_t, columns, out, zero)
+
+
+@nb.njit(parallel=True, fastmath=_FAST, cache=True)
+def _rows_by_six(rows, first, coefficients_t, columns, out, zero):
+    n = rows.shape[0]
+    k, width = coefficients_t.shape
+    for b in nb.prange((n + 3) // 4):
+        i0 = 4 * b
+        if i0 + 4 > n:                           # the last, partial block: row by row
+            for i in range(i0, n):
+                _row_times(rows, i, first, width, coefficients_t, 0, k, columns, out, zero)
+            continue
+        r0 = rows[i0, first:first + width]
+        r1 = rows[i0 + 1, first:first + width]
+        r2 = rows[i0 + 2, first:first + width]
+        r3 = rows[i0 + 3, first:first + width]
+        for c0 in range(0, k, SIX):
+            w0 = coefficients_t[c0]
+            w1 = coefficients_t[c0 + 1]
+            w2 = coefficients_t[c0 + 2]
+            w3 = coefficients_t[c0 + 3]
+            w4 = coefficients_t[c0 + 4]
+            w5 = coefficients_t[c0 + 5]
+            s00 = s01 = s02 = s03 = s04 = s05 = s10 = s11 = s12 = s13 = s14 = s15 = zero
+            s20 = s21 = s22 = s23 = s24 = s25 = s30 = s31 = s32 = s33 = s34 = s35 = zero
+            for j in range(width):
+                x0 = w0[j]
+                x1 = w1[j]
+                x2 = w2[j]
+                x3 = w3[j]
+                x4 = w4[j]
+                x5 = w5[j]
+                a = r0[j]
+                s00 += a * x0
+                s01 += a * x1
+                s02 += a * x2
+                s03 += a * x3
+                s04 += a * x4
+                s05 += a * x5
+                a = r1[j]
+                s10 += a * x0
+                s11 += a * x1
+                s12 += a * x2
+                s13 += a * x3
+                s14 += a * x4
+                s15 += a * x5
+                a = r2[j]
+                s20 += a * x0
+                s21 += a * x1
+                s22 += a * x2
+                s23 += a * x3
+                s24 += a * x4
+                s25 += a * x5
+                a = r3[j]
+                s30 += a * x0
+                s31 += a * x1
+                s32 += a * x2
+                s33 += a * x3
+                s34 += a * x4
+                s35 += a * x5
+            q0, q1, q2 = columns[c0], columns[c0 + 1], columns[c0 + 2]
+            q3, q4, q5 = columns[c0 + 3], columns[c0 + 4], columns[c0 + 5]
+            out[i0 + 0, q0] += s00
+            out[i0 + 0, q1] += s01
+            out[i0 + 0, q2] += s02
+            out[i0 + 0, q3] += s03
+            out[i0 + 0, q4] += s04
+            out[i0 + 0, q5] += s05
+            out[i0 + 1, q0] += s10
+            out[i0 + 1, q1] += s11
+            out[i0 + 1, q2] += s12
+            out[i0 + 1, q3] += s13
+            out[i0 + 1, q4] += s14
+            out[i0 + 1, q5] += s15
+            out[i0 + 2, q0] += s20
+            out[i0 + 2, q1] += s21
+            out[i0 + 2, q2] += s22
+            out[i0 + 2, q3] += s23
+            out[i0 + 2, q4] += s24
+            out[i0 + 2, q5] += s25
+            out[i0 + 3, q0] += s30
+            out[i0 + 3, q1] += s31
+            out[i0 + 3, q2] += s32
+            out[i0 + 3, q3] += s33
+            out[i0 + 3, q4] += s34
+            out[i0 + 3, q5] += s35
+
+
+@nb.njit(fastmath=_FAST, cache=True)
+def _row_times(rows, i, first, width, coefficients_t, c0, c1, columns, out, zero):
+    """One row against the coefficient columns c0 .. c1 - 1."""
+    r = rows[i, first:first + width]
+    for c in range(c0, c1):
+        w = coefficients_t[c]
+        s = zero
+        for j in range(width):
+            s += r[j] * w[j]
+        out[i, columns[c]] += s
+
+
+@nb.njit(parallel=True, fastmath=_FAST, cache=True)
+def _rows_by_three(rows, first, coefficients_t, columns, out, zero):
     n = rows.shape[0]
     k, width = coefficients_t.shape
     for b in nb.prange((n + ROWS - 1) // ROWS):
         i0 = ROWS * b
         if i0 + ROWS > n:                        # the last, partial block: row by row
             for i in range(i0, n):
-                r = rows[i, first:first + width]
-                for c in range(k):
-                    w = coefficients_t[c]
-                    s = zero
-                    for j in range(width):
-                        s += r[j] * w[j]
-                    out[i, columns[c]] += s
+                _row_times(rows, i, first, width, coefficients_t, 0, k, columns, out, zero)
             continue
         r0 = rows[i0, first:first + width]        # contiguous row views: the sums vectorise
         r1 = rows[i0 + 1, first:first + width]
@@ -128,11 +232,5 @@ def rows_times(rows, first, coefficients_t, columns, out, zero):
             out[i0 + 7, q1] += s71
             out[i0 + 7, q2] += s72
             c0 += 3
-        for c in range(c0, k):                   # the last one or two columns
-            w = coefficients_t[c]
-            for i in range(i0, i0 + ROWS):
-                r = rows[i, first:first + width]
-                s = zero
-                for j in range(width):
-                    s += r[j] * w[j]
-                out[i, columns[c]] += s
+        for i in range(i0, i0 + ROWS):           # the last one or two columns
+            _row_times(rows, i, first, width, coefficients_t, c0, k, columns, out, zero)
