@@ -66,10 +66,13 @@ __all__ = [
 #: one thread per core).
 CALIBRATION_CORES = 2
 
-#: Seconds per (point, cage face) pair of a dense bind's kernels, by kind: a least-squares
-#: fit of bind_file's wall time, less STORE_BYTE_SECONDS per stored byte, over dense binds
-#: of 1,728-120,000 points in cages of 184-20,480 faces (two runs each).
-PAIR_SECONDS = {"somigliana": 3.3e-7, "green": 9.0e-8, "meanValue": 9.0e-8}
+#: Seconds per (point, cage face) pair of a dense bind, by kind, besides STORE_BYTE_SECONDS
+#: per stored byte: fitted to bind_file's wall time over dense binds of 1,728-120,000 points
+#: in cages of 184-20,480 faces. Somigliana's, refitted (geometric mean of the ratios) when
+#: its kernel went into SIMD lanes: the kernel itself is now about 2e-8 (bench_bind.py), and
+#: the rest is moving the rows into the layer and writing the file, which grows with the
+#: stored bytes as the pairs do (predicted / measured 0.7-1.5x, was 1.03-2.29x).
+PAIR_SECONDS = {"somigliana": 2.0e-7, "green": 9.0e-8, "meanValue": 9.0e-8}
 
 #: Seconds per stored byte: moving float32 rows into the layer's arrays and writing the
 #: .usdc file (fitted with PAIR_SECONDS).
