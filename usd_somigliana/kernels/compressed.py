@@ -1,8 +1,10 @@
 """The compiled product of compressed bindings (:mod:`usd_somigliana.compression`).
 
 One call multiplies a range of leaves (every leaf, or one thread's share): no Python loop
-over leaves or blocks inside the frame loop. Each product inside is numpy's ``dot`` on
-contiguous arrays, which numba hands to BLAS. The leaves' arrays come as numba typed lists
+over leaves or blocks inside the frame loop. Each product inside streams its factor once
+against the few coefficient columns of a frame (:func:`.product.rows_times_serial`, the
+dense rows' kernel in one thread): BLAS's gemm reads such narrow products at a quarter of
+the memory's rate. The leaves' arrays come as numba typed lists
 (references, not copies).
 """
 
@@ -11,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import from_dtype, njit, types
 from numba.typed import List
+
+from .product import rows_times_serial
 
 
 def typed_arrays(arrays, dtype) -> List:
@@ -36,6 +40,16 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
     GIL: threads may fill disjoint leaf ranges at once.
     """
     q = C.shape[1]
+    # each group's coefficients transposed, (q, its columns) C-contiguous, one after another
+    Ct = np.empty(C.size, dtype=C.dtype)
+    for g in range(group_starts.shape[0] - 1):
+        c0 = group_starts[g]
+        size = group_starts[g + 1] - c0
+        for c in range(q):
+            for j in range(size):
+                Ct[q * c0 + c * size + j] = C[c0 + j, c]
+    columns = np.arange(q)
+    zero = np.zeros(1, dtype=C.dtype)[0]
     for leaf in range(first, stop):
         r0 = leaf_starts[leaf]
         r1 = leaf_starts[leaf + 1]
@@ -45,7 +59,7 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
             for r in range(r0, r1):
                 out[row_order[r]] = 0.0
             continue
-        T = np.empty((width, q), dtype=C.dtype)
+        T = np.zeros((width, q), dtype=C.dtype)
         for b in range(block_starts[leaf], block_starts[leaf + 1]):
             g = block_table[b, 0]
             vt_index = block_table[b, 1]
@@ -58,8 +72,11 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
             if vt_index < 0:
                 T[t_offset:t_offset + rank] = C[c0:c1]
             else:
-                np.dot(block_vt[vt_index], C[c0:c1], T[t_offset:t_offset + rank])
-        rows = np.dot(U, T)
+                group_t = Ct[q * c0:q * c1].reshape((q, c1 - c0))
+                rows_times_serial(block_vt[vt_index], 0, group_t, columns,
+                                  T[t_offset:t_offset + rank], zero)
+        rows = np.zeros((r1 - r0, q), dtype=C.dtype)
+        rows_times_serial(U, 0, np.ascontiguousarray(T.T), columns, rows, zero)
         for r in range(r0, r1):
             out[row_order[r]] = rows[r - r0]
 
