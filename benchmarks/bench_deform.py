@@ -12,7 +12,10 @@ bench_bind.py), the size of Chen et al. 2023. Measured, in one run:
   binding (as USD stores them) and on a float64 one, and the global variant;
 - the first frame of a fresh float64 binding: in its own precision (the default, which
   follows numpy's convention) against a float32 product, which first converts the binding;
-- frames per second over a 100-frame batch (one call, frames batched into wide products).
+- frames per second over a 100-frame batch (one call, frames batched into wide products);
+- the scene compressed at tolerance 1e-5 (float32 and float64): the product of its factors
+  with one frame's coefficients, in GB/s of the factors read, against the floor over the
+  same bytes and the dense product (``--no-compressed`` skips it).
 
 Run: ``python benchmarks/bench_deform.py [--points N] [--random-binding]``. Binding the real
 coordinates takes a few seconds; ``--random-binding`` fills the binding with random numbers
@@ -81,6 +84,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--random-binding", action="store_true",
                     help="fill the binding with random numbers instead of binding")
+    ap.add_argument("--no-compressed", action="store_true",
+                    help="skip the compressed bindings (two compressed binds, about 20 s)")
     args = ap.parse_args(argv)
 
     rng = np.random.default_rng(0)
@@ -176,7 +181,41 @@ def main(argv=None) -> int:
           f"{t_floor_wide / 34 * 1e3:.2f} ms/frame")
     print("reference (docs/theory.md 5): the authors' CPU code, 57 ms/frame global, 156 ms local "
           "with bulge, on a comparable 2-core machine")
+    if not args.no_compressed:
+        compressed_lines(v, f, pts, products, args.repeat)
     return 0
+
+
+def compressed_lines(v, f, pts, dense: dict, repeat: int) -> None:
+    """The compressed product (the scene bound at tolerance 1e-5): GB/s of its factors read
+    once per frame, against A@x over an array of the same bytes, and the dense product."""
+    from usd_somigliana import somigliana_coordinates
+
+    rng = np.random.default_rng(1)
+    print("compressed product, tolerance 1e-5 (GB/s of the factors read; the floor is A@x "
+          "over an array of the same bytes):")
+    for name, dtype in (("float32", np.float32), ("float64", np.float64)):
+        t = time.perf_counter()
+        b = somigliana_coordinates(v, f, pts, tolerance=1e-5, dtype=dtype)
+        t_bind = time.perf_counter() - t
+        if not hasattr(b, "leaf_u"):
+            print(f"  {name}: stored dense (not compressed), skipped")
+            continue
+        size = sum(u.nbytes for u in b.leaf_u) + sum(w.nbytes for w in b.block_vt)
+        flat = np.ones((size // np.dtype(dtype).itemsize // b.n_columns, b.n_columns), dtype)
+        x = np.ones(b.n_columns, dtype)
+        print(f"  {name}: bound in {t_bind:.1f} s, {b.ratio:.1f}x smaller than dense, "
+              f"factors {size / 1e6:.0f} MB")
+        for k in (3, 12):
+            C = rng.standard_normal((b.n_columns, k))
+            time.sleep(BLAS_SPIN_SECONDS)
+            t_prod = best_of(lambda c=C, b=b, d=dtype: b.product(c, d), repeat)
+            t_floor = best_of(lambda a=flat, y=x: a @ y, repeat)
+            print(f"    k={k:2d}: {size / 1e9 / t_prod:5.1f} GB/s ({t_prod * 1e3:6.2f} ms)  floor "
+                  f"{size / 1e9 / t_floor:5.1f} GB/s ({t_floor * 1e3:6.2f} ms)  ratio "
+                  f"{t_prod / t_floor:4.2f}  ({t_prod / dense[name, k]:.2f} x the dense "
+                  f"{name} product)")
+        b = flat = None                                  # free both before the next
 
 
 if __name__ == "__main__":
