@@ -190,11 +190,12 @@ def _split_faces(pts, faces, slots, edges, face_edges, face_sign, frame, loc, gr
 
 @njit(cache=True, nogil=True, fastmath=FM, error_model="numpy")
 def _block(q0, pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc, grad, etau,
-           em, edge_dir, edge_len, out):
-    """The rows of points q0 .. q0 + LANES (or the last point) into ``out``."""
+           em, edge_dir, edge_len, B):
+    """(B, LANES) float64: the rows of points q0 .. q0 + LANES (or the last point), one per
+    column. Its arguments do not depend on the stored dtype, so this, the costly part to
+    compile (about 20 s), compiles once for float32 and float64 bindings alike."""
     V = pts.shape[0]
     E = edges.shape[0]
-    B = out.shape[1]
     off = B - 7 * faces.shape[0]
     n = min(LANES, x_all.shape[0] - q0)
     d = np.empty((V, 3, LANES))
@@ -217,18 +218,21 @@ def _block(q0, pts, x_all, faces, slots, edges, face_edges, face_sign, frame, lo
     if nsplit > 0.0:
         _split_faces(pts, faces, slots, edges, face_edges, face_sign, frame, loc, grad, etau, em,
                      edge_dir, edge_len, d, R, eq, n, off, buf)
-    for lane in range(n):
-        row = out[q0 + lane]
-        for k in range(B):
-            row[k] = buf[k, lane]
+    return buf
 
 
 @njit(cache=True, parallel=True, nogil=True)
 def _somigliana_lanes(pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc, grad,
                       etau, em, edge_dir, edge_len, out):
+    B = out.shape[1]
     for b in prange((x_all.shape[0] + LANES - 1) // LANES):
-        _block(b * LANES, pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc,
-               grad, etau, em, edge_dir, edge_len, out)
+        q0 = b * LANES
+        buf = _block(q0, pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc,
+                     grad, etau, em, edge_dir, edge_len, B)
+        for lane in range(min(LANES, x_all.shape[0] - q0)):
+            row = out[q0 + lane]
+            for k in range(B):
+                row[k] = buf[k, lane]      # rounded here once when ``out`` is float32
 
 
 def somigliana_chunk(cage: Cage, geo: FaceGeometry, points: np.ndarray, out: np.ndarray) -> None:
