@@ -4,7 +4,8 @@ Scene: 39,000 points inside a closed 94-vertex, 184-face cage (benchmarks/scene.
 bench_bind.py), the size of Chen et al. 2023. Measured, in one run:
 
 - the product of the rows with one frame's coefficients (3 columns global, 12 local; B =
-  10 V + 7 F), float32 and float64, streamed by the compiled kernel, against the floor (a
+  10 V + 7 F; and a local frame's own shape, whose face rows meet 3 of its 12 columns),
+  float32 and float64, streamed by the compiled kernel, against the floor (a
   matrix-vector product over the same array, one read at the memory's rate) and BLAS's gemm,
   in GB/s of the binding read (docs/theory.md section 6, "Per-frame cost");
 - the cage analysis and coefficient matrix of one frame, against the product;
@@ -38,10 +39,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scene import N_POINTS, paper_cage, paper_points
 
 from usd_somigliana import deform, somigliana_coordinates, validate_cage
-from usd_somigliana.binding.objects import SomiglianaBinding, rows_product
+from usd_somigliana.binding.objects import SomiglianaBinding
 from usd_somigliana.deformation.cage_motion import frame_quantities
 from usd_somigliana.deformation.evaluation import coefficient_matrix
 from usd_somigliana.geometry.rotations import exp_rotation
+from usd_somigliana.kernels.product import rows_times, rows_times_two
 
 
 def animated_cage(v: np.ndarray, n_frames: int) -> np.ndarray:
@@ -75,6 +77,25 @@ def best_of_pair(fn_a, fn_b, repeat: int) -> tuple[float, float]:
         best_a = min(best_a, best_of(fn_a, 1))
         best_b = min(best_b, best_of(fn_b, 1))
     return best_a, best_b
+
+
+def one_pass_or_two(data, C, width: int, repeat: int) -> tuple[float, float]:
+    """Best times of a local frame's product (the vertex fields, columns ``:width``, against
+    12 coefficient columns; the face fields against the last 3) in one pass, and in a pass
+    per range."""
+    zero = data.dtype.type(0)
+    ct_v, ct_f = np.ascontiguousarray(C[:width].T), np.ascontiguousarray(C[width:, 9:].T)
+    cols_v, cols_f = np.arange(12), np.arange(9, 12)
+    out = np.zeros((len(data), 12), data.dtype)
+
+    def one():
+        rows_times_two(data, 0, ct_v, cols_v, data, width, ct_f, cols_f, out, zero)
+
+    def two():
+        rows_times(data, 0, ct_v, cols_v, out, zero)
+        rows_times(data, width, ct_f, cols_f, out, zero)
+
+    return best_of_pair(one, two, repeat)
 
 
 def main(argv=None) -> int:
@@ -139,20 +160,29 @@ def main(argv=None) -> int:
         data = b.data
         x = np.ascontiguousarray(rng.standard_normal(B), dtype=data.dtype)
         gb = data.nbytes / 1e9
-        for k in (3, 12):
-            C = np.ascontiguousarray(rng.standard_normal((B, k)), dtype=data.dtype)
+        for k in (3, 12, "local"):
+            C = np.ascontiguousarray(rng.standard_normal((B, 3 if k == 3 else 12)),
+                                     dtype=data.dtype)
+            if k == "local":            # a local frame: its face rows meet 3 of the 12 columns
+                C[10 * len(v):, :9] = 0.0
             # the kernel first, a pause after any BLAS call: BLAS's threads spin for a while
             # after each call, and slowed the kernel's threads right after them by 1.7x
             time.sleep(BLAS_SPIN_SECONDS)
-            t_prod = best_of(lambda d=data, c=C: rows_product([(d, 0, d.shape[1])], c), args.repeat)
+            t_prod = best_of(lambda b=b, c=C: b.product(c, c.dtype), args.repeat)
             t_floor = best_of(lambda d=data, v=x: d @ v, args.repeat)
             t_blas = best_of(lambda d=data, c=C: d @ c, args.repeat)
             products[name, k] = t_prod
-            print(f"  {name} k={k:2d}: streamed {gb / t_prod:5.1f} GB/s ({t_prod * 1e3:6.2f} ms)"
+            label = "local" if k == "local" else f"k={k:2d}"
+            print(f"  {name} {label}: streamed {gb / t_prod:5.1f} GB/s ({t_prod * 1e3:6.2f} ms)"
                   f"  floor A@x {gb / t_floor:5.1f} GB/s ({t_floor * 1e3:6.2f} ms)  ratio "
                   f"{t_prod / t_floor:4.2f}  BLAS gemm {gb / t_blas:5.1f} GB/s "
                   f"({t_blas * 1e3:6.2f} ms, {t_blas / t_prod:4.2f} x streamed)")
-    floor = products["float32", 12]
+        # the local frame's two ranges (vertex fields x 12 columns, face fields x 3) in one
+        # pass against a pass per range, interleaved in the same run
+        t_one, t_two = one_pass_or_two(data, C, 10 * len(v), args.repeat)
+        print(f"  {name} local, both ranges in one pass {t_one * 1e3:6.2f} ms, a pass per range "
+              f"{t_two * 1e3:6.2f} ms ({t_two / t_one:.2f} x)")
+    floor = products["float32", "local"]
     local, glob = dict(kw), dict(kw, blend=0.0)
     time.sleep(BLAS_SPIN_SECONDS)
     for name, b in (("float32", binding), ("float64", binding64)):
@@ -160,7 +190,7 @@ def main(argv=None) -> int:
                                        lambda b=b: deform(b, one, **glob), args.repeat)
         print(f"deform, 1 frame, {name} binding: global + bulge {t_glob * 1e3:7.2f} ms, "
               f"local + bulge {t_local * 1e3:7.2f} ms ({t_local / t_glob:.2f} x global)")
-    for name, opts, k in (("local", local, 12), ("global", glob, 3)):
+    for name, opts, k in (("local", local, "local"), ("global", glob, 3)):
         fq_time = best_of(lambda o=opts: coefficient_matrix(
             cage, one[None], frame_quantities(cage, one[None], **o), 0.3), args.repeat)
         print(f"  cage analysis + coefficients per frame, {name}: {fq_time * 1e3:6.2f} ms "

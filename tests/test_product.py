@@ -63,6 +63,19 @@ def test_ranges_of_one_array_and_zero_coefficient_blocks_are_products_of_their_p
                       <= _dot_bound([data], wide))
 
 
+def test_three_ranges_of_one_array_each_meeting_other_columns():
+    # runs pair up for the one-pass kernel (first and second range), the third goes alone
+    rng = np.random.default_rng(5)
+    for dtype in (np.float32, np.float64):
+        data = rng.standard_normal((37, 90)).astype(dtype)
+        c = rng.standard_normal((90, 12)).astype(dtype)
+        c[30:60, :6] = 0.0
+        c[60:, 3:] = 0.0
+        parts = [(data, 0, 30), (data, 30, 30), (data, 60, 30)]
+        got = rows_product(parts, c)
+        assert np.all(np.abs(got - _exact([data], c)) <= _dot_bound([data], c))
+
+
 def test_the_kernel_adds_into_the_columns_it_is_given():
     rng = np.random.default_rng(3)
     a, ct = rng.standard_normal((9, 20)), rng.standard_normal((4, 20))

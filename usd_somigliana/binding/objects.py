@@ -94,7 +94,7 @@ def rows_product(parts: list, c: np.ndarray) -> np.ndarray:
     if not (n and k):
         return out
     if k <= STREAM_COLUMNS:
-        from ..kernels.product import rows_times
+        from ..kernels.product import rows_times, rows_times_two
 
         runs, start = [], 0        # (rows, first, width, first row of c, columns used)
         for rows, first, width in parts:
@@ -107,9 +107,16 @@ def rows_product(parts: list, c: np.ndarray) -> np.ndarray:
                 runs.append((rows, first, width, start, used))
             start += width
         zero = c.dtype.type(0)
-        for rows, first, width, row, used in runs:
-            rows_times(rows, first, np.ascontiguousarray(c[row:row + width, used].T), used,
-                       out, zero)
+        while runs:
+            rows, first, width, row, used = runs.pop(0)
+            ct = np.ascontiguousarray(c[row:row + width, used].T)
+            if runs:                                 # two ranges in one pass
+                rows_b, first_b, width_b, row_b, used_b = runs.pop(0)
+                rows_times_two(rows, first, ct, used, rows_b, first_b,
+                               np.ascontiguousarray(c[row_b:row_b + width_b, used_b].T),
+                               used_b, out, zero)
+            else:
+                rows_times(rows, first, ct, used, out, zero)
         return out
     from scipy.linalg.blas import get_blas_funcs
 

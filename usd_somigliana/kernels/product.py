@@ -4,11 +4,12 @@ A frame reads the whole binding once: (N, B) rows times (B, k) coefficients, k =
 variant) or 12 (local) per frame. BLAS's gemm is built for wide products; with a narrow k it
 reads the rows at a fraction of the rate the memory streams them. :func:`rows_times` reads
 each block of eight rows once, while it is in cache, against three coefficient columns at a
-time (24 sums held in registers, vectorised along the row), or each block of four rows
+time (24 sums held in registers, vectorised along the row), or as two blocks of four rows
 against six columns at a time where the columns come in sixes (the local variant's 12 per
-frame), so the rows come from memory once, and a column range whose coefficients are all zero is not read at all (the local
-variant's face rows meet 3 of the 12 columns). Wide batches (k of a few hundred) are faster
-in BLAS: :data:`usd_somigliana.kernels.STREAM_COLUMNS` chooses.
+frame). A column range whose coefficients are all zero is not read at all (the local
+variant's face rows meet 3 of the 12 columns), and :func:`rows_times_two` takes two ranges
+of the same rows in one pass. Wide batches (k of a few hundred) are faster in BLAS:
+:data:`usd_somigliana.kernels.STREAM_COLUMNS` chooses.
 
 Sums are in the rows' precision, as BLAS sums them, in another order: the results agree
 with BLAS's within the rounding of a B-term dot product (``B u sum |a_j c_j|``, u the unit
@@ -18,6 +19,7 @@ round-off; tests/test_product.py).
 from __future__ import annotations
 
 import numba as nb
+import numpy as np
 
 #: Reassociation (so that the sums vectorise) and fused multiply-adds; not the flags that
 #: assume finite values, so NaN and infinity propagate as in BLAS.
@@ -40,17 +42,50 @@ def rows_times(rows, first, coefficients_t, columns, out, zero) -> None:
 
     rows (N, W) and out (N, K) C-contiguous; coefficients_t (k, w) C-contiguous, of the
     rows' dtype; columns (k,) int64, distinct, in [0, K); ``zero`` a zero of the dtype (the
-    sums' type). Parallel over blocks of rows: four rows against six coefficient columns at
-    a time when k is a multiple of six, eight against three otherwise.
+    sums' type). Parallel over blocks of :data:`ROWS` rows: four rows against six
+    coefficient columns at a time when k is a multiple of six, eight against three otherwise.
     """
-    kernel = _rows_by_six if coefficients_t.shape[0] % SIX == 0 else _rows_by_three
-    kernel(rows, first, coefficients_t, columns, out, zero)
+    empty = np.empty((0, 0), dtype=rows.dtype)
+    _rows_two(rows, first, coefficients_t, columns, rows, 0, empty, _NO_COLUMNS, out, zero)
+
+
+def rows_times_two(rows_a, first_a, coefficients_a, columns_a, rows_b, first_b,
+                   coefficients_b, columns_b, out, zero) -> None:
+    """:func:`rows_times` for two column ranges (of one array or of two with the same rows)
+    in one pass.
+
+    Each block of rows meets both ranges while it is in cache. Where one range needs far
+    more arithmetic per byte than the other (the local variant's vertex fields meet 12
+    columns, its face fields 3), the threads then alternate between compute and memory
+    instead of all computing, then all streaming: measured 7-16% faster than two calls on
+    the paper's scene (``benchmarks/bench_deform.py``, the local frame's product).
+    """
+    _rows_two(rows_a, first_a, coefficients_a, columns_a, rows_b, first_b, coefficients_b,
+              columns_b, out, zero)
+
+
+_NO_COLUMNS = np.empty(0, dtype=np.int64)
 
 
 @nb.njit(parallel=True, fastmath=_FAST, cache=True)
-def _rows_by_six(rows, first, coefficients_t, columns, out, zero):
-    for b in nb.prange((rows.shape[0] + 3) // 4):
-        _six_block(rows, 4 * b, first, coefficients_t, columns, out, zero)
+def _rows_two(rows_a, first_a, coefficients_a, columns_a, rows_b, first_b, coefficients_b,
+              columns_b, out, zero):
+    for b in nb.prange((rows_a.shape[0] + ROWS - 1) // ROWS):
+        _block(rows_a, ROWS * b, first_a, coefficients_a, columns_a, out, zero)
+        _block(rows_b, ROWS * b, first_b, coefficients_b, columns_b, out, zero)
+
+
+@nb.njit(fastmath=_FAST, cache=True)
+def _block(rows, i0, first, coefficients_t, columns, out, zero):
+    """Rows i0 .. i0 + ROWS - 1 (fewer at the end) against one range's columns."""
+    k, width = coefficients_t.shape
+    if k == 0 or width == 0:
+        return
+    if k % SIX == 0:
+        _six_block(rows, i0, first, coefficients_t, columns, out, zero)
+        _six_block(rows, i0 + 4, first, coefficients_t, columns, out, zero)
+    else:
+        _three_block(rows, i0, first, coefficients_t, columns, out, zero)
 
 
 @nb.njit(fastmath=_FAST, cache=True)
@@ -150,12 +185,6 @@ def _row_times(rows, i, first, width, coefficients_t, c0, c1, columns, out, zero
         out[i, columns[c]] += s
 
 
-@nb.njit(parallel=True, fastmath=_FAST, cache=True)
-def _rows_by_three(rows, first, coefficients_t, columns, out, zero):
-    for b in nb.prange((rows.shape[0] + ROWS - 1) // ROWS):
-        _three_block(rows, ROWS * b, first, coefficients_t, columns, out, zero)
-
-
 @nb.njit(fastmath=_FAST, cache=True)
 def _three_block(rows, i0, first, coefficients_t, columns, out, zero):
     """Rows i0 .. i0 + ROWS - 1 (fewer at the end: row by row) against the columns, three
@@ -250,10 +279,5 @@ def _three_block(rows, i0, first, coefficients_t, columns, out, zero):
 @nb.njit(fastmath=_FAST, cache=True)
 def rows_times_serial(rows, first, coefficients_t, columns, out, zero):
     """:func:`rows_times` in the calling thread (for kernels that run one per thread)."""
-    k = coefficients_t.shape[0]
-    if k % SIX == 0:
-        for i0 in range(0, rows.shape[0], 4):
-            _six_block(rows, i0, first, coefficients_t, columns, out, zero)
-    else:
-        for i0 in range(0, rows.shape[0], ROWS):
-            _three_block(rows, i0, first, coefficients_t, columns, out, zero)
+    for i0 in range(0, rows.shape[0], ROWS):
+        _block(rows, i0, first, coefficients_t, columns, out, zero)
