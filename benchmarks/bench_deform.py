@@ -236,12 +236,15 @@ def compressed_lines(v, f, pts, dense: dict, repeat: int) -> None:
         x = np.ones(b.n_columns, dtype)
         print(f"  {name}: bound in {t_bind:.1f} s, {b.ratio:.1f}x smaller than dense, "
               f"factors {size / 1e6:.0f} MB")
-        for k in (3, 12):
-            C = rng.standard_normal((b.n_columns, k))
+        for k in (3, 12, "local"):
+            C = rng.standard_normal((b.n_columns, 3 if k == 3 else 12))
+            if k == "local":            # a local frame: its face rows meet 3 of the 12 columns
+                C[10 * len(v):, :9] = 0.0
             time.sleep(BLAS_SPIN_SECONDS)
             t_prod = best_of(lambda c=C, b=b, d=dtype: b.product(c, d), repeat)
             t_floor = best_of(lambda a=flat, y=x: a @ y, repeat)
-            print(f"    k={k:2d}: {size / 1e9 / t_prod:5.1f} GB/s ({t_prod * 1e3:6.2f} ms)  floor "
+            label = "local" if k == "local" else f"k={k:2d}"
+            print(f"    {label}: {size / 1e9 / t_prod:5.1f} GB/s ({t_prod * 1e3:6.2f} ms)  floor "
                   f"{size / 1e9 / t_floor:5.1f} GB/s ({t_floor * 1e3:6.2f} ms)  ratio "
                   f"{t_prod / t_floor:4.2f}  ({t_prod / dense[name, k]:.2f} x the dense "
                   f"{name} product)")

@@ -222,6 +222,22 @@ def test_negligible_blocks_of_rank_zero_multiply_to_zero():
     assert np.allclose(zeroed.product(C, np.float64), want @ C, rtol=0, atol=tol.FLOAT64_EVAL)
 
 
+def test_coefficients_zero_over_some_groups_columns_give_the_product_of_the_rest():
+    # a local frame's face rows meet 3 of its 12 columns; the product skips the others per
+    # group, and merges consecutive blocks that skip the same ones: every pattern (one group
+    # whole, one with a single zero column, one all zero) must give rows @ C
+    v, f = _ellipsoid(1)           # one vertex group, two face groups, low-rank blocks
+    small = us.somigliana_coordinates(v, f, _surface(3000), tolerance=TOLERANCE)
+    assert np.all(small.block_table[:, 1] >= 0) and len(small.column_groups) == 3
+    rows = small.dense_rows()
+    C = np.random.default_rng(1).standard_normal((small.n_columns, 12))
+    C[np.concatenate(small.column_groups[1:]), :9] = 0.0     # the two face groups: merged
+    C[small.column_groups[0], 2] = 0.0
+    assert np.allclose(small.product(C, np.float64), rows @ C, rtol=0, atol=tol.FLOAT64_EVAL)
+    C[small.column_groups[1]] = 0.0
+    assert np.allclose(small.product(C, np.float64), rows @ C, rtol=0, atol=tol.FLOAT64_EVAL)
+
+
 def test_a_compressed_binding_pickles_and_deforms_the_same(scene, compressed):
     import pickle
 

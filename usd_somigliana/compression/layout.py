@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 
 from ..kinds import kind as kind_entry
-from .threads import PARALLEL_PRODUCT_BYTES, one_blas_thread, product_pool, thread_count
+from .threads import PARALLEL_PRODUCT_BYTES, product_pool, thread_count
 
 #: The storage layout of a compressed binding: flat arrays that hold it without any Python
 #: object (what the USD layer stores, docs/schema.md). Integer arrays, then the two float
@@ -128,10 +128,8 @@ class CompressedBinding:
         """The rows times coefficients, (N, B) @ (B, k) -> (N, k), in the storage precision:
         per leaf, the groups' ``Vt @ C_g`` (``C_g`` for a dense block) stacked, then one
         product with the leaf's stored columns. One compiled pass over the stored numbers
-        (:func:`usd_somigliana.kernels.compressed.leaf_products`), split between one
-        thread per core, with BLAS held to one thread meanwhile: the blocks' products are
-        small, and BLAS's own threads cost more than they give there
-        (``benchmarks/bench_deform.py``)."""
+        (:func:`usd_somigliana.kernels.compressed.leaf_products`, which calls no BLAS),
+        split between one thread per core (``benchmarks/bench_deform.py``)."""
         from ..kernels.compressed import leaf_products, typed_arrays
 
         dt = self._dtype
@@ -145,11 +143,9 @@ class CompressedBinding:
         if len(ranges) == 1:
             leaf_products(*args, *ranges[0])
         else:
-            with one_blas_thread():
-                futures = [product_pool().submit(leaf_products, *args, a, b)
-                           for a, b in ranges]
-                for future in futures:
-                    future.result()
+            futures = [product_pool().submit(leaf_products, *args, a, b) for a, b in ranges]
+            for future in futures:
+                future.result()
         return out if np.dtype(dtype) == dt else out.astype(dtype)
 
     def _thread_ranges(self) -> list[tuple[int, int]]:

@@ -36,19 +36,38 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
     dense block).
 
     ``C`` is (B, q) with the columns permuted so that every group is a contiguous range
-    ``group_starts[g]:group_starts[g + 1]``; ``out`` is (N, q) in point order. Releases the
+    ``group_starts[g]:group_starts[g + 1]``; ``out`` is (N, q) in point order. A group's
+    coefficient columns that are zero throughout are skipped: its blocks meet only the
+    others, and consecutive blocks that skip the same columns meet them in one product with
+    their range of U (a local frame's face groups meet 3 of its 12 columns). Releases the
     GIL: threads may fill disjoint leaf ranges at once.
     """
     q = C.shape[1]
-    # each group's coefficients transposed, (q, its columns) C-contiguous, one after another
-    Ct = np.empty(C.size, dtype=C.dtype)
-    for g in range(group_starts.shape[0] - 1):
+    n_groups = group_starts.shape[0] - 1
+    # per group: its used columns, and its coefficients in those columns transposed,
+    # (used, its columns) C-contiguous, one group after another
+    used = np.zeros((n_groups, q), dtype=np.bool_)
+    n_used = np.zeros(n_groups, dtype=np.int64)
+    used_columns = np.zeros((n_groups, q), dtype=np.int64)
+    offsets = np.zeros(n_groups + 1, dtype=np.int64)
+    for g in range(n_groups):
+        for c in range(q):
+            for j in range(group_starts[g], group_starts[g + 1]):
+                if C[j, c] != 0:
+                    used[g, c] = True
+                    break
+            if used[g, c]:
+                used_columns[g, n_used[g]] = c
+                n_used[g] += 1
+        offsets[g + 1] = offsets[g] + n_used[g] * (group_starts[g + 1] - group_starts[g])
+    Ct = np.empty(offsets[n_groups], dtype=C.dtype)
+    for g in range(n_groups):
         c0 = group_starts[g]
         size = group_starts[g + 1] - c0
-        for c in range(q):
+        for u in range(n_used[g]):
+            c = used_columns[g, u]
             for j in range(size):
-                Ct[q * c0 + c * size + j] = C[c0 + j, c]
-    columns = np.arange(q)
+                Ct[offsets[g] + u * size + j] = C[c0 + j, c]
     zero = np.zeros(1, dtype=C.dtype)[0]
     for leaf in range(first, stop):
         r0 = leaf_starts[leaf]
@@ -65,20 +84,47 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
             vt_index = block_table[b, 1]
             rank = block_table[b, 2]
             t_offset = block_table[b, 3]
-            if rank == 0:
+            if rank == 0 or n_used[g] == 0:
                 continue
             c0 = group_starts[g]
             c1 = group_starts[g + 1]
             if vt_index < 0:
                 T[t_offset:t_offset + rank] = C[c0:c1]
             else:
-                group_t = Ct[q * c0:q * c1].reshape((q, c1 - c0))
-                rows_times_serial(block_vt[vt_index], 0, group_t, columns,
+                group_t = Ct[offsets[g]:offsets[g + 1]].reshape((n_used[g], c1 - c0))
+                rows_times_serial(block_vt[vt_index], 0, group_t, used_columns[g, :n_used[g]],
                                   T[t_offset:t_offset + rank], zero)
         rows = np.zeros((r1 - r0, q), dtype=C.dtype)
-        rows_times_serial(U, 0, np.ascontiguousarray(T.T), columns, rows, zero)
+        # runs of consecutive blocks with the same used columns: one product each
+        b = block_starts[leaf]
+        while b < block_starts[leaf + 1]:
+            g = block_table[b, 0]
+            t0 = block_table[b, 3]
+            t1 = t0 + block_table[b, 2]
+            e = b + 1
+            while e < block_starts[leaf + 1] and block_table[e, 3] == t1 and _same_columns(
+                    used, g, block_table[e, 0]):
+                t1 += block_table[e, 2]
+                e += 1
+            k = n_used[g]
+            if k and t1 > t0:
+                Tt = np.empty((k, t1 - t0), dtype=C.dtype)
+                for u in range(k):
+                    c = used_columns[g, u]
+                    for t in range(t0, t1):
+                        Tt[u, t - t0] = T[t, c]
+                rows_times_serial(U, t0, Tt, used_columns[g, :k], rows, zero)
+            b = e
         for r in range(r0, r1):
             out[row_order[r]] = rows[r - r0]
+
+
+@njit(cache=True, nogil=True)
+def _same_columns(used, g, h) -> bool:
+    for c in range(used.shape[1]):
+        if used[g, c] != used[h, c]:
+            return False
+    return True
 
 
 @njit(cache=True, nogil=True)
