@@ -224,11 +224,14 @@ def block_rows(kind_name: str, cage_points, cage_faces, points, *,
     width = nv * cage.n_vertices + nf * cage.n_faces
     out = populated_empty((len(pts), width), dtype=np.float32)
     step = _step(chunk_size, width)
-    buffer = np.empty((min(step, len(pts)), width))
+    buffer = None if entry.rows_any_dtype else np.empty((min(step, len(pts)), width))
     for a, b in _chunks(len(pts), step):
         check_terminated()
-        entry.rows(cage, geo, pts[a:b], buffer[: b - a])
-        out[a:b] = buffer[: b - a]
+        if buffer is None:                   # the kernel rounds as it stores: written once
+            entry.rows(cage, geo, pts[a:b], out[a:b])
+        else:
+            entry.rows(cage, geo, pts[a:b], buffer[: b - a])
+            out[a:b] = buffer[: b - a]
     return out
 
 

@@ -66,6 +66,9 @@ class CoordinateKind:
         of validated (f, V, d) frames (:mod:`usd_somigliana.deformation.evaluation`).
     doc : str
         One line: what the coordinates are.
+    rows_any_dtype : bool
+        Whether :attr:`rows` also writes float32 ``out`` directly (computing in float64 and
+        rounding as it stores), so that float32 rows need no float64 buffer.
     """
 
     name: str
@@ -77,6 +80,7 @@ class CoordinateKind:
     parameters: tuple[str, ...]
     evaluate: Callable
     doc: str
+    rows_any_dtype: bool = False
 
     def field_counts(self, dim: int = 3) -> tuple[int, int]:
         """(numbers per cage vertex, numbers per cage face) stored in ``dim`` dimensions."""
@@ -96,7 +100,7 @@ KINDS: tuple[CoordinateKind, ...] = (
         (len(VERTEX_FIELDS_2D), len(FACE_FIELDS_2D)),
         tuple(p.name for p in DEFORM_PARAMETERS), evaluate_somigliana,
         "Somigliana coordinates: 3x3 matrix weights from linear elasticity "
-        "(Chen, de Goes, Desbrun 2023)"),
+        "(Chen, de Goes, Desbrun 2023)", rows_any_dtype=True),
     CoordinateKind(
         "green", GreenBinding, green_rows, green_face_terms,
         (1, 1), (1, 1), (),

@@ -14,7 +14,8 @@ import numpy as np
 
 
 def somigliana_rows(cage, geo, points: np.ndarray, out: np.ndarray) -> None:
-    """Write the (m, 10 V + 7 F) float64 Somigliana rows of ``points`` into ``out``."""
+    """Write the (m, 10 V + 7 F) Somigliana rows of ``points`` into ``out`` (float64, or
+    float32: computed in float64, rounded as stored)."""
     from ..kernels import lanes3d
 
     lanes3d.somigliana_chunk(cage, geo, points, out)
