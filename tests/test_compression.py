@@ -10,6 +10,7 @@ the cage's bounding box, the quantity the tolerance bounds.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import re
 
 import numpy as np
@@ -236,6 +237,23 @@ def test_coefficients_zero_over_some_groups_columns_give_the_product_of_the_rest
     assert np.allclose(small.product(C, np.float64), rows @ C, rtol=0, atol=tol.FLOAT64_EVAL)
     C[small.column_groups[1]] = 0.0
     assert np.allclose(small.product(C, np.float64), rows @ C, rtol=0, atol=tol.FLOAT64_EVAL)
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_the_product_split_between_threads_is_the_one_thread_product(monkeypatch, threads):
+    from usd_somigliana.compression import layout
+
+    v, f = _ellipsoid(1)
+    small = us.somigliana_coordinates(v, f, _surface(3000), tolerance=TOLERANCE)
+    C = np.random.default_rng(2).standard_normal((small.n_columns, 12))
+    one = small.product(C, np.float64)
+    monkeypatch.setattr(layout, "PARALLEL_PRODUCT_BYTES", 0)
+    monkeypatch.setattr(layout, "thread_count", lambda: threads)
+    ranges = small._thread_ranges()
+    # contiguous, covering every leaf once, one range per thread (3 leaves here)
+    assert len(ranges) == threads and ranges[0][0] == 0 and ranges[-1][1] == 3
+    assert all(a[1] == b[0] for a, b in itertools.pairwise(ranges))
+    assert np.array_equal(small.product(C, np.float64), one)
 
 
 def test_a_compressed_binding_pickles_and_deforms_the_same(scene, compressed):

@@ -149,13 +149,20 @@ class CompressedBinding:
         return out if np.dtype(dtype) == dt else out.astype(dtype)
 
     def _thread_ranges(self) -> list[tuple[int, int]]:
-        """Leaf ranges of about equal stored size, one per thread (one for small bindings)."""
+        """Leaf ranges of about equal stored size (each leaf's columns and its blocks' rows),
+        one per thread (one for small bindings)."""
         leaves = len(self.leaf_u)
         threads = min(thread_count(), leaves)
         if threads <= 1 or self.nbytes < PARALLEL_PRODUCT_BYTES:
             return [(0, leaves)]
-        sizes = np.cumsum([u.size for u in self.leaf_u], dtype=np.float64)
-        cuts = np.searchsorted(sizes, sizes[-1] * np.arange(1, threads) / threads)
+        vt_sizes = np.array([0] + [vt.size for vt in self.block_vt], dtype=np.float64)
+        per_block = vt_sizes[self.block_table[:, 1] + 1]       # 0 for a dense block (-1)
+        leaf_of_block = np.repeat(np.arange(leaves), np.diff(self.block_starts))
+        sizes = np.cumsum(np.array([u.size for u in self.leaf_u], dtype=np.float64)
+                          + np.bincount(leaf_of_block, per_block, minlength=leaves))
+        # each cut after the leaf whose running total is nearest its share
+        targets = sizes[-1] * np.arange(1, threads) / threads
+        cuts = np.abs(sizes[:-1, None] - targets).argmin(axis=0)
         edges = [0, *sorted({int(c) + 1 for c in cuts}), leaves]
         return [(a, b) for a, b in itertools.pairwise(edges) if b > a]
 
