@@ -14,7 +14,7 @@ import numpy as np
 from numba import from_dtype, njit, types
 from numba.typed import List
 
-from .product import rows_times_serial
+from .product import rows_times_serial, rows_times_two_serial
 
 
 def typed_arrays(arrays, dtype) -> List:
@@ -69,6 +69,12 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
             for j in range(size):
                 Ct[offsets[g] + u * size + j] = C[c0 + j, c]
     zero = np.zeros(1, dtype=C.dtype)[0]
+    most = 1
+    for leaf in range(first, stop):
+        most = max(most, block_starts[leaf + 1] - block_starts[leaf])
+    run_start = np.empty(most, dtype=np.int64)
+    run_stop = np.empty(most, dtype=np.int64)
+    run_group = np.empty(most, dtype=np.int64)
     for leaf in range(first, stop):
         r0 = leaf_starts[leaf]
         r1 = leaf_starts[leaf + 1]
@@ -95,28 +101,50 @@ def leaf_products(leaf_u, leaf_starts, block_table, block_starts, block_vt, C, g
                 rows_times_serial(block_vt[vt_index], 0, group_t, used_columns[g, :n_used[g]],
                                   T[t_offset:t_offset + rank], zero)
         rows = np.zeros((r1 - r0, q), dtype=C.dtype)
-        # runs of consecutive blocks with the same used columns: one product each
+        # runs of consecutive blocks with the same used columns: one product each, two
+        # runs at a time in one pass over U (as a dense local frame's two ranges)
+        n_runs = 0
         b = block_starts[leaf]
         while b < block_starts[leaf + 1]:
             g = block_table[b, 0]
-            t0 = block_table[b, 3]
-            t1 = t0 + block_table[b, 2]
+            t1 = block_table[b, 3] + block_table[b, 2]
             e = b + 1
             while e < block_starts[leaf + 1] and block_table[e, 3] == t1 and _same_columns(
                     used, g, block_table[e, 0]):
                 t1 += block_table[e, 2]
                 e += 1
-            k = n_used[g]
-            if k and t1 > t0:
-                Tt = np.empty((k, t1 - t0), dtype=C.dtype)
-                for u in range(k):
-                    c = used_columns[g, u]
-                    for t in range(t0, t1):
-                        Tt[u, t - t0] = T[t, c]
-                rows_times_serial(U, t0, Tt, used_columns[g, :k], rows, zero)
+            if n_used[g] and t1 > block_table[b, 3]:
+                run_start[n_runs] = block_table[b, 3]
+                run_stop[n_runs] = t1
+                run_group[n_runs] = g
+                n_runs += 1
             b = e
+        for i in range(0, n_runs, 2):
+            ga = run_group[i]
+            Ta = _run_coefficients(T, run_start[i], run_stop[i], used_columns[ga, :n_used[ga]])
+            if i + 1 < n_runs:
+                gb = run_group[i + 1]
+                Tb = _run_coefficients(T, run_start[i + 1], run_stop[i + 1],
+                                       used_columns[gb, :n_used[gb]])
+                rows_times_two_serial(U, run_start[i], Ta, used_columns[ga, :n_used[ga]], U,
+                                      run_start[i + 1], Tb, used_columns[gb, :n_used[gb]],
+                                      rows, zero)
+            else:
+                rows_times_serial(U, run_start[i], Ta, used_columns[ga, :n_used[ga]], rows,
+                                  zero)
         for r in range(r0, r1):
             out[row_order[r]] = rows[r - r0]
+
+
+@njit(cache=True, nogil=True)
+def _run_coefficients(T, t0, t1, columns):
+    """T[t0:t1, columns].T, C-contiguous: a run's coefficients as the kernel reads them."""
+    out = np.empty((columns.shape[0], t1 - t0), dtype=T.dtype)
+    for u in range(columns.shape[0]):
+        c = columns[u]
+        for t in range(t0, t1):
+            out[u, t - t0] = T[t, c]
+    return out
 
 
 @njit(cache=True, nogil=True)

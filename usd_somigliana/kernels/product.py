@@ -281,3 +281,12 @@ def rows_times_serial(rows, first, coefficients_t, columns, out, zero):
     """:func:`rows_times` in the calling thread (for kernels that run one per thread)."""
     for i0 in range(0, rows.shape[0], ROWS):
         _block(rows, i0, first, coefficients_t, columns, out, zero)
+
+
+@nb.njit(fastmath=_FAST, cache=True)
+def rows_times_two_serial(rows_a, first_a, coefficients_a, columns_a, rows_b, first_b,
+                          coefficients_b, columns_b, out, zero):
+    """:func:`rows_times_two` in the calling thread."""
+    for i0 in range(0, rows_a.shape[0], ROWS):
+        _block(rows_a, i0, first_a, coefficients_a, columns_a, out, zero)
+        _block(rows_b, i0, first_b, coefficients_b, columns_b, out, zero)
