@@ -7,8 +7,8 @@ bench_bind.py), the size of Chen et al. 2023. Measured, in one run:
   10 V + 7 F; and a local frame's own shape, whose face rows meet 3 of its 12 columns),
   float32 and float64, streamed by the compiled kernel, against the floor (a
   matrix-vector product over the same array, one read at the memory's rate) and BLAS's gemm,
-  in GB/s of the binding read (docs/theory.md section 6, "Per-frame cost"); the same kernel
-  on rows in cache (its arithmetic alone), and a local frame's two ranges in one pass
+  in GB/s of the binding read (docs/theory.md section 6, "Per-frame cost"); the kernel's
+  12 columns on rows in cache (its arithmetic alone), and a local frame's two ranges in one pass
   against a pass per range;
 - the cage analysis and coefficient matrix of one frame, against the product;
 - ``deform`` for one frame, local variant with bulge (the paper's 156 ms case), on a float32
@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scene import N_POINTS, paper_cage, paper_points
 
 from usd_somigliana import deform, somigliana_coordinates, validate_cage
-from usd_somigliana.binding.objects import SomiglianaBinding, rows_product
+from usd_somigliana.binding.objects import SomiglianaBinding
 from usd_somigliana.deformation.cage_motion import frame_quantities
 from usd_somigliana.deformation.evaluation import coefficient_matrix
 from usd_somigliana.geometry.rotations import exp_rotation
@@ -179,12 +179,14 @@ def main(argv=None) -> int:
                   f"  floor A@x {gb / t_floor:5.1f} GB/s ({t_floor * 1e3:6.2f} ms)  ratio "
                   f"{t_prod / t_floor:4.2f}  BLAS gemm {gb / t_blas:5.1f} GB/s "
                   f"({t_blas * 1e3:6.2f} ms, {t_blas / t_prod:4.2f} x streamed)")
-        # the arithmetic alone: 12 columns over rows that stay in cache (256 rows, the
-        # product repeated), against the floor's rate from memory
-        hot = np.ascontiguousarray(data[:256])
-        C12 = np.ascontiguousarray(rng.standard_normal((B, 12)), dtype=data.dtype)
-        t_hot = best_of(lambda h=hot, c=C12: [rows_product([(h, 0, h.shape[1])], c)
-                                               for _ in range(100)], args.repeat) / 100
+        # the arithmetic alone: the kernel's 12 columns over rows that stay in cache (1,024
+        # rows, a few MB, the product repeated), against the floor's rate from memory
+        hot = np.ascontiguousarray(data[:1024])
+        ct12 = np.ascontiguousarray(rng.standard_normal((12, B)), dtype=data.dtype)
+        out12 = np.zeros((len(hot), 12), data.dtype)
+        zero = data.dtype.type(0)
+        t_hot = best_of(lambda h=hot, c=ct12, o=out12, z=zero: [
+            rows_times(h, 0, c, np.arange(12), o, z) for _ in range(50)], args.repeat) / 50
         hot_rate, floor_rate = hot.nbytes / 1e9 / t_hot, gb / t_floor
         print(f"  {name} k=12 on rows in cache: {hot_rate:5.1f} GB/s, {hot_rate / floor_rate:.2f} x "
               f"the floor's rate from memory ({floor_rate:5.1f} GB/s)")
