@@ -170,8 +170,9 @@ def main(argv=None) -> int:
             # the kernel first, a pause after any BLAS call: BLAS's threads spin for a while
             # after each call, and slowed the kernel's threads right after them by 1.7x
             time.sleep(BLAS_SPIN_SECONDS)
-            t_prod = best_of(lambda b=b, c=C: b.product(c, c.dtype), args.repeat)
-            t_floor = best_of(lambda d=data, v=x: d @ v, args.repeat)
+            # interleaved, so that a slow spell of the shared machine meets both
+            t_prod, t_floor = best_of_pair(lambda b=b, c=C: b.product(c, c.dtype),
+                                           lambda d=data, v=x: d @ v, args.repeat)
             t_blas = best_of(lambda d=data, c=C: d @ c, args.repeat)
             products[name, k] = t_prod
             label = "local" if k == "local" else f"k={k:2d}"
@@ -254,8 +255,8 @@ def compressed_lines(v, f, pts, dense: dict, repeat: int) -> None:
             if k == "local":            # a local frame: its face rows meet 3 of the 12 columns
                 C[10 * len(v):, :9] = 0.0
             time.sleep(BLAS_SPIN_SECONDS)
-            t_prod = best_of(lambda c=C, b=b, d=dtype: b.product(c, d), repeat)
-            t_floor = best_of(lambda a=flat, y=x: a @ y, repeat)
+            t_prod, t_floor = best_of_pair(lambda c=C, b=b, d=dtype: b.product(c, d),
+                                           lambda a=flat, y=x: a @ y, repeat)
             label = "local" if k == "local" else f"k={k:2d}"
             print(f"    {label}: {size / 1e9 / t_prod:5.1f} GB/s ({t_prod * 1e3:6.2f} ms)  floor "
                   f"{size / 1e9 / t_floor:5.1f} GB/s ({t_floor * 1e3:6.2f} ms)  ratio "
