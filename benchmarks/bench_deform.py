@@ -81,6 +81,15 @@ def best_of_pair(fn_a, fn_b, repeat: int) -> tuple[float, float]:
     return best_a, best_b
 
 
+def frame_columns(rng, n_columns: int, n_vertices: int, k, dtype) -> np.ndarray:
+    """Random coefficients of one frame: k = 3 or 12 columns, or "local", a local frame's
+    shape (12 columns; the face rows, after the 10 V vertex rows, meet only the last 3)."""
+    C = np.ascontiguousarray(rng.standard_normal((n_columns, 3 if k == 3 else 12)), dtype=dtype)
+    if k == "local":
+        C[10 * n_vertices:, :9] = 0.0
+    return C
+
+
 def one_pass_or_two(data, C, width: int, repeat: int) -> tuple[float, float]:
     """Best times of a local frame's product (the vertex fields, columns ``:width``, against
     12 coefficient columns; the face fields against the last 3) in one pass, and in a pass
@@ -163,10 +172,7 @@ def main(argv=None) -> int:
         x = np.ascontiguousarray(rng.standard_normal(B), dtype=data.dtype)
         gb = data.nbytes / 1e9
         for k in (3, 12, "local"):
-            C = np.ascontiguousarray(rng.standard_normal((B, 3 if k == 3 else 12)),
-                                     dtype=data.dtype)
-            if k == "local":            # a local frame: its face rows meet 3 of the 12 columns
-                C[10 * len(v):, :9] = 0.0
+            C = frame_columns(rng, B, len(v), k, data.dtype)
             # the kernel first, a pause after any BLAS call: BLAS's threads spin for a while
             # after each call, and slowed the kernel's threads right after them by 1.7x
             time.sleep(BLAS_SPIN_SECONDS)
@@ -251,9 +257,7 @@ def compressed_lines(v, f, pts, dense: dict, repeat: int) -> None:
         print(f"  {name}: bound in {t_bind:.1f} s, {b.ratio:.1f}x smaller than dense, "
               f"factors {size / 1e6:.0f} MB")
         for k in (3, 12, "local"):
-            C = rng.standard_normal((b.n_columns, 3 if k == 3 else 12))
-            if k == "local":            # a local frame: its face rows meet 3 of the 12 columns
-                C[10 * len(v):, :9] = 0.0
+            C = frame_columns(rng, b.n_columns, len(v), k, np.float64)
             time.sleep(BLAS_SPIN_SECONDS)
             t_prod, t_floor = best_of_pair(lambda c=C, b=b, d=dtype: b.product(c, d),
                                            lambda a=flat, y=x: a @ y, repeat)

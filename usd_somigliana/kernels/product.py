@@ -279,8 +279,9 @@ def _three_block(rows, i0, first, coefficients_t, columns, out, zero):
 @nb.njit(fastmath=_FAST, cache=True)
 def rows_times_serial(rows, first, coefficients_t, columns, out, zero):
     """:func:`rows_times` in the calling thread (for kernels that run one per thread)."""
-    for i0 in range(0, rows.shape[0], ROWS):
-        _block(rows, i0, first, coefficients_t, columns, out, zero)
+    rows_times_two_serial(rows, first, coefficients_t, columns, rows, 0,
+                          np.empty((0, 0), dtype=rows.dtype), np.empty(0, dtype=np.int64),
+                          out, zero)
 
 
 @nb.njit(fastmath=_FAST, cache=True)
