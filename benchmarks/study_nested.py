@@ -54,6 +54,12 @@ from scene import HUGGING, hugging_asset
 
 from usd_somigliana.compression.leaves import column_groups, kd_leaves
 from usd_somigliana.compression.probes import probe_coefficients
+from usd_somigliana.compression.tree import (
+    Interactions,
+    interactions,
+    point_tree,
+    triangle_distances,
+)
 from usd_somigliana.geometry.cage import validate_cage
 from usd_somigliana.kernels import rows3d
 from usd_somigliana.kinds import kind
@@ -68,27 +74,6 @@ MIN_CELLS = 16
 
 #: Ancestors whose interaction lists shape a node's skeleton besides its own.
 ANCESTORS = 2
-
-
-def triangle_distances(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """(F,) distances from the point p (3,) to the triangles tri (F, 3, 3)."""
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    ab, ac, ap = b - a, c - a, p - a
-    n = np.cross(ab, ac)
-    nn = np.einsum("ij,ij->i", n, n)
-    # barycentric coordinates of the projection onto the plane
-    v = np.einsum("ij,ij->i", np.cross(ap, ac), n) / nn
-    w = np.einsum("ij,ij->i", np.cross(ab, ap), n) / nn
-    inside = (v >= 0) & (w >= 0) & (v + w <= 1)
-    plane = np.abs(np.einsum("ij,ij->i", ap, n)) / np.sqrt(nn)
-
-    def segment(s, e):
-        d = e - s
-        t = np.clip(np.einsum("ij,ij->i", p - s, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
-        return np.linalg.norm(p - (s + t[:, None] * d), axis=1)
-
-    edges = np.minimum(np.minimum(segment(a, b), segment(b, c)), segment(c, a))
-    return np.where(inside, plane, edges)
 
 
 class Study:
@@ -117,8 +102,7 @@ class Study:
         size = max(1, min(CELL_FACES, F // MIN_CELLS))
         self.cells = [np.sort(c) for c in kd_leaves(self.centroids, size)]
         self.pairs = 0
-        self.nodes = []
-        self.root = self.node(np.arange(len(x)), np.zeros(F, bool), np.zeros(V, bool), ())
+        self.build()
 
     # -- columns ---------------------------------------------------------------------------
     def vertex_columns(self, vertices):
@@ -149,34 +133,44 @@ class Study:
         return np.asarray((S.T @ T.T).T)
 
     # -- the tree --------------------------------------------------------------------------
-    def node(self, index, far_parent, far_vertex_parent, ancestors):
-        p = self.x[index]
-        lo, hi = p.min(axis=0), p.max(axis=0)
-        diagonal = float(np.linalg.norm(hi - lo))
-        gap = triangle_distances(0.5 * (lo + hi), self.triangles) - 0.5 * diagonal
-        far = (self.eta * gap > diagonal) | far_parent
-        far_vertex = ~(self.incident & ~far).any(axis=1) | far_vertex_parent
-        new_faces = np.flatnonzero(far & ~far_parent)
-        new_vertices = np.flatnonzero(far_vertex & ~far_vertex_parent)
-        node = {"index": index}
-        if len(index) <= self.leaf:
-            rows = index
-            near_faces, near_vertices = np.flatnonzero(~far), np.flatnonzero(~far_vertex)
+    def build(self):
+        """Every node's skeleton, interpolation and couplings, children before parents."""
+        t = self.tree = point_tree(self.x, self.leaf)
+        lists = self.lists = interactions(t, self.cage.points, self.cage.faces, self.eta)
+        row = Interactions.row
+        far = np.zeros((t.n_nodes, self.F), dtype=bool)
+        far_vertex = np.zeros((t.n_nodes, self.V), dtype=bool)
+        for i in range(t.n_nodes):                   # far sets, from the root down
+            if t.parent[i] >= 0:
+                far[i], far_vertex[i] = far[t.parent[i]], far_vertex[t.parent[i]]
+            far[i, row(lists.far_faces, i)] = True
+            far_vertex[i, row(lists.far_vertices, i)] = True
+        self.nodes = [None] * t.n_nodes
+        for i in range(t.n_nodes - 1, -1, -1):       # breadth first reversed: kids first
+            self.nodes[i] = self.node(i, far, far_vertex)
+
+    def node(self, i, far_all, far_vertex_all):
+        t, lists, row = self.tree, self.lists, Interactions.row
+        parent = t.parent[i]
+        far, far_vertex = far_all[i], far_vertex_all[i]
+        far_parent = far_all[parent] if parent >= 0 else np.zeros(self.F, dtype=bool)
+        new_faces, new_vertices = row(lists.far_faces, i), row(lists.far_vertices, i)
+        ancestors, a = [], parent
+        while a >= 0 and len(ancestors) < ANCESTORS:
+            ancestors.append(row(lists.far_faces, a))
+            a = t.parent[a]
+        node = {}
+        if t.children[i, 0] < 0:
+            rows = node["index"] = t.points_of(i)
+            near_faces, near_vertices = row(lists.near_faces, i), row(lists.near_vertices, i)
             touching = np.flatnonzero(~far | self.incident[near_vertices].any(axis=0))
             node["near_columns"] = np.sort(np.concatenate(
                 [self.vertex_columns(near_vertices), self.face_columns(near_faces)]))
             node["near"] = self.assemble(self.terms(rows, touching), touching,
                                          node["near_columns"])
         else:
-            axis = int(np.argmax(hi - lo))
-            order = index[np.argsort(p[:, axis], kind="stable")]
-            half = len(order) // 2
-            lists = ((new_faces,) + tuple(ancestors))[:ANCESTORS]
-            kids = [self.node(part, far, far_vertex, lists)
-                    for part in (order[:half], order[half:])]
-            node["kids"] = kids
-            rows = np.concatenate([self.nodes[k]["skeleton"] for k in kids])
-        node["rows"] = rows
+            node["kids"] = [int(k) for k in t.children[i]]
+            rows = np.concatenate([self.nodes[k]["skeleton"] for k in node["kids"]])
         # the couplings' faces: the new far faces and every face of a new far vertex
         coupled = np.union1d(new_faces, np.flatnonzero(self.incident[new_vertices].any(axis=0)))
         shaping = coupled
@@ -184,8 +178,9 @@ class Study:
             shaping = np.union1d(shaping, faces)
         if self.all_far:
             shaping = np.union1d(shaping, np.flatnonzero(far_parent))
-        else:
-            nearest = [c[far_parent[c]][np.argmin(gap[c[far_parent[c]]])]
+        elif far_parent.any():
+            distance = triangle_distances(t.centres[i][None], self.triangles)[0]
+            nearest = [c[far_parent[c]][np.argmin(distance[c[far_parent[c]]])]
                        for c in self.cells if far_parent[c].any()]
             shaping = np.union1d(shaping, np.asarray(nearest, dtype=np.int64))
         node["il_columns"] = np.sort(np.concatenate(
@@ -201,8 +196,7 @@ class Study:
             skeleton, P = self.interpolative(A)
             node.update(skeleton=rows[skeleton], P=P,
                         G=self.assemble(T[skeleton], shaping, node["il_columns"]))
-        self.nodes.append(node)
-        return len(self.nodes) - 1
+        return node
 
     def interpolative(self, A):
         """(skeleton rows, P) with A ~ P @ A[skeleton] (P (r, k), identity on the skeleton):
@@ -249,7 +243,7 @@ class Study:
     def product(self, c: np.ndarray) -> np.ndarray:
         """(N, k): the stored binding times c (B, k)."""
         out = np.zeros((len(self.x), c.shape[1]))
-        stack = [(self.root, None)]
+        stack = [(0, None)]
         while stack:
             i, parent = stack.pop()
             node = self.nodes[i]

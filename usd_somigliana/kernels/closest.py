@@ -1,10 +1,13 @@
-"""The compiled closest point of a triangle set to each of many points.
+"""The compiled closest point of a triangle set to each of many points, and the distance
+matrix of points and triangles.
 
 Every point meets every triangle (the sets are cages: a few hundred to a few thousand
 triangles), by the Voronoi regions of each triangle's vertices, edges and face (Ericson,
 Real-Time Collision Detection, 5.1.5), in parallel over the points. A triangle whose
 bounding box is farther than the best distance found so far is skipped without its regions.
 The numpy form of the same regions is the test's reference (tests/test_extension.py).
+:func:`triangle_distance_matrix` meets every point with every triangle by the same regions,
+keeping every distance (the nested layout's cluster tree, :mod:`..compression.tree`).
 """
 
 from __future__ import annotations
@@ -84,3 +87,19 @@ def closest_on_triangles(points, triangles, lo, hi, closest, face):
         closest[m, 1] = by
         closest[m, 2] = bz
         face[m] = k
+
+
+@njit(cache=True, parallel=True)
+def triangle_distance_matrix(points, triangles, out):
+    """out[m, f]: the distance from points[m] to the triangle triangles[f] (F, 3, 3)."""
+    for m in prange(points.shape[0]):
+        px = points[m, 0]
+        py = points[m, 1]
+        pz = points[m, 2]
+        for f in range(triangles.shape[0]):
+            qx, qy, qz = _on_triangle(px, py, pz, triangles[f, 0, 0], triangles[f, 0, 1],
+                                      triangles[f, 0, 2], triangles[f, 1, 0],
+                                      triangles[f, 1, 1], triangles[f, 1, 2],
+                                      triangles[f, 2, 0], triangles[f, 2, 1],
+                                      triangles[f, 2, 2])
+            out[m, f] = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
