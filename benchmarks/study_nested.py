@@ -201,12 +201,15 @@ class Study:
     def interpolative(self, A):
         """(skeleton rows, P) with A ~ P @ A[skeleton] (P (r, k), identity on the skeleton):
         the pivoted QR of A^T, cut where its diagonal falls below the cut. (A random
-        sketch of A's columns first, as wide as A has rows, picked skeletons whose other
-        rows missed far columns by 100x the cut.)"""
+        sketch of A's columns first, only as wide as A has rows, picked skeletons whose
+        other rows missed far columns by 100x the cut.)"""
         import scipy.linalg as sl
 
         r = A.shape[0]
-        _, R, pivots = sl.qr(A.T, mode="economic", pivoting=True)
+        # A^T = Q R0 first (blocked, fast), then the pivoted QR of the small R0: the same
+        # column geometry, so the same pivots (geqp3 on the tall A^T was most of the time)
+        R0 = sl.qr(A.T, mode="r")[0][:r] if A.shape[1] > r else A.T
+        _, R, pivots = sl.qr(R0, mode="economic", pivoting=True)
         k = max(1, int(np.sum(np.abs(np.diag(R)) > self.cut)))
         P = np.zeros((r, k))
         P[pivots[:k], np.arange(k)] = 1.0
