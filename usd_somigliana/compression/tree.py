@@ -13,9 +13,9 @@ with no binding numbers:
   not from its parent), and per leaf the near ones. A face is far from a node when the
   distance from the node's box centre to the triangle, less half the box diagonal (a lower
   bound of every point's distance in the box), exceeds the diagonal over ``eta``; a vertex
-  when all its faces are. A far element stays far below (a child's box is inside its
-  parent's), so the lists partition each leaf's columns: tested in
-  tests/test_nested_tree.py.
+  when all its faces are. A node inherits its parent's far elements (a child's box is
+  inside its parent's, so the test itself nearly always agrees), so the lists partition
+  each leaf's columns: tested in tests/test_nested_tree.py.
 
 The numerical core: numpy and numba, no pxr.
 """
