@@ -32,9 +32,10 @@ Modules, lowest first: :mod:`.leaves` (the kd leaves and column groups, which le
 built from samples), :mod:`.low_rank` (the range finder, truncation, checked blocks),
 :mod:`.probes` (the check's probe motions), :mod:`.threads`, :mod:`.layout` (the
 :class:`CompressedBinding` and its flat arrays), :mod:`.sampled` (leaves from samples) and
-:mod:`.build` (:func:`compress`, :func:`compress_batch`); beside them :mod:`.tree`, the
-cluster tree and interaction lists of a nested layout (docs/theory.md section 9, "Nested
-point bases": measured by benchmarks/study_nested.py, not yet a stored layout). Importing
+:mod:`.build` (:func:`compress`, :func:`compress_batch`); beside them :mod:`.tree` and
+:mod:`.nested`, the cluster tree, interaction lists, arrays, product and reference build of
+a nested layout (docs/theory.md section 9, "Nested point bases": measured by
+benchmarks/study_nested.py, not yet a stored layout). Importing
 the package loads no compiled kernel and no scipy.linalg: they load on first use.
 """
 

@@ -1,0 +1,90 @@
+"""The nested layout (usd_somigliana.compression.nested): its compiled product against the
+dense rows, exact where the skeletons keep every row and within the tolerance where they are
+cut, on a volume of points and on a surface hugging the cage."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from cages import icosphere, inside_points_3d
+
+from usd_somigliana.compression import nested
+from usd_somigliana.compression.leaves import column_groups
+from usd_somigliana.compression.probes import probe_coefficients
+from usd_somigliana.geometry.cage import validate_cage
+from usd_somigliana.kernels import rows3d
+from usd_somigliana.kinds import kind
+
+TOLERANCE = 1e-5
+
+#: A cut of 1e-12 of the tolerance keeps every row the far values need: the product then
+#: equals the dense rows' to float64 round-off of the interpolations (measured 2.1e-15 to
+#: 2.3e-15 of the largest value; cut at 0.01, the probes erred 4.1e-7 to 4.4e-7 of the
+#: extent).
+EXACT_RTOL = 1e-9
+
+#: The share of the tolerance the probes' errors may take (the compression check's).
+CHECK_SHARE = 0.5
+
+
+def _scene(surface: bool):
+    v, f = icosphere(2)
+    v = v * [1.0, 0.8, 1.2]
+    if surface:                                   # a bumpy surface 2-10% of the size inside
+        rng = np.random.default_rng(5)
+        d = rng.standard_normal((2500, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        r = 0.93 + 0.04 * np.sin(5 * d[:, 0]) * np.cos(4 * d[:, 1])
+        x = d * r[:, None] * [1.0, 0.8, 1.2]
+    else:
+        x = inside_points_3d(v, f, 2500, np.random.default_rng(9))
+    cage = validate_cage(v, f)
+    entry = kind("somigliana")
+    groups = column_groups(cage, *entry.field_counts(3))
+    nv, nf = entry.field_counts(3)
+    probes = np.zeros((nv * cage.n_vertices + nf * cage.n_faces, 0))
+    for cols, p in zip(groups, probe_coefficients(entry.name, cage, groups), strict=True):
+        if probes.shape[1] == 0:
+            probes = np.zeros((probes.shape[0], p.shape[1]))
+        probes[cols] = p
+    geometry = rows3d.face_geometry(cage)
+    dense = np.empty((len(x), probes.shape[0]))
+    entry.rows(cage, geometry, x, dense)
+    return entry, cage, geometry, x, probes, dense
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["volume", "surface"])
+def scene(request):
+    return _scene(request.param)
+
+
+def test_uncut_skeletons_give_the_dense_rows(scene):
+    entry, cage, geometry, x, probes, dense = scene
+    weights = np.abs(probes).max(axis=1)
+    layout = nested.reference_build(entry, cage, geometry, x, TOLERANCE, 1e-12, weights)
+    c = np.random.default_rng(1).standard_normal((dense.shape[1], 3))
+    want = dense @ c
+    got = layout.product(c)
+    assert np.abs(got - want).max() <= EXACT_RTOL * np.abs(want).max()
+
+
+def test_cut_skeletons_stay_within_the_tolerance(scene):
+    entry, cage, geometry, x, probes, dense = scene
+    weights = np.abs(probes).max(axis=1)
+    pairs = [0]
+    layout = nested.reference_build(entry, cage, geometry, x, TOLERANCE, 0.01, weights,
+                                    counter=pairs)
+    extent = float(np.ptp(cage.points, axis=0).max())
+    error = np.abs(layout.product(probes) - dense @ probes).max() / extent
+    assert error <= CHECK_SHARE * TOLERANCE
+    stored = sum(layout.stored_numbers.values())
+    assert 0 < stored < dense.size and pairs[0] > 0
+    assert layout.skeleton.min() >= 1 and np.all(layout.skeleton <= layout.rows)
+
+
+def test_product_checks_its_coefficients(scene):
+    entry, cage, geometry, x, probes, _ = scene
+    layout = nested.reference_build(entry, cage, geometry, x[:100], TOLERANCE, 0.01,
+                                    np.abs(probes).max(axis=1))
+    with pytest.raises(ValueError, match="c must be"):
+        layout.product(np.zeros((3, 3)))
