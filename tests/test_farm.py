@@ -368,6 +368,18 @@ def test_cli_refuses_bad_farm_input_with_one_line_and_leaves_nothing(bound, tmp_
 
 # --- a real scheduler, real workers, one killed -----------------------------------------
 
+def _scheduler_address(file: Path, deadline: float) -> str:
+    """The address a dask scheduler writes to its scheduler file, once the file holds the
+    whole document: the scheduler creates the file before it writes it, and a read in
+    between found it empty (a CI run failed so)."""
+    while time.monotonic() < deadline:
+        try:
+            return json.loads(file.read_text())["address"]
+        except (FileNotFoundError, json.JSONDecodeError, KeyError):
+            time.sleep(0.1)
+    raise AssertionError(f"the dask scheduler wrote no address to {file} in time")
+
+
 def _start(args, folder: Path) -> subprocess.Popen:
     return subprocess.Popen(args, env=cli_env(), cwd=folder, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
@@ -386,10 +398,7 @@ def test_a_worker_killed_mid_chunk_costs_only_its_chunk(tmp_path):
     procs = [_start([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
                      "--no-dashboard", "--scheduler-file", str(file)], tmp_path)]
     try:
-        deadline = time.monotonic() + 60
-        while not file.exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        address = json.loads(file.read_text())["address"]
+        address = _scheduler_address(file, time.monotonic() + 60)
         for _ in range(2):
             procs.append(_start([dask, "worker", address, "--nthreads", "1", "--no-nanny",
                                  "--no-dashboard"], tmp_path))
