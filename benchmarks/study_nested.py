@@ -40,7 +40,6 @@ sys.path.insert(0, str(HERE))
 
 from scene import HUGGING, hugging_asset
 
-from usd_somigliana.compression.leaves import column_groups
 from usd_somigliana.compression.nested import reference_build
 from usd_somigliana.compression.probes import probe_coefficients
 from usd_somigliana.geometry.cage import validate_cage
@@ -49,15 +48,11 @@ from usd_somigliana.kinds import kind
 
 
 def probe_matrix(entry, cage) -> np.ndarray:
-    """(B, Q): the compression check's probe coefficients of every binding column."""
+    """(B, Q) float64: the compression check's probe coefficients of every binding column
+    (one column group holding them all)."""
     nv, nf = entry.field_counts(3)
-    groups = column_groups(cage, nv, nf)
-    out = None
-    for cols, p in zip(groups, probe_coefficients(entry.name, cage, groups), strict=True):
-        if out is None:
-            out = np.zeros((nv * cage.n_vertices + nf * cage.n_faces, p.shape[1]))
-        out[cols] = p
-    return out
+    width = nv * cage.n_vertices + nf * cage.n_faces
+    return probe_coefficients(entry.name, cage, [np.arange(width)])[0].astype(np.float64)
 
 
 def coupling_ranks(layout, weights: np.ndarray, cut: float) -> int:

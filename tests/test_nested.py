@@ -9,7 +9,6 @@ import pytest
 from cages import icosphere, inside_points_3d
 
 from usd_somigliana.compression import nested
-from usd_somigliana.compression.leaves import column_groups
 from usd_somigliana.compression.probes import probe_coefficients
 from usd_somigliana.geometry.cage import validate_cage
 from usd_somigliana.kernels import rows3d
@@ -40,13 +39,9 @@ def _scene(surface: bool):
         x = inside_points_3d(v, f, 2500, np.random.default_rng(9))
     cage = validate_cage(v, f)
     entry = kind("somigliana")
-    groups = column_groups(cage, *entry.field_counts(3))
     nv, nf = entry.field_counts(3)
-    probes = np.zeros((nv * cage.n_vertices + nf * cage.n_faces, 0))
-    for cols, p in zip(groups, probe_coefficients(entry.name, cage, groups), strict=True):
-        if probes.shape[1] == 0:
-            probes = np.zeros((probes.shape[0], p.shape[1]))
-        probes[cols] = p
+    width = nv * cage.n_vertices + nf * cage.n_faces
+    probes = probe_coefficients(entry.name, cage, [np.arange(width)])[0].astype(np.float64)
     geometry = rows3d.face_geometry(cage)
     dense = np.empty((len(x), probes.shape[0]))
     entry.rows(cage, geometry, x, dense)
