@@ -1,6 +1,7 @@
-"""The nested layout (usd_somigliana.compression.nested): its compiled product against the
-dense rows, exact where the skeletons keep every row and within the tolerance where they are
-cut, on a volume of points and on a surface hugging the cage."""
+"""The nested layout (usd_somigliana.compression.nested) and its two builds (the reference
+one node at a time, the compiled one a level at a time): the product against the dense
+rows, exact where the skeletons keep every row and within the tolerance where they are cut,
+on a volume of points and on a surface hugging the cage."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 from cages import icosphere, inside_points_3d
 
-from usd_somigliana.compression import nested
+from usd_somigliana.compression import nested, nested_build
 from usd_somigliana.compression.probes import probe_coefficients
 from usd_somigliana.geometry.cage import validate_cage
 from usd_somigliana.kernels import rows3d
@@ -48,27 +49,31 @@ def _scene(surface: bool):
     return entry, cage, geometry, x, probes, dense
 
 
+BUILDS = {"reference": nested.reference_build, "compiled": nested_build.build}
+
+
 @pytest.fixture(scope="module", params=[False, True], ids=["volume", "surface"])
 def scene(request):
     return _scene(request.param)
 
 
-def test_uncut_skeletons_give_the_dense_rows(scene):
+@pytest.mark.parametrize("build", list(BUILDS))
+def test_uncut_skeletons_give_the_dense_rows(scene, build):
     entry, cage, geometry, x, probes, dense = scene
     weights = np.abs(probes).max(axis=1)
-    layout = nested.reference_build(entry, cage, geometry, x, TOLERANCE, 1e-12, weights)
+    layout = BUILDS[build](entry, cage, geometry, x, TOLERANCE, 1e-12, weights)
     c = np.random.default_rng(1).standard_normal((dense.shape[1], 3))
     want = dense @ c
     got = layout.product(c)
     assert np.abs(got - want).max() <= EXACT_RTOL * np.abs(want).max()
 
 
-def test_cut_skeletons_stay_within_the_tolerance(scene):
+@pytest.mark.parametrize("build", list(BUILDS))
+def test_cut_skeletons_stay_within_the_tolerance(scene, build):
     entry, cage, geometry, x, probes, dense = scene
     weights = np.abs(probes).max(axis=1)
     pairs = [0]
-    layout = nested.reference_build(entry, cage, geometry, x, TOLERANCE, 0.01, weights,
-                                    counter=pairs)
+    layout = BUILDS[build](entry, cage, geometry, x, TOLERANCE, 0.01, weights, counter=pairs)
     extent = float(np.ptp(cage.points, axis=0).max())
     error = np.abs(layout.product(probes) - dense @ probes).max() / extent
     assert error <= CHECK_SHARE * TOLERANCE
@@ -83,3 +88,31 @@ def test_product_checks_its_coefficients(scene):
                                     np.abs(probes).max(axis=1))
     with pytest.raises(ValueError, match="c must be"):
         layout.product(np.zeros((3, 3)))
+
+
+def test_the_builds_store_the_same_parts(scene):
+    """The compiled build samples a far vertex on its computed faces only: its skeletons
+    differ a little from the reference's, its stored numbers by a few percent at most (the
+    near blocks are the same columns)."""
+    entry, cage, geometry, x, probes, _ = scene
+    weights = np.abs(probes).max(axis=1)
+    ref = nested.reference_build(entry, cage, geometry, x, TOLERANCE, 0.01, weights)
+    fast = nested_build.build(entry, cage, geometry, x, TOLERANCE, 0.01, weights)
+    np.testing.assert_array_equal(fast.near_columns, ref.near_columns)
+    np.testing.assert_array_equal(fast.coupled_offsets, ref.coupled_offsets)
+    assert fast.stored_numbers["near"] == ref.stored_numbers["near"]
+    total = sum(fast.stored_numbers.values())
+    assert abs(total / sum(ref.stored_numbers.values()) - 1) < 0.05
+
+
+def test_compiled_build_reports_and_refuses(scene):
+    entry, cage, geometry, x, probes, _ = scene
+    weights = np.abs(probes).max(axis=1)
+    done = []
+    nested_build.build(entry, cage, geometry, x[:300], TOLERANCE, 0.01, weights,
+                       progress=done.append)
+    assert sum(done) == 300
+    with pytest.raises(ValueError, match=r"weights must be \("):
+        nested_build.build(entry, cage, geometry, x[:300], TOLERANCE, 0.01, weights[:-1])
+    with pytest.raises(ValueError, match="Somigliana rows only; got kind 'green'"):
+        nested_build.build(kind("green"), cage, geometry, x[:300], TOLERANCE, 0.01, weights)

@@ -46,11 +46,13 @@ MIN_CELLS = 16
 ANCESTORS = 2
 
 
-def _csr(parts: list, dtype) -> tuple[np.ndarray, np.ndarray]:
+def flat_csr(parts: list, dtype) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets, values): the arrays of ``parts`` flattened end to end, in ``dtype``."""
     sizes = np.array([p.size for p in parts], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    flat = (np.concatenate([np.ravel(p) for p in parts]).astype(dtype) if parts
-            else np.zeros(0, dtype=dtype))
+    flat = np.empty(int(offsets[-1]), dtype=dtype)
+    for p, a, b in zip(parts, offsets[:-1], offsets[1:], strict=True):
+        flat[a:b] = np.ravel(p)
     return offsets, flat
 
 
@@ -206,8 +208,7 @@ def reference_build(entry, cage, geometry, points: np.ndarray, tolerance: float,
                  all_far, counter)
     t, n = b.tree, b.tree.n_nodes
     skeleton_rows = [None] * n
-    parts = {key: [None] * n for key in ("pivots", "interpolation", "coupled", "couplings",
-                                         "near_columns", "near")}
+    parts = {key: [None] * n for key in PARTS}
     rows_count, skeleton = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
     for i in range(n - 1, -1, -1):                   # children before parents
         if t.children[i, 0] < 0:
@@ -221,14 +222,21 @@ def reference_build(entry, cage, geometry, points: np.ndarray, tolerance: float,
         skeleton_rows[i] = rows[pivots[:T.shape[1]]]
         parts["pivots"][i], parts["interpolation"][i] = pivots, T
         parts["couplings"][i], parts["coupled"][i] = G, coupled
-    po, pv = _csr(parts["pivots"], np.int64)
-    io, iv = _csr(parts["interpolation"], np.float64)
-    co, cv = _csr(parts["coupled"], np.int64)
-    go, gv = _csr(parts["couplings"], np.float64)
-    no, nc = _csr(parts["near_columns"], np.int64)
-    vo, vv = _csr(parts["near"], np.float64)
-    return NestedLayout(t, b.cols.width, skeleton, rows_count, po, pv, io, iv, co, cv, go, gv,
-                        no, nc, vo, vv)
+    return assemble(t, b.cols.width, skeleton, rows_count, parts)
+
+
+#: A build's parts per node, in the order :func:`assemble` lays them out.
+PARTS = ("pivots", "interpolation", "coupled", "couplings", "near_columns", "near")
+
+
+def assemble(tree: PointTree, width: int, skeleton: np.ndarray, rows: np.ndarray,
+             parts: dict) -> NestedLayout:
+    """The layout of a build's per-node ``parts`` (a list per name of :data:`PARTS`)."""
+    flat = []
+    for key in PARTS:
+        flat += flat_csr(parts[key], np.int64 if key in ("pivots", "coupled", "near_columns")
+                         else np.float64)
+    return NestedLayout(tree, width, skeleton, rows, *flat)
 
 
 class _Builder:

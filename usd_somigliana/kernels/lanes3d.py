@@ -189,7 +189,7 @@ def _split_faces(pts, faces, slots, edges, face_edges, face_sign, frame, loc, gr
 
 
 @njit(cache=True, nogil=True, fastmath=FM, error_model="numpy")
-def _block(q0, pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc, grad, etau,
+def row_block(q0, pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc, grad, etau,
            em, edge_dir, edge_len, B):
     """(B, LANES) float64: the rows of points q0 .. q0 + LANES (or the last point), one per
     column. Its arguments do not depend on the stored dtype, so this, the costly part to
@@ -227,7 +227,7 @@ def _somigliana_lanes(pts, x_all, faces, slots, edges, face_edges, face_sign, fr
     B = out.shape[1]
     for b in prange((x_all.shape[0] + LANES - 1) // LANES):
         q0 = b * LANES
-        buf = _block(q0, pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc,
+        buf = row_block(q0, pts, x_all, faces, slots, edges, face_edges, face_sign, frame, loc,
                      grad, etau, em, edge_dir, edge_len, B)
         for lane in range(min(LANES, x_all.shape[0] - q0)):
             row = out[q0 + lane]

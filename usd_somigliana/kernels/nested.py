@@ -1,10 +1,15 @@
-"""The compiled product of a nested layout's arrays with a frame's coefficients
-(:mod:`usd_somigliana.compression.nested` lays the arrays out)."""
+"""The compiled parts of a nested layout (:mod:`usd_somigliana.compression.nested` lays its
+arrays out): its product with a frame's coefficients, and the build's rows of many point
+blocks on sub-cages (a few faces each) in one parallel call."""
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from numba import prange
+
+from .lanes3d import row_block
+from .rows3d import LANES
 
 
 @nb.njit(cache=True)
@@ -69,3 +74,98 @@ def nested_product(order, start, children, skeleton, rows, skeleton_offsets, piv
             point = order[start[i] + p]
             for a in range(q):
                 out[point, a] = row[a]
+
+
+@nb.njit(cache=True)
+def sub_meshes(cage_faces, face_edges, n_vertices, n_edges, face_offsets, faces):
+    """Per task (the sorted faces ``faces[face_offsets[t]:face_offsets[t + 1]]``) the sorted
+    vertices and edges its faces use: (vertex_offsets, vertices, edge_offsets, edges)."""
+    n = len(face_offsets) - 1
+    vertex_offsets = np.zeros(n + 1, dtype=np.int64)
+    edge_offsets = np.zeros(n + 1, dtype=np.int64)
+    vertices = np.empty(3 * len(faces), dtype=np.int64)
+    edges = np.empty(3 * len(faces), dtype=np.int64)
+    seen_v = np.full(n_vertices, -1, dtype=np.int64)
+    seen_e = np.full(n_edges, -1, dtype=np.int64)
+    nv = 0
+    ne = 0
+    for t in range(n):
+        v0 = nv
+        e0 = ne
+        for j in range(face_offsets[t], face_offsets[t + 1]):
+            f = faces[j]
+            for c in range(3):
+                v = cage_faces[f, c]
+                if seen_v[v] != t:
+                    seen_v[v] = t
+                    vertices[nv] = v
+                    nv += 1
+                e = face_edges[f, c]
+                if seen_e[e] != t:
+                    seen_e[e] = t
+                    edges[ne] = e
+                    ne += 1
+        vertices[v0:nv] = np.sort(vertices[v0:nv])
+        edges[e0:ne] = np.sort(edges[e0:ne])
+        vertex_offsets[t + 1] = nv
+        edge_offsets[t + 1] = ne
+    return vertex_offsets, vertices[:nv].copy(), edge_offsets, edges[:ne].copy()
+
+
+@nb.njit(cache=True, parallel=True, nogil=True)
+def somigliana_sub_rows(cage_points, cage_faces, cage_edges, face_edges, face_sign, frame, loc,
+                        grad, etau, em, edge_dir, edge_len, points, row_offsets, rows,
+                        face_offsets, faces, vertex_offsets, vertices, edge_offsets, edges,
+                        out_offsets, out):
+    """Many blocks of Somigliana rows on sub-cages, in one parallel call. Task t holds the
+    points ``rows[row_offsets[t]:row_offsets[t + 1]]`` and the sorted cage faces
+    ``faces[face_offsets[t]:...]`` (with the vertices and edges of :func:`sub_meshes`); it
+    writes the rows of those points on the sub-cage of those faces, (r, 10 n_v + 7 n_f)
+    row-major at ``out[out_offsets[t]:]``: its vertices' 10 numbers each (summed over its
+    faces only), then its faces' 7, as the full kernel (``lanes3d``) computes them."""
+    n_tasks = len(row_offsets) - 1
+    blocks = np.zeros(n_tasks + 1, dtype=np.int64)
+    for t in range(n_tasks):
+        blocks[t + 1] = blocks[t] + (row_offsets[t + 1] - row_offsets[t] + LANES - 1) // LANES
+    for item in prange(blocks[n_tasks]):
+        t = np.searchsorted(blocks, item, side="right") - 1
+        q0 = (item - blocks[t]) * LANES
+        _sub_block(t, q0, cage_points, cage_faces, cage_edges, face_edges, face_sign, frame,
+                   loc, grad, etau, em, edge_dir, edge_len, points, row_offsets, rows,
+                   face_offsets, faces, vertex_offsets, vertices, edge_offsets, edges,
+                   out_offsets, out)
+
+
+@nb.njit(cache=True, nogil=True)
+def _sub_block(t, q0, cage_points, cage_faces, cage_edges, face_edges, face_sign, frame, loc,
+               grad, etau, em, edge_dir, edge_len, points, row_offsets, rows, face_offsets,
+               faces, vertex_offsets, vertices, edge_offsets, edges, out_offsets, out):
+    """One block of at most LANES rows of task t (see :func:`somigliana_sub_rows`)."""
+    vs = vertices[vertex_offsets[t]:vertex_offsets[t + 1]]
+    fs = faces[face_offsets[t]:face_offsets[t + 1]]
+    es = edges[edge_offsets[t]:edge_offsets[t + 1]]
+    n_f = len(fs)
+    local_faces = np.empty((n_f, 3), dtype=np.int64)
+    local_face_edges = np.empty((n_f, 3), dtype=np.int64)
+    for j in range(n_f):
+        for c in range(3):
+            local_faces[j, c] = np.searchsorted(vs, cage_faces[fs[j], c])
+            local_face_edges[j, c] = np.searchsorted(es, face_edges[fs[j], c])
+    local_edges = np.empty((len(es), 2), dtype=np.int64)
+    for j in range(len(es)):
+        for c in range(2):
+            local_edges[j, c] = np.searchsorted(vs, cage_edges[es[j], c])
+    r0 = row_offsets[t]
+    n = min(LANES, row_offsets[t + 1] - r0 - q0)
+    x = np.empty((n, 3))
+    for lane in range(n):
+        for a in range(3):
+            x[lane, a] = points[rows[r0 + q0 + lane], a]
+    width = 10 * len(vs) + 7 * n_f
+    buf = row_block(0, cage_points[vs], x, local_faces, local_faces, local_edges,
+                 local_face_edges, face_sign[fs], frame[fs], loc[fs], grad[fs], etau[fs],
+                 em[fs], edge_dir[es], edge_len[es], width)
+    base = out_offsets[t] + q0 * width
+    for lane in range(n):
+        for k in range(width):
+            out[base + lane * width + k] = buf[k, lane]
