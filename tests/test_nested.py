@@ -116,3 +116,26 @@ def test_compiled_build_reports_and_refuses(scene):
         nested_build.build(entry, cage, geometry, x[:300], TOLERANCE, 0.01, weights[:-1])
     with pytest.raises(ValueError, match="Somigliana rows only; got kind 'green'"):
         nested_build.build(kind("green"), cage, geometry, x[:300], TOLERANCE, 0.01, weights)
+
+
+@pytest.mark.parametrize("n", [150, 3000])
+def test_sketched_skeletons_interpolate_within_their_cut(n):
+    """On rows whose spectrum falls from 1 to 1e-12, the skeleton of the exact QR and of
+    the sketch (used where A is wide and tall) both give the other rows within a few times
+    the cut; the sketch keeps a few more rows (its cut is SKETCH_CUT of the exact one)."""
+    rng = np.random.default_rng(3)
+    r = 100
+    U = np.linalg.qr(rng.standard_normal((r, r)))[0]
+    V = np.linalg.qr(rng.standard_normal((n, r)))[0]
+    A = (U * np.logspace(0, -12, r)) @ V.T
+    cut = 1e-7
+    sigma = np.linalg.svd(A, compute_uv=False)
+    for ident, share in ((nested.interpolative, 1.0),
+                         (nested.sketched_interpolative, nested.SKETCH_CUT)):
+        pivots, T = ident(A, cut)
+        k = T.shape[1]
+        residual = np.linalg.norm(A[pivots[k:]] - T @ A[pivots[:k]], axis=1).max()
+        assert residual <= 10 * cut
+        assert 0.5 * share * cut < sigma[k - 1]         # no row kept needlessly
+    again = nested.sketched_interpolative(A, cut)
+    np.testing.assert_array_equal(again[0], pivots)      # the same sketch every time

@@ -165,16 +165,64 @@ class _Columns:
 def interpolative(A: np.ndarray, cut: float) -> tuple[np.ndarray, np.ndarray]:
     """(pivots (r,), T ((r - k) x k)): A's rows ``pivots[:k]`` give the others,
     ``A[pivots[k:]] ~ T @ A[pivots[:k]]``, k where the pivoted QR of A^T falls below ``cut``
-    (at least 1). The QR of A^T first, then the pivoted QR of its small R: the same pivots
-    as on A^T, a fraction of the time on a tall A^T."""
+    (at least 1). The QR of A^T first (LAPACK's geqrf: A^T of a C-ordered A is the
+    column-major array it takes), then the pivoted QR of its small R: the same
+    pivots as on A^T, a fraction of the time on a tall A^T."""
     import scipy.linalg as sl
+    from scipy.linalg import lapack
 
     r = A.shape[0]
-    R0 = sl.qr(A.T, mode="r")[0][:r] if A.shape[1] > r else A.T
+    if A.shape[1] > r:
+        qr, _, _, info = lapack.dgeqrf(np.ascontiguousarray(A, dtype=np.float64).T)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"geqrf failed (info {info})")
+        R0 = np.triu(qr[:r])
+    else:
+        R0 = A.T
     _, R, pivots = sl.qr(R0, mode="economic", pivoting=True)
     k = max(1, int(np.sum(np.abs(np.diag(R)) > cut)))
     T = (sl.solve_triangular(R[:k, :k], R[:k, k:]).T if k < r else np.zeros((0, k)))
     return pivots.astype(np.int64), T
+
+
+#: A sketched skeleton's sketch width: SKETCH_FACTOR r + SKETCH_EXTRA columns for r rows.
+SKETCH_FACTOR, SKETCH_EXTRA = 3, 16
+
+#: Its cut, as a share of the exact one: a sketch of 3r + 16 columns may shrink the rows'
+#: differences by about 1 - sqrt(1/3) = 0.42 (a random map restricted to their span).
+SKETCH_CUT = 0.4
+
+#: Rows at least for a sketch: fewer make the exact QR about as cheap as the transform.
+SKETCH_ROWS = 48
+
+
+def _sketch(A: np.ndarray, width: int) -> np.ndarray:
+    """(r, width): A's rows through a subsampled randomized cosine transform (random signs
+    per column, an orthonormal DCT along the rows, ``width`` of its n frequencies, scaled
+    by sqrt(n / width)), which keeps the rows' inner products on average. The signs and
+    frequencies are drawn from a generator seeded by A's shape: the same A gives the same
+    sketch on every machine."""
+    import scipy.fft as sf
+
+    r, n = A.shape
+    m = sf.next_fast_len(n, real=True)          # zero padding: a fast length, the same norms
+    rng = np.random.default_rng((n, r, 20231))
+    signs = rng.integers(0, 2, n) * 2.0 - 1.0
+    keep = np.sort(rng.choice(m, width, replace=False))
+    padded = np.zeros((r, m))
+    padded[:, :n] = A * signs
+    return sf.dct(padded, axis=1, norm="ortho", workers=1)[:, keep] * np.sqrt(m / width)
+
+
+def sketched_interpolative(A: np.ndarray, cut: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`interpolative` of A (r, n) through :func:`_sketch` of its columns when it is
+    wide (n more than twice the sketch's width) and tall (:data:`SKETCH_ROWS`), cut at :data:`SKETCH_CUT` ``x cut``: the
+    QR costs O(r^2 width) in place of O(r^2 n), after a transform of O(r n log n)."""
+    r, n = A.shape
+    width = SKETCH_FACTOR * r + SKETCH_EXTRA
+    if n <= 2 * width or r < SKETCH_ROWS:
+        return interpolative(A, cut)
+    return interpolative(_sketch(A, width), SKETCH_CUT * cut)
 
 
 def reference_build(entry, cage, geometry, points: np.ndarray, tolerance: float,

@@ -26,7 +26,16 @@ from __future__ import annotations
 import numpy as np
 
 from .leaves import kd_leaves
-from .nested import ANCESTORS, CELL_FACES, MIN_CELLS, PARTS, NestedLayout, assemble, interpolative
+from .nested import (
+    ANCESTORS,
+    CELL_FACES,
+    MIN_CELLS,
+    PARTS,
+    NestedLayout,
+    assemble,
+    sketched_interpolative,
+)
+from .threads import one_blas_thread, product_pool
 from .tree import ETA, Interactions, interactions, point_tree, triangle_distances
 
 #: The rows one kernel call writes at most (float64 bytes; a node's rows go in one call), into
@@ -150,8 +159,11 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
                     for i, lf in zip(level, is_leaf, strict=True)]
         for nodes, rows, faces, values in _rows_in_calls(cage, geometry, points, level,
                                                           row_sets, need, counter, buffer):
-            for i, r, (verts, fs), v in zip(nodes, rows, faces, values, strict=True):
-                state.node(i, r, verts, fs, v, sets, weights, cut)
+            with one_blas_thread():                  # a node per thread, BLAS on one
+                list(product_pool().map(
+                    lambda a: state.node(*a, sets, weights, cut),
+                    [(i, r, verts, fs, v) for i, r, (verts, fs), v
+                     in zip(nodes, rows, faces, values, strict=True)]))
         if progress is not None:
             progress(int(sum(len(r) for r, lf in zip(row_sets, is_leaf, strict=True) if lf)))
     return state.layout()
@@ -229,7 +241,7 @@ class _State:
         coupled = per_column(sets.new_vertices[i], sets.new_faces[i])
         far = per_column(sets.far_vertex[i], sets.far[i])
         if far.any():
-            pivots, T = interpolative(values[:, far] * weights[column[far]], cut)
+            pivots, T = sketched_interpolative(values[:, far] * weights[column[far]], cut)
         else:                                            # nothing far yet: every row kept
             pivots, T = np.arange(len(rows)), np.zeros((0, len(rows)))
         k = T.shape[1]
