@@ -139,3 +139,24 @@ def test_sketched_skeletons_interpolate_within_their_cut(n):
         assert 0.5 * share * cut < sigma[k - 1]         # no row kept needlessly
     again = nested.sketched_interpolative(A, cut)
     np.testing.assert_array_equal(again[0], pivots)      # the same sketch every time
+
+
+#: A float32 layout's product against its float64 one, relative to the largest value: the
+#: rounding of every stored number and of the dot products' sums (measured 1.7e-7 to 2.2e-7).
+FLOAT32_RTOL = 2e-6
+
+
+@pytest.mark.parametrize("q", [3, 12])
+def test_a_float32_layout_multiplies_like_its_float64_one(scene, q):
+    import dataclasses
+
+    entry, cage, geometry, x, probes, dense = scene
+    layout = nested_build.build(entry, cage, geometry, x, TOLERANCE, 0.01,
+                                np.abs(probes).max(axis=1))
+    single = dataclasses.replace(layout, **{k: getattr(layout, k).astype(np.float32)
+                                            for k in ("interpolation", "couplings", "near")})
+    c = np.random.default_rng(2).standard_normal((dense.shape[1], q))
+    want = layout.product(c)
+    got = single.product(c)
+    assert got.dtype == np.float64
+    assert np.abs(got - want).max() <= FLOAT32_RTOL * np.abs(want).max()

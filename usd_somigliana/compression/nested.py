@@ -120,14 +120,16 @@ class NestedLayout:
         out = np.zeros((self.n_points, c.shape[1]))
         passed = np.zeros((int(self.skeleton.sum()), c.shape[1]))
         skeleton_offsets = np.concatenate([[0], np.cumsum(self.skeleton)]).astype(np.int64)
+        from ..kernels import thread_count
         from ..kernels.nested import nested_product
 
-        nested_product(t.order, t.start, t.children, self.skeleton, self.rows,
-                       skeleton_offsets, self.pivot_offsets, self.pivots,
+        levels = np.searchsorted(t.depth, np.arange(int(t.depth.max(initial=0)) + 2))
+        nested_product(levels.astype(np.int64), t.order, t.start, t.children, self.skeleton,
+                       self.rows, skeleton_offsets, self.pivot_offsets, self.pivots,
                        self.interpolation_offsets, self.interpolation, self.coupled_offsets,
                        self.coupled, self.coupling_offsets, self.couplings,
                        self.near_column_offsets, self.near_columns, self.near_offsets,
-                       self.near, c, passed, out)
+                       self.near, c, passed, out, thread_count())
         return out
 
 

@@ -12,68 +12,127 @@ from .lanes3d import row_block
 from .rows3d import LANES
 
 
-@nb.njit(cache=True)
-def nested_product(order, start, children, skeleton, rows, skeleton_offsets, pivot_offsets,
-                   pivots, interpolation_offsets, interpolation, coupled_offsets, coupled,
-                   coupling_offsets, couplings, near_column_offsets, near_columns,
-                   near_offsets, near, c, passed, out):
+@nb.njit(cache=True, parallel=True, nogil=True)
+def nested_product(level_offsets, order, start, children, skeleton, rows, skeleton_offsets,
+                   pivot_offsets, pivots, interpolation_offsets, interpolation,
+                   coupled_offsets, coupled, coupling_offsets, couplings, near_column_offsets,
+                   near_columns, near_offsets, near, c, passed, out, threads):
     """out (N, q) = the layout's rows times c (B, q); ``passed`` (sum k, q) zeros, where each
     node finds what its parent passes down (see the module docstring). Nodes in breadth-first
-    order: a parent before its children."""
+    order, a depth's nodes ``level_offsets[d]:level_offsets[d + 1]``: a level at a time from
+    the root, its nodes cut in one run per thread (each node writes only its children's share
+    of ``passed`` and its own points' rows; a run's scratch is allocated once). The stored
+    numbers may be float32 or float64: dot products in their precision, the rest float64."""
     q = c.shape[1]
-    for i in range(len(skeleton)):
-        k, r = skeleton[i], rows[i]
-        u = passed[skeleton_offsets[i]:skeleton_offsets[i] + k]
-        # the couplings times the coefficients of the columns they meet
-        g0 = coupling_offsets[i]
-        cols = coupled[coupled_offsets[i]:coupled_offsets[i + 1]]
-        n_c = len(cols)
-        for s in range(k):
-            base = g0 + s * n_c
-            for j in range(n_c):
-                g = couplings[base + j]
-                cj = c[cols[j]]
-                for a in range(q):
-                    u[s, a] += g * cj[a]
-        # the rows' values: the skeleton's own, the others interpolated
-        values = np.zeros((r, q))
-        piv = pivots[pivot_offsets[i]:pivot_offsets[i + 1]]
+    width = max(np.diff(coupled_offsets).max(), np.diff(near_column_offsets).max(), 1)
+    most = max(rows.max(), 1)
+    for d in range(len(level_offsets) - 1):
+        lo, n = level_offsets[d], level_offsets[d + 1] - level_offsets[d]
+        runs = min(threads, n)
+        for t in prange(runs):
+            gathered = np.empty(q * width, dtype=couplings.dtype)
+            skeleton_t = np.empty(q * most, dtype=interpolation.dtype)
+            values = np.empty((most, q))
+            rest = np.empty((most, q))
+            for i in range(lo + n * t // runs, lo + n * (t + 1) // runs):
+                _product_node(i, order, start, children, skeleton, rows, skeleton_offsets,
+                              pivot_offsets, pivots, interpolation_offsets, interpolation,
+                              coupled_offsets, coupled, coupling_offsets, couplings,
+                              near_column_offsets, near_columns, near_offsets, near, c, passed,
+                              out, gathered, skeleton_t, values, rest)
+
+
+@nb.njit(cache=True, nogil=True)
+def _gather(c, cols, buffer):
+    """c[cols].T, (q, len(cols)) C-contiguous in ``buffer`` (1D, in its dtype)."""
+    q = c.shape[1]
+    into = buffer[:q * len(cols)].reshape((q, len(cols)))
+    for j in range(len(cols)):
+        for a in range(q):
+            into[a, j] = c[cols[j], a]
+    return into
+
+
+@nb.njit(cache=True, nogil=True, fastmath=True)
+def _rows_dot(values, v0, n_rows, width, ct, into):
+    """into[s, a] += sum_j values[v0 + s width + j] ct[a, j] for s < n_rows: contiguous dot
+    products, three columns of ct per pass over a row (vectorised; the sums in the stored
+    precision, in any order)."""
+    q = ct.shape[0]
+    zero = values.dtype.type(0)
+    for s in range(n_rows):
+        seg = values[v0 + s * width:v0 + (s + 1) * width]   # a slice: the loop vectorises
+        a = 0
+        while a + 3 <= q:
+            r0 = ct[a]
+            r1 = ct[a + 1]
+            r2 = ct[a + 2]
+            acc0 = zero
+            acc1 = zero
+            acc2 = zero
+            for j in range(width):
+                x = seg[j]
+                acc0 += x * r0[j]
+                acc1 += x * r1[j]
+                acc2 += x * r2[j]
+            into[s, a] += acc0
+            into[s, a + 1] += acc1
+            into[s, a + 2] += acc2
+            a += 3
+        while a < q:
+            row = ct[a]
+            acc = zero
+            for j in range(width):
+                acc += seg[j] * row[j]
+            into[s, a] += acc
+            a += 1
+
+
+@nb.njit(cache=True, nogil=True)
+def _product_node(i, order, start, children, skeleton, rows, skeleton_offsets, pivot_offsets,
+                  pivots, interpolation_offsets, interpolation, coupled_offsets, coupled,
+                  coupling_offsets, couplings, near_column_offsets, near_columns, near_offsets,
+                  near, c, passed, out, gathered, skeleton_t, values_buf, rest_buf):
+    q = c.shape[1]
+    k, r = skeleton[i], rows[i]
+    u = passed[skeleton_offsets[i]:skeleton_offsets[i] + k]
+    # the couplings times the coefficients of the columns they meet
+    cols = coupled[coupled_offsets[i]:coupled_offsets[i + 1]]
+    _rows_dot(couplings, coupling_offsets[i], k, len(cols), _gather(c, cols, gathered), u)
+    # the rows' values: the skeleton's own, the others interpolated
+    piv = pivots[pivot_offsets[i]:pivot_offsets[i + 1]]
+    values = values_buf[:r]
+    for s in range(k):
+        for a in range(q):
+            values[piv[s], a] = u[s, a]
+    if r > k:
+        ut = skeleton_t[:q * k].reshape((q, k))
         for s in range(k):
             for a in range(q):
-                values[piv[s], a] = u[s, a]
-        p0 = interpolation_offsets[i]
+                ut[a, s] = u[s, a]
+        rest = rest_buf[:r - k]
+        rest[:] = 0.0
+        _rows_dot(interpolation, interpolation_offsets[i], r - k, k, ut, rest)
         for t in range(r - k):
-            row = values[piv[k + t]]
-            base = p0 + t * k
-            for s in range(k):
-                w = interpolation[base + s]
-                for a in range(q):
-                    row[a] += w * u[s, a]
-        if children[i, 0] >= 0:
-            first = skeleton[children[i, 0]]
-            for side in range(2):
-                child = children[i, side]
-                into = passed[skeleton_offsets[child]:skeleton_offsets[child] + skeleton[child]]
-                lo = 0 if side == 0 else first
-                for s in range(skeleton[child]):
-                    for a in range(q):
-                        into[s, a] += values[lo + s, a]
-            continue
-        # a leaf: its near part, and its points' rows out
-        near_cols = near_columns[near_column_offsets[i]:near_column_offsets[i + 1]]
-        n_n = len(near_cols)
-        n0 = near_offsets[i]
-        for p in range(r):
-            row = values[p]
-            base = n0 + p * n_n
-            for j in range(n_n):
-                v = near[base + j]
-                cj = c[near_cols[j]]
-                for a in range(q):
-                    row[a] += v * cj[a]
-            point = order[start[i] + p]
             for a in range(q):
-                out[point, a] = row[a]
+                values[piv[k + t], a] = rest[t, a]
+    if children[i, 0] >= 0:
+        first = skeleton[children[i, 0]]
+        for side in range(2):
+            child = children[i, side]
+            into = passed[skeleton_offsets[child]:skeleton_offsets[child] + skeleton[child]]
+            lo = 0 if side == 0 else first
+            for s in range(skeleton[child]):
+                for a in range(q):
+                    into[s, a] += values[lo + s, a]
+        return
+    # a leaf: its near part, and its points' rows out
+    near_cols = near_columns[near_column_offsets[i]:near_column_offsets[i + 1]]
+    _rows_dot(near, near_offsets[i], r, len(near_cols), _gather(c, near_cols, gathered), values)
+    for p in range(r):
+        point = order[start[i] + p]
+        for a in range(q):
+            out[point, a] = values[p, a]
 
 
 @nb.njit(cache=True)
