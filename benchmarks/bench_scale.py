@@ -78,6 +78,8 @@ def main() -> int:
     ap.add_argument("--sample", type=int, default=2000)
     ap.add_argument("--subset", type=int, default=30000)
     ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--layout", choices=("auto", "nested"), default="auto",
+                    help="the compressed layout: auto (flat blocks) or nested")
     args = ap.parse_args()
     import usd_somigliana as us
 
@@ -97,13 +99,14 @@ def main() -> int:
         x = paper_points(v, f, args.points or 39_000)
     n = len(x)
     extent = float(np.ptp(v, axis=0).max())
-    us.somigliana_coordinates(v, f, x[:500], tolerance=args.tolerance)   # compile, warm
+    us.somigliana_coordinates(v, f, x[:3000], tolerance=args.tolerance,   # compile, warm
+                              layout=args.layout)
     base = _peak_mib()
 
     built = _count_sampled_leaves()
     t = time.perf_counter()
     compressed = us.somigliana_coordinates(v, f, x, tolerance=args.tolerance,
-                                           dtype=np.float32)
+                                           dtype=np.float32, layout=args.layout)
     t_bind = time.perf_counter() - t
     built.stop()
     peak_bind = _peak_mib()
@@ -140,12 +143,21 @@ def main() -> int:
         f"hugging {args.asset} (mesh x{4 ** args.mesh_subdivide}, cage x"
         f"{4 ** args.cage_subdivide})")
     print(f"scene {label}: {n} points, cage {len(v)} vertices / {len(f)} faces, "
-          f"tolerance {args.tolerance:g}")
+          f"tolerance {args.tolerance:g}, layout {args.layout}")
     print(f"compressed bind {t_bind:8.1f} s, peak RSS {peak_bind:6.0f} MiB "
           f"({peak_bind - base:+.0f} over the warm process); dense bind (estimated from "
           f"{sub} points) {t_dense:6.1f} s: x{t_bind / t_dense:.2f}")
-    leaves = len(compressed.leaf_starts) - 1
-    print(f"leaves built from samples: {built.count} of {leaves} (the rest computed whole)")
+    if hasattr(compressed, "leaf_starts"):
+        leaves = len(compressed.leaf_starts) - 1
+        print(f"leaves built from samples: {built.count} of {leaves} (the rest computed "
+              f"whole)")
+    elif hasattr(compressed, "depth"):
+        shares = compressed.shares
+        print(f"nested: a tree of depth {compressed.depth}, its factors {shares['near']:.0%} "
+              f"near, {shares['far']:.0%} far; the bind's check measured "
+              f"{compressed.checked_error:.2e} of the extent on its own points")
+    else:
+        print("stored dense (the nested layout's check failed)")
     print(f"size: compressed {compressed.nbytes / 2**20:8.0f} MiB, dense "
           f"{compressed.dense_nbytes / 2**20:8.0f} MiB (float32): {compressed.ratio:.2f}x smaller")
     for name, err in errors.items():

@@ -109,9 +109,10 @@ def test_compiled_build_reports_and_refuses(scene):
     entry, cage, geometry, x, probes, _ = scene
     weights = np.abs(probes).max(axis=1)
     done = []
-    nested_build.build(entry, cage, geometry, x[:300], TOLERANCE, 0.01, weights,
-                       progress=done.append)
-    assert sum(done) == 300
+    layout = nested_build.build(entry, cage, geometry, x[:300], TOLERANCE, 0.01, weights,
+                                progress=lambda d, total: done.append((d, total)))
+    levels = int(layout.tree.depth.max()) + 1
+    assert done == [(d, levels) for d in range(1, levels + 1)]
     with pytest.raises(ValueError, match=r"weights must be \("):
         nested_build.build(entry, cage, geometry, x[:300], TOLERANCE, 0.01, weights[:-1])
     with pytest.raises(ValueError, match="Somigliana rows only; got kind 'green'"):

@@ -67,6 +67,18 @@ EXPECTED = {
     "somigliana:compressed:blockRanks": (T.IntArray, U, None, None),
     "somigliana:compressed:leftFactors": (T.FloatArray, U, None, None),
     "somigliana:compressed:rightFactors": (T.FloatArray, U, None, None),
+    "somigliana:nested:rowOrder": (T.IntArray, U, None, None),
+    "somigliana:nested:nodeRanges": (T.IntArray, U, None, None),
+    "somigliana:nested:nodeChildren": (T.IntArray, U, None, None),
+    "somigliana:nested:skeletonSizes": (T.IntArray, U, None, None),
+    "somigliana:nested:pivots": (T.IntArray, U, None, None),
+    "somigliana:nested:coupledStarts": (T.IntArray, U, None, None),
+    "somigliana:nested:coupledColumns": (T.IntArray, U, None, None),
+    "somigliana:nested:nearStarts": (T.IntArray, U, None, None),
+    "somigliana:nested:nearColumns": (T.IntArray, U, None, None),
+    "somigliana:nested:interpolationFactors": (T.FloatArray, U, None, None),
+    "somigliana:nested:couplingFactors": (T.FloatArray, U, None, None),
+    "somigliana:nested:nearFactors": (T.FloatArray, U, None, None),
 }
 
 

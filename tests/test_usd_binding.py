@@ -459,8 +459,8 @@ def test_status_of_an_unbound_prim():
 
 def test_newer_format_version_is_refused():
     _stage, body, _cage = _bound()   # keep the stage alive
-    body.GetAttribute("somigliana:formatVersion").Set(3)
-    assert "reads versions 1, 2" in su.binding_status(body)[0]
+    body.GetAttribute("somigliana:formatVersion").Set(4)
+    assert "reads versions 1, 2, 3" in su.binding_status(body)[0]
 
 
 # --- files --------------------------------------------------------------------------------

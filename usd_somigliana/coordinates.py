@@ -17,7 +17,7 @@ import numpy as np
 
 from .binding.extension import OUTSIDE_MODES, anchor_points, closest_points
 from .binding.objects import GreenBinding, MeanValueBinding, SomiglianaBinding
-from .compression import compress
+from .compression import LAYOUTS, compress, compress_nested
 from .geometry.cage import as_query_points, validate_cage
 from .kinds import kind
 from .parameters import check_tolerance
@@ -269,7 +269,8 @@ def fill_chunks(n: int, widths, dtype, chunk_size, progress, label: str, kernel,
 def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int | None = None,
                            progress: bool | Callable[[int, int], None] | None = None,
                            dtype=np.float64, outside: str = "extend",
-                           tolerance: float | None = None) -> SomiglianaBinding:
+                           tolerance: float | None = None,
+                           layout: str = "auto") -> SomiglianaBinding:
     """Somigliana coordinates of points inside a closed triangle cage, in closed form.
 
     Parameters
@@ -314,6 +315,12 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
         ``dtype=numpy.float32`` the deformation also carries float32's own rounding, which
         a dense float32 binding has too (measured up to 1.7e-6 of the extent with nu 0.45
         and half-blended rotations), so tolerances below 1e-5 hold in float64 only.
+    layout : {"auto", "nested"}, default "auto"
+        With ``tolerance``: "auto" the flat blocks above; "nested" a
+        :class:`usd_somigliana.compression.NestedBinding` (docs/theory.md section 9), built
+        a tree level at a time and checked a posteriori on sample points
+        (:func:`usd_somigliana.compression.compress_nested`), or the dense binding where
+        that check still fails after its refinements.
 
     Returns
     -------
@@ -351,7 +358,15 @@ def somigliana_coordinates(cage_points, cage_faces, points, *, chunk_size: int |
 
     dtype = check_dtype(dtype)
     tolerance = check_tolerance(tolerance)
-    if tolerance is not None:
+    check_choice(layout, "layout", LAYOUTS)
+    if tolerance is not None and layout == "nested":
+        prepared = prepare_points(cage_points, cage_faces, points, chunk_size=chunk_size,
+                                  outside=outside)
+        nested = compress_nested(kind("somigliana"), prepared, tolerance, dtype=dtype,
+                                 progress=progress)
+        if nested is not None:
+            return nested
+    elif tolerance is not None:
         return _compressed("somigliana", cage_points, cage_faces, points, chunk_size,
                            outside, tolerance, dtype, progress)
     cage, geo, pts, at, ext = _prepare_3d(cage_points, cage_faces, points, chunk_size, outside)

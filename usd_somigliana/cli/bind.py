@@ -6,7 +6,7 @@ import sys
 import time
 
 from ..binding.extension import OUTSIDE_MODES
-from ..compression import DEFAULT_TOLERANCE, MAX_TOLERANCE, MIN_RATIO
+from ..compression import DEFAULT_TOLERANCE, LAYOUTS, MAX_TOLERANCE, MIN_RATIO
 from ..farm import bind_distributed
 from ..kinds import KIND_NAMES
 from .common import existing_file, log_lines, progress, say
@@ -62,6 +62,11 @@ def add_parser(sub, common) -> None:
                             f"smaller (default {MIN_RATIO:g}, and then also where it would "
                             f"bind slower than dense, unless dense does not fit in memory; "
                             f"1: whenever it is smaller)")
+    group.add_argument("--layout", choices=LAYOUTS, default="auto",
+                       help="with a tolerance: auto stores each prim dense or in the flat "
+                            "blocks of formatVersion 2, as the estimate chooses; nested "
+                            "stores the nested layout of formatVersion 3 (somigliana "
+                            "coordinates; built here even with --workers or --scheduler)")
     add_parameters(p, "stored on the binding", stored=False)
     add_cluster(p, "compute (and compress) the coordinate rows block by block",
                  "(the bind layer is written here)")
@@ -83,7 +88,7 @@ def run(args) -> int:
     options = dict(time=args.time, coordinates=args.coordinates, progress=progress(),
                    outside=args.outside, tolerance=tolerance, min_ratio=args.min_ratio,
                    force=args.force, on_estimate=_announce(args), name=args.name,
-                   **parameters(args))
+                   layout=args.layout, **parameters(args))
     if args.workers is not None or args.scheduler is not None:
         bound = bind_distributed(args.input, args.out, args.cage, args.meshes,
                                  workers=args.workers, scheduler=args.scheduler,

@@ -67,8 +67,15 @@ def run(args) -> int:
 def _describe_storage(s: dict) -> str:
     if s.get("storage") != "compressed":
         return f"{size_text(s['bytes'])} dense"
-    return (f"{size_text(s['bytes'])} compressed within {fmt(s['tolerance'])} "
+    text = (f"{size_text(s['bytes'])} compressed within {fmt(s['tolerance'])} "
             f"({size_text(s['denseBytes'])} dense, {ratio_text(s['denseBytes'], s['bytes'])})")
+    if s.get("layout") != "nested":
+        return text
+    tree = f"; nested, a tree of depth {s['treeDepth']}"
+    if s.get("nearShare") is not None:
+        tree += (f", its factors {s['nearShare']:.0%} near (dense leaf blocks), "
+                 f"{s['farShare']:.0%} far (interpolations and couplings)")
+    return text + tree
 
 
 def _describe_extended(e: dict) -> str:

@@ -34,8 +34,9 @@ built from samples), :mod:`.low_rank` (the range finder, truncation, checked blo
 :class:`CompressedBinding` and its flat arrays), :mod:`.sampled` (leaves from samples) and
 :mod:`.build` (:func:`compress`, :func:`compress_batch`); beside them :mod:`.tree` and
 :mod:`.nested`, the cluster tree, interaction lists, arrays, product and reference build of
-a nested layout (docs/theory.md section 9, "Nested point bases": measured by
-benchmarks/study_nested.py, not yet a stored layout). Importing
+a nested layout (docs/theory.md section 9, "Nested point bases"), :mod:`.nested_build`
+(its compiled build) and :mod:`.nested_binding` (the :class:`NestedBinding`, its
+formatVersion 3 arrays and :func:`compress_nested`, the build checked a posteriori). Importing
 the package loads no compiled kernel and no scipy.linalg: they load on first use.
 """
 
@@ -60,28 +61,42 @@ from .leaves import (
     leaf_points,
 )
 from .low_rank import REFINEMENTS
+from .nested_binding import (
+    LAYOUTS,
+    NESTED_ARRAYS,
+    NestedBinding,
+    compress_nested,
+    nested_factor_problems,
+    nested_problems,
+)
 
 __all__ = [
     "CHECK_SHARE",
     "DEFAULT_TOLERANCE",
     "GROUP_ELEMENTS",
+    "LAYOUTS",
     "LAYOUT_ARRAYS",
     "LEAF_BATCH",
     "LEAF_BYTES",
     "LEAF_POINTS",
     "MAX_TOLERANCE",
     "MIN_RATIO",
+    "NESTED_ARRAYS",
     "REFINEMENTS",
     "SAMPLE_LEAVES",
     "TRUNCATION",
     "CompressedBinding",
     "LeafPlan",
+    "NestedBinding",
     "builds_from_samples",
     "check_tolerance",
     "compress",
     "compress_batch",
+    "compress_nested",
     "factor_problems",
     "layout_problems",
     "leaf_plan",
     "leaf_points",
+    "nested_factor_problems",
+    "nested_problems",
 ]

@@ -20,8 +20,9 @@ P times those; a child receives its skeleton's share; a leaf adds its near part 
 its points. One pass over the stored numbers.
 
 :func:`reference_build` computes the layout the plain way, node by node in Python (every
-term from the kind's per-face terms, each skeleton from a pivoted QR): the reference tests
-and ``benchmarks/study_nested.py`` measure, not yet what ``bind`` stores.
+term from the kind's per-face terms, each skeleton from a pivoted QR): what the tests hold
+the compiled build (:mod:`.nested_build`, what ``bind --layout nested`` stores) against and
+``benchmarks/study_nested.py`` measures.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..kernels import thread_count
 from .leaves import kd_leaves
 from .tree import Interactions, PointTree, interactions, point_tree, triangle_distances
 
@@ -47,12 +49,14 @@ ANCESTORS = 2
 
 
 def flat_csr(parts: list, dtype) -> tuple[np.ndarray, np.ndarray]:
-    """(offsets, values): the arrays of ``parts`` flattened end to end, in ``dtype``."""
+    """(offsets, values): the arrays of ``parts`` flattened end to end, in ``dtype``; each
+    part is dropped from the list once copied (the numbers are held once, not twice)."""
     sizes = np.array([p.size for p in parts], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     flat = np.empty(int(offsets[-1]), dtype=dtype)
-    for p, a, b in zip(parts, offsets[:-1], offsets[1:], strict=True):
-        flat[a:b] = np.ravel(p)
+    for i in range(len(parts)):
+        flat[offsets[i]:offsets[i + 1]] = np.ravel(parts[i])
+        parts[i] = None
     return offsets, flat
 
 
@@ -120,7 +124,6 @@ class NestedLayout:
         out = np.zeros((self.n_points, c.shape[1]))
         passed = np.zeros((int(self.skeleton.sum()), c.shape[1]))
         skeleton_offsets = np.concatenate([[0], np.cumsum(self.skeleton)]).astype(np.int64)
-        from ..kernels import thread_count
         from ..kernels.nested import nested_product
 
         levels = np.searchsorted(t.depth, np.arange(int(t.depth.max(initial=0)) + 2))
@@ -280,12 +283,13 @@ PARTS = ("pivots", "interpolation", "coupled", "couplings", "near_columns", "nea
 
 
 def assemble(tree: PointTree, width: int, skeleton: np.ndarray, rows: np.ndarray,
-             parts: dict) -> NestedLayout:
-    """The layout of a build's per-node ``parts`` (a list per name of :data:`PARTS`)."""
+             parts: dict, dtype=np.float64) -> NestedLayout:
+    """The layout of a build's per-node ``parts`` (a list per name of :data:`PARTS`, emptied
+    as they are copied), its factors in ``dtype``."""
     flat = []
     for key in PARTS:
         flat += flat_csr(parts[key], np.int64 if key in ("pivots", "coupled", "near_columns")
-                         else np.float64)
+                         else dtype)
     return NestedLayout(tree, width, skeleton, rows, *flat)
 
 

@@ -113,7 +113,7 @@ class _Sets:
 
 def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncation: float,
           weights: np.ndarray, *, leaf: int = 32, eta: float = ETA, counter: list | None = None,
-          progress=None) -> NestedLayout:
+          progress=None, dtype=np.float64) -> NestedLayout:
     """The nested layout of ``points`` (N, 3) in ``cage``, as
     :func:`.nested.reference_build` defines it, a level at a time in compiled calls.
 
@@ -133,8 +133,11 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
         The tree's leaf size and admissibility (:mod:`.tree`).
     counter : list, optional
         ``counter[0]`` gets the (point, face) pairs computed added.
-    progress : callable, optional
-        Called with the points whose leaves are done, as levels finish.
+    progress : callable(done, total), optional
+        Called with the levels done and the tree's levels as each finishes.
+    dtype : {numpy.float64, numpy.float32}
+        The factors' storage (each node's rounded as it is made: the build holds them once
+        in this precision, then once more while they are laid end to end).
     """
     if entry.name != "somigliana":
         raise ValueError(f"the nested build computes Somigliana rows only; got kind {entry.name!r}")
@@ -147,7 +150,7 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
     tree = point_tree(points, leaf)
     sets = _Sets(tree, interactions(tree, cage.points, cage.faces, eta), cage)
     cut = truncation * tolerance * float(np.ptp(cage.points, axis=0).max())
-    state = _State(tree, width)
+    state = _State(tree, width, dtype)
     buffer = [np.empty(0)]
     for d in range(int(tree.depth.max(initial=0)), -1, -1):      # children before parents
         level = np.flatnonzero(tree.depth == d)
@@ -165,7 +168,8 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
                     [(i, r, verts, fs, v) for i, r, (verts, fs), v
                      in zip(nodes, rows, faces, values, strict=True)]))
         if progress is not None:
-            progress(int(sum(len(r) for r, lf in zip(row_sets, is_leaf, strict=True) if lf)))
+            levels = int(tree.depth.max(initial=0)) + 1
+            progress(levels - d, levels)
     return state.layout()
 
 
@@ -214,9 +218,9 @@ def _rows_in_calls(cage, geometry, points, level, row_sets, need, counter, buffe
 class _State:
     """The layout's parts as nodes finish, and each node's skeleton points for its parent."""
 
-    def __init__(self, tree, width: int):
+    def __init__(self, tree, width: int, dtype):
         n = tree.n_nodes
-        self.tree, self.width = tree, width
+        self.tree, self.width, self.dtype = tree, width, np.dtype(dtype)
         self.parts = {key: [None] * n for key in PARTS}
         self.skeleton_points = [None] * n
         self.rows, self.skeleton = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
@@ -235,7 +239,8 @@ class _State:
         p = self.parts
         if self.tree.children[i, 0] < 0:
             near = per_column(~sets.far_vertex[i], ~sets.far[i])
-            p["near_columns"][i], p["near"][i] = column[near], values[:, near]
+            p["near_columns"][i] = column[near]
+            p["near"][i] = values[:, near].astype(self.dtype)
         else:
             p["near_columns"][i], p["near"][i] = np.zeros(0, np.int64), np.zeros((0, 0))
         coupled = per_column(sets.new_vertices[i], sets.new_faces[i])
@@ -245,10 +250,11 @@ class _State:
         else:                                            # nothing far yet: every row kept
             pivots, T = np.arange(len(rows)), np.zeros((0, len(rows)))
         k = T.shape[1]
-        p["pivots"][i], p["interpolation"][i] = pivots.astype(np.int64), T
-        p["coupled"][i], p["couplings"][i] = column[coupled], values[pivots[:k]][:, coupled]
+        p["pivots"][i], p["interpolation"][i] = pivots.astype(np.int64), T.astype(self.dtype)
+        p["coupled"][i] = column[coupled]
+        p["couplings"][i] = values[pivots[:k]][:, coupled].astype(self.dtype)
         self.skeleton[i], self.rows[i] = k, len(rows)
         self.skeleton_points[i] = rows[pivots[:k]]
 
     def layout(self) -> NestedLayout:
-        return assemble(self.tree, self.width, self.skeleton, self.rows, self.parts)
+        return assemble(self.tree, self.width, self.skeleton, self.rows, self.parts, self.dtype)

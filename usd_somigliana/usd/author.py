@@ -16,7 +16,15 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from ..binding.extension import OUTSIDE_MODES
-from ..compression import MIN_RATIO, check_tolerance, compress, leaf_plan
+from ..compression import (
+    LAYOUTS,
+    MIN_RATIO,
+    NestedBinding,
+    check_tolerance,
+    compress,
+    compress_nested,
+    leaf_plan,
+)
 from ..coordinates import coordinate_chunks, prepare_points
 from ..estimate import (
     STORE_BYTE_SECONDS,
@@ -45,15 +53,17 @@ from .schema import (
     CAGE_REST_POINTS,
     CAGE_TOPOLOGY_HASH,
     COMPRESSED_ARRAYS,
-    COMPRESSED_DATA,
     COMPRESSED_FORMAT,
     COORDINATES,
     DENSE_FORMAT,
     FACE_COORDINATES,
     FACE_COORDINATES_SHAPE,
+    FORMAT_DATA,
     FORMAT_VERSION_ATTR,
     GEOM_BIND_TRANSFORM,
     NAMED_SCHEMA_NAME,
+    NESTED_ATTRIBUTES,
+    NESTED_FORMAT,
     OPTIONAL_BIND_DATA,
     PARAMETERS_BY_ATTRIBUTE,
     REST_POINTS,
@@ -106,7 +116,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          tolerance: float | None = None, min_ratio: float | None = MIN_RATIO,
          batches_map=None, force: bool = False,
          on_estimate: Callable[[BindEstimate], None] | None = None,
-         name: str | None = None) -> dict:
+         name: str | None = None, layout: str = "auto") -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -192,6 +202,14 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     on_estimate : callable(BindEstimate), optional
         Called with the estimate once it is made and accepted, before anything is computed
         (the command line prints it with ``-v``).
+    layout : {"auto", "nested"}, default "auto"
+        With ``tolerance``: "auto" stores each prim dense or in the flat blocks of
+        formatVersion 2, as the estimate chooses (``min_ratio``); "nested" in the nested
+        layout of formatVersion 3 (somigliana coordinates; docs/theory.md section 9), built
+        and checked a posteriori as :func:`usd_somigliana.compression.compress_nested` says,
+        dense where the check fails after its refinements or where it is not ``min_ratio``
+        times smaller than dense. ``batches_map`` is not used for it (the nested build runs
+        here).
     name : str, optional
         Add or replace the prims' binding of this name (``SomiglianaNamedBindingAPI:<name>``,
         its properties ``somigliana:<name>:*``: docs/schema.md), beside their other
@@ -264,6 +282,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     check_chunk_size(chunk_size)
     check_choice(outside, "outside", OUTSIDE_MODES)
     tolerance = check_tolerance(tolerance)
+    _check_layout(layout, entry)
     _check_min_ratio(min_ratio)
     check_progress(progress)
     layer, map_path = _target_layer(stage, layer)
@@ -287,7 +306,8 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
 
     arrays, storage = _compute(entry, cage, prims, pts, estimate, chunk_size=chunk_size,
                                outside=outside, tolerance=tolerance, min_ratio=min_ratio,
-                               progress=progress, rows_map=rows_map, batches_map=batches_map)
+                               progress=progress, rows_map=rows_map, batches_map=batches_map,
+                               layout=layout)
     prepared = []
     for prim, matrix, x, item in zip(prims, matrices, pts, arrays):
         binding = item.binding()
@@ -326,6 +346,13 @@ def _explicit_options(given: dict) -> dict:
     parameter table entry."""
     return {p.attribute: p.to_usd(p.check(given[p.name])) for p in BIND_OPTIONS
             if given[p.name] is not None}
+
+
+def _check_layout(layout, entry) -> None:
+    check_choice(layout, "layout", LAYOUTS)
+    if layout == "nested" and entry.name != "somigliana":
+        raise ParameterError("layout", f"'nested' stores somigliana coordinates only; got "
+                                       f"coordinates {entry.name!r}")
 
 
 def _check_min_ratio(min_ratio) -> None:
@@ -417,7 +444,7 @@ def _bound_prims(stage: Usd.Stage, paths: list, layer: Sdf.Layer, name=None) -> 
 
 
 def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_size,
-             outside, tolerance, min_ratio, progress, rows_map, batches_map):
+             outside, tolerance, min_ratio, progress, rows_map, batches_map, layout):
     """Compute (or compress) every prim's coordinates: ([_CoordinateArrays], {prim path:
     storage note}). Dense rows are computed here chunk by chunk, or by ``rows_map``."""
     arrays = []
@@ -433,7 +460,10 @@ def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_
         if callable(progress):
             def report(d, _t, _offset=done):
                 progress(_offset + d, total)
-        if tolerance is not None and not part.compressed:
+        if tolerance is not None and layout == "nested":
+            storage[prim.GetPath()] = item.compress_nested(prim.GetPath(), tolerance, min_ratio,
+                                                           report)
+        elif tolerance is not None and not part.compressed:
             storage[prim.GetPath()] = item.dense_note(prim.GetPath(), tolerance, part.reason)
         elif tolerance is not None:
             # estimated slower than dense within the estimate's error: timed on the first
@@ -651,10 +681,30 @@ class _CoordinateArrays:
             return (f"{path}: compressed within {tolerance:g}, its coordinates {reason} "
                     f"({self.n} points): stored dense and exact (formatVersion "
                     f"{DENSE_FORMAT})")
-        stored, dense = stored_bytes(self.arrays(), True), self.dense_bytes
+        stored, dense = stored_bytes(self.arrays(), COMPRESSED_FORMAT), self.dense_bytes
         return (f"{path}: coordinates compressed within {tolerance:g} of the cage's extent: "
                 f"{size_text(stored)} instead of {size_text(dense)} dense "
                 f"({ratio_text(dense, stored)}; formatVersion {COMPRESSED_FORMAT})")
+
+    def compress_nested(self, path, tolerance: float, min_ratio, progress) -> str:
+        """Build and check the nested layout (float32 factors); the note that says how."""
+        why: list = []
+        self.compressed = compress_nested(self.entry, self.prepared, tolerance,
+                                          dtype=np.float32, progress=progress, why=why,
+                                          label=f"{self.entry.name} nested bind")
+        if (self.compressed is not None and min_ratio is not None
+                and self.compressed.ratio < min_ratio):
+            self.compressed = None
+            why.append(f"would not be {min_ratio:g}x smaller than dense")
+        if self.compressed is None:
+            return (f"{path}: compressed within {tolerance:g} in a nested layout, its "
+                    f"coordinates {why[0]} ({self.n} points): stored dense and exact "
+                    f"(formatVersion {DENSE_FORMAT})")
+        stored, dense = stored_bytes(self.arrays(), NESTED_FORMAT), self.dense_bytes
+        return (f"{path}: coordinates compressed within {tolerance:g} of the cage's extent "
+                f"in a nested layout of depth {self.compressed.depth}: {size_text(stored)} "
+                f"instead of {size_text(dense)} dense ({ratio_text(dense, stored)}; "
+                f"formatVersion {NESTED_FORMAT})")
 
     @property
     def dense_bytes(self) -> int:
@@ -683,6 +733,9 @@ class _CoordinateArrays:
             self._stored = {FORMAT_VERSION_ATTR: DENSE_FORMAT, VERTEX_COORDINATES: self.vertex,
                             FACE_COORDINATES: self.face, **shapes}
             return self._stored
+        if isinstance(b, NestedBinding):
+            self._stored = _nested_arrays(b, shapes)
+            return self._stored
         stored = {FORMAT_VERSION_ATTR: COMPRESSED_FORMAT, VERTEX_COORDINATES: Vt.FloatArray(),
                   FACE_COORDINATES: Vt.FloatArray(), TOLERANCE: float(b.tolerance), **shapes}
         for name, values in b.layout_indices().items():
@@ -706,6 +759,28 @@ class _CoordinateArrays:
         b.adopt_factors(np.asarray(flats[0]), np.asarray(flats[1]))
         self._stored = stored
         return stored
+
+
+def _nested_arrays(b: NestedBinding, shapes: dict) -> dict:
+    """A nested binding's formatVersion 3 values (int32 tables, float32 factors); the
+    binding then views the layer's factor arrays (held once)."""
+    import dataclasses
+
+    stored = {FORMAT_VERSION_ATTR: NESTED_FORMAT, VERTEX_COORDINATES: Vt.FloatArray(),
+              FACE_COORDINATES: Vt.FloatArray(), TOLERANCE: float(b.tolerance), **shapes}
+    views = {}
+    for name, values in b.arrays().items():
+        if name.endswith("Factors"):
+            stored[NESTED_ATTRIBUTES[name]] = Vt.FloatArray.FromNumpy(
+                np.ascontiguousarray(values, dtype=np.float32))
+            views[name] = np.asarray(stored[NESTED_ATTRIBUTES[name]])
+        else:
+            stored[NESTED_ATTRIBUTES[name]] = Vt.IntArray.FromNumpy(values.astype(np.int32))
+    b.layout = dataclasses.replace(b.layout, interpolation=views["interpolationFactors"],
+                                   couplings=views["couplingFactors"],
+                                   near=views["nearFactors"])
+    release_free_memory()
+    return stored
 
 
 #: Bytes of released compressed leaves after which the freed heap is handed back (see
@@ -787,9 +862,9 @@ def _author(layer: Sdf.Layer, item: _Prepared, cage_target: Sdf.Path, common: di
     values.update(item.arrays)
     for name, type_name in BIND_DATA.items():
         set_value(prim_spec, named(name), type_name, True, values[name])
-    compressed = values[FORMAT_VERSION_ATTR] == COMPRESSED_FORMAT
-    for name, type_name in COMPRESSED_DATA.items():
-        if compressed:
+    written = FORMAT_DATA.get(values[FORMAT_VERSION_ATTR], {})
+    for name, type_name in {k: v for data in FORMAT_DATA.values() for k, v in data.items()}.items():
+        if name in written:
             set_value(prim_spec, named(name), type_name, True, values[name])
         elif named(name) in prim_spec.properties:      # an earlier compressed binding's
             prim_spec.RemoveProperty(prim_spec.properties[named(name)])

@@ -31,7 +31,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from ..binding.extension import Extension
-from ..compression import CompressedBinding
+from ..compression import CompressedBinding, NestedBinding
 from ..deform import deform
 from ..kinds import kind
 from ..parameters import OVERRIDABLE
@@ -572,6 +572,9 @@ def _non_finite_data(binding, lo: int, hi: int) -> list:
                   "compressed:rightFactors": binding.block_vt}
         return [name for name, arrays in pieces.items()
                 if not all(np.isfinite(a).all() for a in arrays)]
+    if isinstance(binding, NestedBinding):
+        return [f"nested:{name}" for name, array in binding.arrays().items()
+                if name.endswith("Factors") and not np.isfinite(array).all()]
     vertex, face = binding.fields()
     return [name for name, array in (("vertexCoordinates", vertex), ("faceCoordinates", face))
             if not np.isfinite(array[lo:hi]).all()]

@@ -264,7 +264,8 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
               progress: bool | Callable[[int, int], None] | None = None,
               outside: str = "extend", rows_map=None, tolerance: float | None = None,
               min_ratio: float | None = MIN_RATIO, batches_map=None,
-              force: bool = False, on_estimate=None, name: str | None = None) -> list:
+              force: bool = False, on_estimate=None, name: str | None = None,
+              layout: str = "auto") -> list:
     """Bind prims of a USD file to a cage, into a new file that sublayers the input.
 
     Parameters
@@ -293,7 +294,8 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
         them).
     tolerance : float in [0, 0.1), optional
         Compressed coordinates within this fraction of the cage's extent, stored as
-        formatVersion 2 (see :func:`usd_somigliana.usd.bind`); None or 0: dense, exact.
+        formatVersion 2, or 3 with ``layout="nested"`` (see :func:`usd_somigliana.usd.bind`);
+        None or 0: dense, exact.
     min_ratio : float >= 1 or None, default 2
         As in :func:`usd_somigliana.usd.bind`: prims that compression would not make this
         many times smaller are stored dense.
@@ -306,6 +308,9 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
     name : str, optional
         As in :func:`usd_somigliana.usd.bind`: add or replace the named binding
         (``bind --name``), beside the prims' other bindings.
+    layout : {"auto", "nested"}, default "auto"
+        As in :func:`usd_somigliana.usd.bind` (``bind --layout``): with ``tolerance``,
+        "nested" stores the nested layout of formatVersion 3.
 
     Returns
     -------
@@ -338,7 +343,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
                           outside=outside,
                           rows_map=rows_map, tolerance=tolerance, min_ratio=min_ratio,
                           batches_map=batches_map, force=force, on_estimate=on_estimate,
-                          name=name)
+                          name=name, layout=layout)
         finally:
             del stage
     bound = BoundPrims(result)

@@ -163,6 +163,15 @@ def inspect_error(prim: Usd.Prim) -> np.ndarray:
     probes = np.hstack(list(probe_variants(binding.kind, cage)))       # (B, Q) float64
     extent = float(np.ptp(cage.points, axis=0).max())
     error = np.zeros(binding.n_points)
+    if not hasattr(binding, "n_leaves"):          # a nested binding: its product, then rows
+        approx = np.hstack([binding.product(probes[:, a:a + 12], np.float64)
+                            for a in range(0, probes.shape[1], 12)])
+        for a in range(0, binding.n_points, 4096):
+            b = min(a + 4096, binding.n_points)
+            exact = np.empty((b - a, binding.n_columns))
+            entry.rows(cage, geometry, evaluated[a:b], exact)
+            error[a:b] = np.abs(approx[a:b] - exact @ probes).max(axis=1, initial=0.0)
+        return error / extent
     for leaf in range(binding.n_leaves):
         index, stored = binding.leaf_rows(leaf)
         exact = np.empty_like(stored)

@@ -17,7 +17,7 @@ import numpy as np
 from pxr import Sdf, Usd
 
 from ..binding.extension import ON_CAGE, OUTSIDE, OVERLAP, Extension
-from ..compression import CompressedBinding
+from ..compression import CompressedBinding, NestedBinding
 from ..kinds import kind
 from ..parameters import PARAMETERS
 from ..util.checks import ParameterError, check_dtype
@@ -28,7 +28,6 @@ from .schema import (
     CAGE_FACE_COUNT,
     CAGE_REST_POINTS,
     CAGE_TOPOLOGY_HASH,
-    COMPRESSED_ARRAYS,
     COMPRESSED_FORMAT,
     COORDINATE_KINDS,
     COORDINATES,
@@ -39,8 +38,11 @@ from .schema import (
     EXTENDED_POINTS,
     FACE_COORDINATES,
     FACE_COORDINATES_SHAPE,
+    FORMAT_ARRAYS,
     FORMAT_VERSION_ATTR,
     GEOM_BIND_TRANSFORM,
+    NESTED_ATTRIBUTES,
+    NESTED_FORMAT,
     REST_POINTS,
     TOLERANCE,
     VERTEX_COORDINATES,
@@ -166,7 +168,7 @@ class BindingInfo:
     rest_points : (N, 3) float64 array
         The bound points in world space at bind time.
     tolerance : float or None
-        The tolerance of a compressed (formatVersion 2) binding; None for a dense one.
+        The tolerance of a compressed (formatVersion 2 or 3) binding; None for a dense one.
     stored_bytes : int
         Bytes of the stored coordinate arrays (dense, or the compressed layout's).
     name : str or None
@@ -191,7 +193,7 @@ class BindingInfo:
 
     @property
     def compressed(self) -> bool:
-        """True for a compressed (formatVersion 2) binding."""
+        """True for a compressed (formatVersion 2 or 3) binding."""
         return self.tolerance is not None
 
     @property
@@ -282,8 +284,12 @@ def read_binding(prim: Usd.Prim, *, dtype=np.float64, name: str | None = None):
     """
     dtype = check_dtype(dtype)
     info, stored = _read_info(prim, name)
+    if info.format_version == NESTED_FORMAT:
+        binding = NestedBinding.from_arrays(
+            info.coordinates, stored.rest_cage, info.rest_points, info.tolerance,
+            stored.layout(), dtype=dtype, extension=_extension(stored.values))
+        return binding, info
     if info.compressed:
-
         binding = CompressedBinding.from_layout(
             info.coordinates, stored.rest_cage, info.rest_points, info.tolerance,
             stored.layout(), dtype=dtype, extension=_extension(stored.values))
@@ -336,14 +342,15 @@ def _read_info(prim: Usd.Prim, name: str | None = None):
         cage_bind_transform=np.array(values[CAGE_BIND_TRANSFORM], dtype=np.float64),
         rest_points=np.asarray(values[REST_POINTS], dtype=np.float64).reshape(-1, 3),
         tolerance=float(values[TOLERANCE]) if stored.compressed else None,
-        stored_bytes=stored_bytes(values, stored.compressed), name=name)
+        stored_bytes=stored_bytes(values, stored.version), name=name)
     return info, stored
 
 
-def stored_bytes(values: dict, compressed: bool) -> int:
-    """Bytes of the stored coordinate arrays (float32 and int32 values)."""
-    names = list(COMPRESSED_ARRAYS.values()) if compressed else [VERTEX_COORDINATES,
-                                                                   FACE_COORDINATES]
+def stored_bytes(values: dict, version: int) -> int:
+    """Bytes of the stored coordinate arrays (float32 and int32 values) of a binding of
+    formatVersion ``version``."""
+    names = (list(FORMAT_ARRAYS[version].values()) if version in FORMAT_ARRAYS
+             else [VERTEX_COORDINATES, FACE_COORDINATES])
     return 4 * sum(len(values[name]) for name in names if values.get(name) is not None)
 
 
@@ -386,6 +393,10 @@ def binding_summary(prim: Usd.Prim, name: str | None = None) -> dict:
         ``bytes`` (the stored coordinate arrays), ``denseBytes`` (their dense size;
         ``MB`` and ``denseMB`` are the same in units of 1e6 bytes, kept for older scripts),
         ``storage`` ("dense" or "compressed"), ``tolerance`` (None when dense),
+        ``layout`` ("flat" for formatVersion 2, "nested" for 3, None when dense; a nested
+        one adds ``treeDepth`` and ``nearShare``, ``farShare``: the shares of its stored
+        factors in the leaves' near blocks and in the far field's interpolations and
+        couplings),
         ``parameters`` (USD name -> ``{"value",
         "authored"[, "timeSamples"]}``, only the parameters the coordinate kind reads and
         those of every kind) and ``problems`` (:func:`usd_somigliana.usd.binding_status`).
@@ -397,7 +408,8 @@ def binding_summary(prim: Usd.Prim, name: str | None = None) -> dict:
         attr = view.GetAttribute(attribute)
         return attr.Get() if attr else None
 
-    compressed = get(FORMAT_VERSION_ATTR) == COMPRESSED_FORMAT
+    version = get(FORMAT_VERSION_ATTR)
+    compressed = version in FORMAT_ARRAYS
 
     rel = view.GetRelationship(CAGE)
     targets = [str(t) for t in rel.GetTargets()] if rel else []
@@ -405,7 +417,7 @@ def binding_summary(prim: Usd.Prim, name: str | None = None) -> dict:
     fshape = list(get(FACE_COORDINATES_SHAPE) or [])
     n_values = (math.prod(vshape) if len(vshape) == 3 else 0) + \
         (math.prod(fshape) if len(fshape) == 3 else 0)
-    stored = (stored_bytes({a: get(a) for a in COMPRESSED_ARRAYS.values()}, True)
+    stored = (stored_bytes({a: get(a) for a in FORMAT_ARRAYS[version].values()}, version)
               if compressed else 4 * n_values)
     bind_time = get(BIND_TIME)
     coordinates = get(COORDINATES)
@@ -436,10 +448,37 @@ def binding_summary(prim: Usd.Prim, name: str | None = None) -> dict:
         "denseMB": 4 * n_values / 1e6,
         "storage": "compressed" if compressed else "dense",
         "tolerance": _plain(get(TOLERANCE)) if compressed else None,
+        "layout": {COMPRESSED_FORMAT: "flat", NESTED_FORMAT: "nested"}.get(version),
+        **(_tree_summary(view) if version == NESTED_FORMAT else {}),
         "parameters": parameters,
         "extended": extended_summary(view),
         "problems": binding_status(prim, binding),
     }
+
+
+def _tree_summary(view) -> dict:
+    """A nested binding's tree depth and the near and far shares of its factors (None
+    where its arrays are missing or do not form a tree: ``problems`` says why)."""
+    def size(name):
+        attr = view.GetAttribute(NESTED_ATTRIBUTES[name])
+        value = attr.Get() if attr else None
+        return None if value is None else len(value)
+
+    children = view.GetAttribute(NESTED_ATTRIBUTES["nodeChildren"])
+    children = children.Get() if children else None
+    depth = None
+    if children is not None and len(children) % 2 == 0:
+        c = np.asarray(children, dtype=np.int64).reshape(-1, 2)
+        level = np.zeros(len(c), dtype=np.int64)
+        for i in range(len(c)):               # breadth first: a parent before its children
+            if c[i, 0] > i and c[i, 1] < len(c):
+                level[c[i]] = level[i] + 1
+        depth = int(level.max(initial=0))
+    near, far = size("nearFactors"), [size("interpolationFactors"), size("couplingFactors")]
+    if near is None or None in far or near + sum(far) == 0:
+        return {"treeDepth": depth, "nearShare": None, "farShare": None}
+    total = near + sum(far)
+    return {"treeDepth": depth, "nearShare": near / total, "farShare": sum(far) / total}
 
 
 def extended_summary(prim: Usd.Prim) -> dict | None:

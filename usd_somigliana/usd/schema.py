@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from pxr import Sdf
 
-from ..compression import LAYOUT_ARRAYS
+from ..compression import LAYOUT_ARRAYS, NESTED_ARRAYS
 from ..kinds import KIND_NAMES
 from ..parameters import NAMESPACE, PARAMETERS, Parameter, parameter
 from ..util.checks import ParameterError
@@ -24,8 +24,13 @@ __all__ = [
     "COMPRESSED_FORMAT",
     "COORDINATE_KINDS",
     "DENSE_FORMAT",
+    "FORMAT_ARRAYS",
+    "FORMAT_DATA",
     "FORMAT_VERSION",
     "NAMED_SCHEMA_NAME",
+    "NESTED_ATTRIBUTES",
+    "NESTED_DATA",
+    "NESTED_FORMAT",
     "OPTIONAL_BIND_DATA",
     "PARAMETERS_BY_ATTRIBUTE",
     "PARAMETER_FALLBACKS",
@@ -46,13 +51,15 @@ __all__ = [
 ]
 
 #: The newest layout of the bind data, ``somigliana:formatVersion``: 1 stores the coordinate
-#: arrays dense, 2 compressed (the arrays of :data:`COMPRESSED_DATA`). A bind writes the
-#: oldest version that holds its binding (1 for dense ones, which readers of version 1 still
-#: read); readers read :data:`READABLE_FORMATS` and refuse others.
-FORMAT_VERSION = 2
+#: arrays dense, 2 compressed in flat blocks (the arrays of :data:`COMPRESSED_DATA`), 3 in a
+#: nested layout (:data:`NESTED_DATA`). A bind writes the oldest version that holds its
+#: binding (1 for dense ones, which readers of version 1 still read); readers read
+#: :data:`READABLE_FORMATS` and refuse others.
+FORMAT_VERSION = 3
 DENSE_FORMAT = 1
 COMPRESSED_FORMAT = 2
-READABLE_FORMATS = (DENSE_FORMAT, COMPRESSED_FORMAT)
+NESTED_FORMAT = 3
+READABLE_FORMATS = (DENSE_FORMAT, COMPRESSED_FORMAT, NESTED_FORMAT)
 
 #: Allowed values of ``somigliana:coordinates`` (the kinds of :mod:`usd_somigliana.kinds`).
 COORDINATE_KINDS = KIND_NAMES
@@ -108,6 +115,24 @@ COMPRESSED_DATA = {
     **{attr: _T.FloatArray if name.endswith("Factors") else _T.IntArray
        for name, attr in COMPRESSED_ARRAYS.items()},
 }
+
+#: The nested binding's arrays (:data:`usd_somigliana.compression.NESTED_ARRAYS`) as
+#: ``somigliana:nested:<name>`` attributes, array name -> attribute name.
+NESTED_ATTRIBUTES = {name: f"{NAMESPACE}:nested:{name}" for name in NESTED_ARRAYS}
+
+#: Bind data of formatVersion 3 (nested) bindings, besides :data:`BIND_DATA` (whose
+#: coordinate arrays are then empty, their shape attributes still the dense shapes).
+NESTED_DATA = {
+    TOLERANCE: _T.Double,
+    **{attr: _T.FloatArray if name.endswith("Factors") else _T.IntArray
+       for name, attr in NESTED_ATTRIBUTES.items()},
+}
+
+#: The arrays of each compressed format version, array name -> attribute name.
+FORMAT_ARRAYS = {COMPRESSED_FORMAT: COMPRESSED_ARRAYS, NESTED_FORMAT: NESTED_ATTRIBUTES}
+
+#: The bind data of each compressed format version besides :data:`BIND_DATA`.
+FORMAT_DATA = {COMPRESSED_FORMAT: COMPRESSED_DATA, NESTED_FORMAT: NESTED_DATA}
 
 EXTENDED_POINTS = f"{NAMESPACE}:extendedPoints"
 EXTENDED_FACES = f"{NAMESPACE}:extendedFaces"
@@ -177,7 +202,8 @@ NAMED_SCHEMA_NAME = "SomiglianaNamedBindingAPI"
 def _reserved_names() -> frozenset:
     """Names a binding may not take: the first name of every somigliana:* property of the
     schema (``cage``, ``compressed``, ...), which the named properties would mimic."""
-    names = [CAGE, *BIND_DATA, *COMPRESSED_DATA, *OPTIONAL_BIND_DATA, *PARAMETERS_BY_ATTRIBUTE]
+    names = [CAGE, *BIND_DATA, *COMPRESSED_DATA, *NESTED_DATA, *OPTIONAL_BIND_DATA,
+             *PARAMETERS_BY_ATTRIBUTE]
     return frozenset(n.split(":")[1] for n in names)
 
 

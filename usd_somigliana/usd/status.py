@@ -18,7 +18,13 @@ from typing import Self
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from ..compression import MAX_TOLERANCE, factor_problems, layout_problems
+from ..compression import (
+    MAX_TOLERANCE,
+    factor_problems,
+    layout_problems,
+    nested_factor_problems,
+    nested_problems,
+)
 from ..geometry.cage import thin_faces, validate_cage
 from ..kinds import kind
 from ..util import tolerances as tol
@@ -31,9 +37,6 @@ from .schema import (
     CAGE_FACE_COUNT,
     CAGE_REST_POINTS,
     CAGE_TOPOLOGY_HASH,
-    COMPRESSED_ARRAYS,
-    COMPRESSED_DATA,
-    COMPRESSED_FORMAT,
     COORDINATE_KINDS,
     COORDINATES,
     EXTENDED_FACES,
@@ -41,7 +44,10 @@ from .schema import (
     EXTENDED_POINTS,
     FACE_COORDINATES,
     FACE_COORDINATES_SHAPE,
+    FORMAT_ARRAYS,
+    FORMAT_DATA,
     FORMAT_VERSION_ATTR,
+    NESTED_FORMAT,
     OPTIONAL_BIND_DATA,
     PARAMETERS_BY_ATTRIBUTE,
     READABLE_FORMATS,
@@ -138,13 +144,27 @@ class StoredBinding:
         return None if rest is None else len(rest)
 
     @property
+    def version(self):
+        return self.values.get(FORMAT_VERSION_ATTR)
+
+    @property
     def compressed(self) -> bool:
-        """True for a formatVersion 2 (compressed) binding."""
-        return self.values.get(FORMAT_VERSION_ATTR) == COMPRESSED_FORMAT
+        """True for a compressed binding: formatVersion 2 (flat blocks) or 3 (nested)."""
+        return self.version in FORMAT_ARRAYS
+
+    @property
+    def nested(self) -> bool:
+        """True for a formatVersion 3 (nested) binding."""
+        return self.version == NESTED_FORMAT
+
+    @property
+    def arrays(self) -> dict:
+        """The compressed format's arrays, array name -> attribute name ({} when dense)."""
+        return FORMAT_ARRAYS.get(self.version, {})
 
     def layout(self) -> dict:
-        """The compressed layout's arrays (numpy views) by layout name, as far as read."""
-        return {name: np.asarray(self.values[attr]) for name, attr in COMPRESSED_ARRAYS.items()
+        """The compressed layout's arrays (numpy views) by array name, as far as read."""
+        return {name: np.asarray(self.values[attr]) for name, attr in self.arrays.items()
                 if attr in self.values}
 
     @cached_property
@@ -240,13 +260,13 @@ class BindDataMissing(Checker):
                 f"{stored.attr_path(FORMAT_VERSION_ATTR)} is {version}; this usd_somigliana "
                 f"reads versions {', '.join(map(str, READABLE_FORMATS))}"))
         if stored.compressed:
-            for name, type_name in COMPRESSED_DATA.items():
+            for name, type_name in FORMAT_DATA[stored.version].items():
                 attr = prim.GetAttribute(name)
                 value = attr.Get() if attr else None
                 if value is None:
                     problems.append(self.problem(
                         f"{stored.attr_path(name)} is not authored (a formatVersion "
-                        f"{COMPRESSED_FORMAT} binding needs it; rebind)"))
+                        f"{stored.version} binding needs it; rebind)"))
                 elif attr.GetTypeName() != type_name:
                     problems.append(self.problem(
                         f"{stored.attr_path(name)} is {attr.GetTypeName()}, expected "
@@ -291,7 +311,7 @@ class ArrayShape(Checker):
                 if length:
                     problems.append(self.problem(
                         f"{stored.attr_path(array)} has {length} values; a formatVersion "
-                        f"{COMPRESSED_FORMAT} (compressed) binding keeps it empty"))
+                        f"{stored.version} (compressed) binding keeps it empty"))
             elif shape[0] * shape[1] * shape[2] != length:
                 problems.append(self.problem(
                     f"{stored.attr_path(array)} has {length} values but {shape_name} "
@@ -334,17 +354,19 @@ class ArrayShape(Checker):
 
 class CompressedStructure(Checker):
     kind = "CompressedStructure"
-    description = ("a compressed (formatVersion 2) binding's somigliana:compressed:* arrays "
-                   "form its blocks: permutations of the points and columns, leaf and group "
-                   "offsets, every group once per leaf, ranks in range, factor lengths, and a "
-                   "tolerance in (0, 0.1)")
+    description = ("a compressed binding's arrays form its layout: for formatVersion 2 the "
+                   "somigliana:compressed:* blocks (permutations of the points and columns, "
+                   "leaf and group offsets, every group once per leaf, ranks in range), for 3 "
+                   "the somigliana:nested:* tree (a permutation of the points, each node's "
+                   "range split between its two children, skeleton sizes, pivots, sorted "
+                   "columns); factor lengths, and a tolerance in (0, 0.1)")
 
     def check(self, stored):
 
         if not stored.compressed:
             return []
         layout = stored.layout()
-        if len(layout) < len(COMPRESSED_ARRAYS):
+        if len(layout) < len(stored.arrays):
             return []   # BindDataMissing said which
         problems = []
         tolerance = stored.values.get(TOLERANCE)
@@ -356,8 +378,9 @@ class CompressedStructure(Checker):
         if n is None or v is None or f is None or stored.kind is None:
             return problems
         nv, nf = kind(stored.kind).field_counts(3)
-        for name, why in layout_problems(layout, n, nv * v + nf * f):
-            problems.append(self.problem(f"{stored.attr_path(COMPRESSED_ARRAYS[name])} {why}; "
+        check = nested_problems if stored.nested else layout_problems
+        for name, why in check(layout, n, nv * v + nf * f):
+            problems.append(self.problem(f"{stored.attr_path(stored.arrays[name])} {why}; "
                                          f"rebind"))
         return problems
 
@@ -477,10 +500,12 @@ class NonFiniteCoordinates(Checker):
         problems = []
         if stored.compressed:
             layout = stored.layout()
-            if "leftFactors" in layout and "rightFactors" in layout:
-                for name, why in factor_problems(layout, self.SLICE):
+            scan = nested_factor_problems if stored.nested else factor_problems
+            factors = [n for n in stored.arrays if n.endswith("Factors")]
+            if all(n in layout for n in factors):
+                for name, why in scan(layout, self.SLICE):
                     problems.append(self.problem(
-                        f"{stored.attr_path(COMPRESSED_ARRAYS[name])} {why}; rebind"))
+                        f"{stored.attr_path(stored.arrays[name])} {why}; rebind"))
         for name, shape_name in ((VERTEX_COORDINATES, VERTEX_COORDINATES_SHAPE),
                                  (FACE_COORDINATES, FACE_COORDINATES_SHAPE)):
             if name not in stored.values:

@@ -1,0 +1,218 @@
+"""Nested bindings in USD: formatVersion 3 written by bind --layout nested, read by a plain
+reader from the documented arrays, reported by info, deformed within the tolerance of dense
+bindings, dropped by a dense rebind, and damaged ones reported by check and refused by
+deform with nothing written.
+
+The scene is the demo limb (3,138 points in an 80-face cage): small, so its nested layout
+is not much smaller than dense (``--min-ratio 1`` stores it anyway), but every part of the
+layout is there (a tree of depth 7, skeletons, couplings, near blocks).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+import tolerances as tol
+from helpers import one_error_line, override_layer
+from helpers import run_cli as run
+from pxr import Sdf, Usd, UsdGeom, Vt
+
+import usd_somigliana as us
+import usd_somigliana.usd as su
+from usd_somigliana import compression, demo
+from usd_somigliana.usd import schema
+from usd_somigliana.usd.inspection import inspect_error
+
+LIMB, CAGE = demo.LIMB_PATH, demo.CAGE_PATH
+TOLERANCE = 1e-5
+FRAMES = "1:48x6"
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    return demo.write_demo_scene(tmp_path_factory.mktemp("scene") / "scene.usda")
+
+
+@pytest.fixture(scope="module")
+def binds(scene, tmp_path_factory):
+    """(dense bind layer, nested bind layer, the nested bind's stderr), by the CLI."""
+    folder = tmp_path_factory.mktemp("binds")
+    dense, nested = folder / "dense.usdc", folder / "nested.usdc"
+    common = [scene, "--cage", CAGE, "--meshes", LIMB]
+    result = run("bind", *common, "--tolerance", "0", "-o", dense)
+    assert result.returncode == 0, result.stderr
+    result = run("bind", *common, "--tolerance", "1e-5", "--layout", "nested", "--min-ratio", "1",
+                 "-o", nested)
+    assert result.returncode == 0, result.stderr
+    return dense, nested, result.stderr
+
+
+def _limb(path):
+    stage = Usd.Stage.Open(str(path))
+    return stage, stage.GetPrimAtPath(LIMB)
+
+
+def test_a_nested_bind_is_formatversion_3_of_plain_arrays(binds):
+    dense_path, nested_path, stderr = binds
+    assert re.search(r"compressed within 1e-05 of the cage's extent in a nested layout of "
+                     r"depth \d+: .*; formatVersion 3\)", stderr), stderr
+    _stage, prim = _limb(nested_path)
+    assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.NESTED_FORMAT
+    assert prim.GetAttribute(schema.TOLERANCE).Get() == TOLERANCE
+    assert len(prim.GetAttribute(schema.VERTEX_COORDINATES).Get()) == 0
+    assert not any(prim.GetAttribute(a).HasAuthoredValue()
+                   for a in schema.COMPRESSED_ARRAYS.values())
+    assert su.binding_status(prim) == []
+    binding, info = su.read_binding(prim, dtype=np.float32)
+    assert isinstance(binding, compression.NestedBinding) and info.tolerance == TOLERANCE
+    assert binding.dtype == np.float32 and binding.depth >= 3
+    couplings = np.asarray(prim.GetAttribute(
+        schema.NESTED_ATTRIBUTES["couplingFactors"]).Get())
+    assert binding.layout.couplings.size == couplings.size > 0
+    # a plain reader rebuilds the rows from the documented arrays alone
+    arrays = {name: np.asarray(prim.GetAttribute(attr).Get())
+              for name, attr in schema.NESTED_ATTRIBUTES.items()}
+    plain = compression.NestedBinding.from_arrays("somigliana", binding.cage,
+                                                  info.rest_points, TOLERANCE, arrays)
+    _dense_stage, dense_prim = _limb(dense_path)
+    dense, _ = su.read_binding(dense_prim)
+    exact = np.hstack([x.reshape(binding.n_points, -1) for x in dense.fields()])
+    rows = plain.dense_rows()
+    assert np.abs(rows - exact).max() <= 0.1 * np.abs(exact).max()
+    moved = binding.cage.points * [1.0, 1.3, 1.0]
+    probe = us.deform(dense, moved)
+    extent = float(np.ptp(binding.cage.points, axis=0).max())
+    for b in (binding, plain):
+        assert np.abs(us.deform(b, moved) - probe).max() \
+            <= TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(probe).max()
+
+
+def test_info_reports_the_nested_tree_and_its_shares(binds):
+    _dense, nested_path, stderr = binds
+    (summary,) = json.loads(run("info", "--json", nested_path).stdout)["boundPrims"]
+    assert summary["storage"] == "compressed" and summary["layout"] == "nested"
+    assert summary["tolerance"] == TOLERANCE and summary["treeDepth"] >= 3
+    assert summary["nearShare"] + summary["farShare"] == pytest.approx(1.0)
+    assert 0 < summary["nearShare"] < 1
+    text = run("info", nested_path).stdout
+    found = re.search(r"([\d.,]+ MiB) compressed within 1e-05 \(([\d.,]+ MiB) dense, "
+                      r"([\d.]+x smaller)\); nested, a tree of depth (\d+), its factors "
+                      r"(\d+)% near", text)
+    assert found, text
+    stored, dense, ratio, depth, _ = found.groups()
+    assert f"depth {depth}: {stored} instead of {dense} dense ({ratio};" in stderr, stderr
+
+
+def test_nested_and_dense_bakes_agree_within_the_tolerance(binds, tmp_path):
+    dense_path, nested_path, _ = binds
+    outs = []
+    for name, source in (("dense", dense_path), ("nested", nested_path)):
+        out = tmp_path / f"{name}.usdc"
+        result = run("deform", source, "--frames", FRAMES, "-o", out)
+        assert result.returncode == 0, result.stderr
+        outs.append(out)
+    stage_d, limb_d = _limb(outs[0])
+    _stage_n, limb_n = _limb(outs[1])
+    cage = UsdGeom.Mesh(stage_d.GetPrimAtPath(CAGE)).GetPointsAttr()
+    points_d = UsdGeom.Mesh(limb_d).GetPointsAttr()
+    points_n = UsdGeom.Mesh(limb_n).GetPointsAttr()
+    times = points_d.GetTimeSamples()
+    assert times == points_n.GetTimeSamples() and len(times) == 8
+    worst = 0.0
+    for t in times:
+        extent = float(np.ptp(np.asarray(cage.Get(t)), axis=0).max())
+        a, b = np.asarray(points_d.Get(t)), np.asarray(points_n.Get(t))
+        worst = max(worst, np.abs(a - b).max() / extent)
+        assert np.abs(a - b).max() <= TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(a).max()
+    assert worst > 0.0
+
+
+def test_the_error_inspection_of_a_nested_binding_stays_within_its_tolerance(binds):
+    _stage, prim = _limb(binds[1])
+    error = inspect_error(prim)
+    assert error.shape == (3138,) and 0 < error.max() <= TOLERANCE
+
+
+def test_a_rebind_drops_nested_data_and_the_layout_is_checked(scene):
+    stage = Usd.Stage.Open(str(scene))
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    stage.GetSessionLayer().subLayerPaths.append(layer.identifier)
+    su.bind(stage, CAGE, LIMB, layer=layer, tolerance=TOLERANCE, min_ratio=None,
+            layout="nested")
+    spec = layer.GetPrimAtPath(LIMB)
+    assert schema.NESTED_ATTRIBUTES["couplingFactors"] in spec.properties
+    su.bind(stage, CAGE, LIMB, layer=layer)                       # dense, exact
+    assert not any(name in spec.properties for name in schema.NESTED_DATA)
+    assert su.read_binding(stage.GetPrimAtPath(LIMB))[1].format_version == 1
+    with pytest.raises(us.ParameterError, match="^layout .*somigliana coordinates only"):
+        su.bind(stage, CAGE, LIMB, layer=layer, tolerance=TOLERANCE, layout="nested",
+                coordinates="green")
+    with pytest.raises(us.ParameterError, match="^layout "):
+        su.bind(stage, CAGE, LIMB, layer=layer, tolerance=TOLERANCE, layout="deep")
+
+
+def test_the_default_min_ratio_stores_a_small_nested_bind_dense(scene, tmp_path):
+    out = tmp_path / "bind.usdc"
+    result = run("bind", scene, "--cage", CAGE, "--meshes", LIMB, "--tolerance", "1e-5",
+                 "--layout", "nested", "-o", out)
+    assert result.returncode == 0, result.stderr
+    assert re.search(r"in a nested layout, its coordinates would not be 2x smaller than "
+                     r"dense .* stored dense and exact \(formatVersion 1\)", result.stderr), \
+        result.stderr
+    _stage, prim = _limb(out)
+    assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.DENSE_FORMAT
+
+
+def _damage(name, change):
+    def edit(stage):
+        attr = stage.GetPrimAtPath(LIMB).GetAttribute(schema.NESTED_ATTRIBUTES[name])
+        values = change(np.array(attr.Get()))
+        kind = Vt.FloatArray if values.dtype.kind == "f" else Vt.IntArray
+        attr.Set(kind.FromNumpy(values))
+    return edit
+
+
+def _nan(values):
+    values[len(values) // 2] = np.nan
+    return values
+
+
+def _repeat_first_pivot(values):
+    values[1] = values[0]
+    return values
+
+
+DAMAGE = {
+    "short couplings": ("couplingFactors", lambda v: v[:-5], "CompressedStructure",
+                        r"couplingFactors has \d+ values; the nodes need \d+"),
+    "repeated pivot": ("pivots", _repeat_first_pivot, "CompressedStructure",
+                       r"pivots must give each node a permutation of its rows"),
+    "orphan node": ("nodeChildren", lambda v: np.where(v == 2, 1, v), "CompressedStructure",
+                    r"nodeChildren must list every node but the root once"),
+    "row out of range": ("rowOrder", lambda v: np.where(v == 0, len(v), v),
+                         "CompressedStructure", r"rowOrder is not a permutation of 0..3137"),
+    "NaN": ("nearFactors", _nan, "NonFiniteCoordinates",
+            r"nearFactors holds 1 non-finite values"),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_a_damaged_nested_binding_is_reported_by_check_and_refused_by_deform(
+        binds, tmp_path, damage):
+    name, change, kind, pattern = DAMAGE[damage]
+    broken = override_layer(binds[1], tmp_path / "broken.usdc", _damage(name, change))
+    result = run("check", broken)
+    assert result.returncode == 1
+    assert f"BindingValidator.{kind})" in result.stdout and re.search(pattern, result.stdout), \
+        result.stdout
+    result = run("deform", broken, "--frames", "1:3", "-o", tmp_path / "out.usdc")
+    assert result.returncode == 1
+    if kind == "NonFiniteCoordinates":
+        one_error_line(result, f"the binding of {LIMB} holds non-finite numbers in "
+                                f"somigliana:nested:nearFactors")
+    else:
+        one_error_line(result, re.escape(LIMB), pattern)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usdc"]
