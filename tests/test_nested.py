@@ -161,3 +161,22 @@ def test_a_float32_layout_multiplies_like_its_float64_one(scene, q):
     got = single.product(c)
     assert got.dtype == np.float64
     assert np.abs(got - want).max() <= FLOAT32_RTOL * np.abs(want).max()
+
+
+def test_the_public_function_gives_a_checked_nested_binding(scene):
+    import usd_somigliana as us
+
+    entry, cage, geometry, x, probes, dense = scene
+    binding = us.somigliana_coordinates(cage.points, cage.faces, x, tolerance=TOLERANCE,
+                                        layout="nested")
+    assert isinstance(binding, us.compression.NestedBinding)
+    assert binding.checked_error <= CHECK_SHARE * TOLERANCE
+    extent = float(np.ptp(cage.points, axis=0).max())
+    exact = us.somigliana_coordinates(cage.points, cage.faces, x)
+    moved = cage.points * [1.0, 1.3, 0.9]
+    for options in ({"blend": 0.0}, {"blend": 1.0, "bulge": 1.0}):
+        want = us.deform(exact, moved, **options)
+        assert np.abs(us.deform(binding, moved, **options) - want).max() <= TOLERANCE * extent
+    with pytest.raises(us.ParameterError, match="^layout "):
+        us.somigliana_coordinates(cage.points, cage.faces, x[:10], tolerance=TOLERANCE,
+                                  layout="flat")

@@ -216,3 +216,30 @@ def test_a_damaged_nested_binding_is_reported_by_check_and_refused_by_deform(
     else:
         one_error_line(result, re.escape(LIMB), pattern)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.usdc"]
+
+
+def test_points_bound_outside_the_cage_keep_their_anchors_in_a_nested_binding(scene):
+    stage = Usd.Stage.Open(str(scene))
+    cage = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath(CAGE)).GetPointsAttr().Get(), float)
+    rng = np.random.default_rng(5)
+    lo, hi = cage.min(axis=0), cage.max(axis=0)
+    points = lo + (hi - lo) * rng.uniform(-0.1, 1.1, size=(1500, 3))   # some outside
+    UsdGeom.Points.Define(stage, "/World/Dust").CreatePointsAttr(
+        Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    dense_layer, nested_layer = Sdf.Layer.CreateAnonymous(), Sdf.Layer.CreateAnonymous()
+    su.bind(stage, CAGE, "/World/Dust", layer=dense_layer)
+    su.bind(stage, CAGE, "/World/Dust", layer=nested_layer, tolerance=TOLERANCE,
+            min_ratio=None, layout="nested")
+    bindings = []
+    for layer in (dense_layer, nested_layer):
+        view = Usd.Stage.Open(layer)
+        view.GetRootLayer().subLayerPaths.append(str(scene))
+        bindings.append(su.read_binding(view.GetPrimAtPath("/World/Dust"))[0])
+    dense, nested = bindings
+    assert isinstance(nested, compression.NestedBinding) and nested.extension is not None
+    assert np.array_equal(nested.extension.index, dense.extension.index)
+    moved = cage * [1.0, 1.4, 1.0] + [0.0, 0.0, 0.2]
+    extent = float(np.ptp(cage, axis=0).max())
+    want = us.deform(dense, moved)
+    assert np.abs(us.deform(nested, moved) - want).max() <= \
+        TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(want).max()
