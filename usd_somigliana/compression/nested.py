@@ -132,7 +132,8 @@ class NestedLayout:
                        self.interpolation_offsets, self.interpolation, self.coupled_offsets,
                        self.coupled, self.coupling_offsets, self.couplings,
                        self.near_column_offsets, self.near_columns, self.near_offsets,
-                       self.near, c, passed, out, thread_count())
+                       self.near, np.ascontiguousarray(c.T, dtype=self.couplings.dtype),
+                       passed, out, thread_count())
         return out
 
 

@@ -16,14 +16,15 @@ from .rows3d import LANES
 def nested_product(level_offsets, order, start, children, skeleton, rows, skeleton_offsets,
                    pivot_offsets, pivots, interpolation_offsets, interpolation,
                    coupled_offsets, coupled, coupling_offsets, couplings, near_column_offsets,
-                   near_columns, near_offsets, near, c, passed, out, threads):
-    """out (N, q) = the layout's rows times c (B, q); ``passed`` (sum k, q) zeros, where each
+                   near_columns, near_offsets, near, ct, passed, out, threads):
+    """out (N, q) = the layout's rows times c (B, q), given as ``ct`` = c.T (q, B) C-contiguous
+    in the stored numbers' dtype; ``passed`` (sum k, q) zeros, where each
     node finds what its parent passes down (see the module docstring). Nodes in breadth-first
     order, a depth's nodes ``level_offsets[d]:level_offsets[d + 1]``: a level at a time from
     the root, its nodes cut in one run per thread (each node writes only its children's share
     of ``passed`` and its own points' rows; a run's scratch is allocated once). The stored
     numbers may be float32 or float64: dot products in their precision, the rest float64."""
-    q = c.shape[1]
+    q = ct.shape[0]
     width = max(np.diff(coupled_offsets).max(), np.diff(near_column_offsets).max(), 1)
     most = max(rows.max(), 1)
     for d in range(len(level_offsets) - 1):
@@ -38,18 +39,22 @@ def nested_product(level_offsets, order, start, children, skeleton, rows, skelet
                 _product_node(i, order, start, children, skeleton, rows, skeleton_offsets,
                               pivot_offsets, pivots, interpolation_offsets, interpolation,
                               coupled_offsets, coupled, coupling_offsets, couplings,
-                              near_column_offsets, near_columns, near_offsets, near, c, passed,
+                              near_column_offsets, near_columns, near_offsets, near, ct, passed,
                               out, gathered, skeleton_t, values, rest)
 
 
 @nb.njit(cache=True, nogil=True)
-def _gather(c, cols, buffer):
-    """c[cols].T, (q, len(cols)) C-contiguous in ``buffer`` (1D, in its dtype)."""
-    q = c.shape[1]
+def _gather(ct, cols, buffer):
+    """ct[:, cols], (q, len(cols)) C-contiguous in ``buffer`` (1D, ct's dtype): each of
+    ct's rows (a coefficient column over the binding's columns) gathered once, written in
+    order (gathering c's rows instead, transposed, cost 60% of the dot products after it)."""
+    q = ct.shape[0]
     into = buffer[:q * len(cols)].reshape((q, len(cols)))
-    for j in range(len(cols)):
-        for a in range(q):
-            into[a, j] = c[cols[j], a]
+    for a in range(q):
+        row = ct[a]
+        dst = into[a]
+        for j in range(len(cols)):
+            dst[j] = row[cols[j]]
     return into
 
 
@@ -96,13 +101,13 @@ def _rows_dot(values, v0, n_rows, width, ct, into):
 def _product_node(i, order, start, children, skeleton, rows, skeleton_offsets, pivot_offsets,
                   pivots, interpolation_offsets, interpolation, coupled_offsets, coupled,
                   coupling_offsets, couplings, near_column_offsets, near_columns, near_offsets,
-                  near, c, passed, out, gathered, skeleton_t, values_buf, rest_buf):
-    q = c.shape[1]
+                  near, ct, passed, out, gathered, skeleton_t, values_buf, rest_buf):
+    q = ct.shape[0]
     k, r = skeleton[i], rows[i]
     u = passed[skeleton_offsets[i]:skeleton_offsets[i] + k]
     # the couplings times the coefficients of the columns they meet
     cols = coupled[coupled_offsets[i]:coupled_offsets[i + 1]]
-    _rows_dot(couplings, coupling_offsets[i], k, len(cols), _gather(c, cols, gathered), u)
+    _rows_dot(couplings, coupling_offsets[i], k, len(cols), _gather(ct, cols, gathered), u)
     # the rows' values: the skeleton's own, the others interpolated
     piv = pivots[pivot_offsets[i]:pivot_offsets[i + 1]]
     values = values_buf[:r]
@@ -132,7 +137,7 @@ def _product_node(i, order, start, children, skeleton, rows, skeleton_offsets, p
         return
     # a leaf: its near part, and its points' rows out
     near_cols = near_columns[near_column_offsets[i]:near_column_offsets[i + 1]]
-    _rows_dot(near, near_offsets[i], r, len(near_cols), _gather(c, near_cols, gathered), values)
+    _rows_dot(near, near_offsets[i], r, len(near_cols), _gather(ct, near_cols, gathered), values)
     for p in range(r):
         point = order[start[i] + p]
         for a in range(q):
