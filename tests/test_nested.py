@@ -180,3 +180,18 @@ def test_the_public_function_gives_a_checked_nested_binding(scene):
     with pytest.raises(us.ParameterError, match="^layout "):
         us.somigliana_coordinates(cage.points, cage.faces, x[:10], tolerance=TOLERANCE,
                                   layout="flat")
+
+
+def test_the_product_skips_the_coefficients_zero_on_the_face_columns(scene):
+    """A local frame's face fields meet 3 of its 12 columns: split at the first face column,
+    the product skips the other 9 there (and any column zero on the vertex columns), with
+    the same result to the sums' round-off."""
+    entry, cage, geometry, x, probes, dense = scene
+    layout = nested_build.build(entry, cage, geometry, x, TOLERANCE, 0.01,
+                                np.abs(probes).max(axis=1))
+    split = entry.field_counts(3)[0] * cage.n_vertices
+    c = np.random.default_rng(4).standard_normal((dense.shape[1], 13))
+    c[split:, 3:12] = 0.0
+    c[:split, 12] = 0.0
+    want = layout.product(c)
+    assert np.abs(layout.product(c, split=split) - want).max() <= 1e-12 * np.abs(want).max()

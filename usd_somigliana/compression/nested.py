@@ -115,12 +115,15 @@ class NestedLayout:
         return {"near": int(self.near.size), "interpolation": int(self.interpolation.size),
                 "couplings": int(self.couplings.size)}
 
-    def product(self, c: np.ndarray) -> np.ndarray:
-        """(N, k) float64: the stored rows times ``c`` (B, k)."""
+    def product(self, c: np.ndarray, split: int | None = None) -> np.ndarray:
+        """(N, k) float64: the stored rows times ``c`` (B, k). ``split``: the first face
+        column (nv V), where the columns of c that are zero on the face columns (a local
+        frame's 9 of 12) or on the vertex columns are skipped; None: no split."""
         c = np.ascontiguousarray(c, dtype=np.float64)
         if c.ndim != 2 or c.shape[0] != self.width:
             raise ValueError(f"c must be ({self.width}, k); got shape {c.shape}")
         t = self.tree
+        split = self.width if split is None else int(split)
         out = np.zeros((self.n_points, c.shape[1]))
         passed = np.zeros((int(self.skeleton.sum()), c.shape[1]))
         skeleton_offsets = np.concatenate([[0], np.cumsum(self.skeleton)]).astype(np.int64)
@@ -133,7 +136,9 @@ class NestedLayout:
                        self.coupled, self.coupling_offsets, self.couplings,
                        self.near_column_offsets, self.near_columns, self.near_offsets,
                        self.near, np.ascontiguousarray(c.T, dtype=self.couplings.dtype),
-                       passed, out, thread_count())
+                       split, np.flatnonzero(np.any(c[:split] != 0, axis=0)),
+                       np.flatnonzero(np.any(c[split:] != 0, axis=0)), passed, out,
+                       thread_count())
         return out
 
 

@@ -132,7 +132,9 @@ class NestedBinding:
         """The rows times coefficients, (N, B) @ (B, k) -> (N, k) in ``dtype``: one pass down
         the tree (:func:`usd_somigliana.kernels.nested.nested_product`), sums of the stored
         precision's dot products in float64."""
-        out = self.layout.product(np.asarray(coefficients, dtype=np.float64))
+        nv, _ = kind_entry(self.kind).field_counts(3)
+        out = self.layout.product(np.asarray(coefficients, dtype=np.float64),
+                                  split=nv * self.cage.n_vertices)
         return out if np.dtype(dtype) == out.dtype else out.astype(dtype)
 
     def dense_rows(self) -> np.ndarray:

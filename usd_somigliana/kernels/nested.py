@@ -16,14 +16,18 @@ from .rows3d import LANES
 def nested_product(level_offsets, order, start, children, skeleton, rows, skeleton_offsets,
                    pivot_offsets, pivots, interpolation_offsets, interpolation,
                    coupled_offsets, coupled, coupling_offsets, couplings, near_column_offsets,
-                   near_columns, near_offsets, near, ct, passed, out, threads):
+                   near_columns, near_offsets, near, ct, split, vertex_used, face_used, passed,
+                   out, threads):
     """out (N, q) = the layout's rows times c (B, q), given as ``ct`` = c.T (q, B) C-contiguous
-    in the stored numbers' dtype; ``passed`` (sum k, q) zeros, where each
-    node finds what its parent passes down (see the module docstring). Nodes in breadth-first
-    order, a depth's nodes ``level_offsets[d]:level_offsets[d + 1]``: a level at a time from
-    the root, its nodes cut in one run per thread (each node writes only its children's share
-    of ``passed`` and its own points' rows; a run's scratch is allocated once). The stored
-    numbers may be float32 or float64: dot products in their precision, the rest float64."""
+    in the stored numbers' dtype; ``passed`` (sum k, q) zeros, where each node finds what
+    its parent passes down (see the module docstring). The binding columns from ``split`` on
+    (the face fields) meet only c's columns ``face_used``, those before it ``vertex_used``
+    (the others are zero there: a local frame's face fields meet 3 of its 12). Nodes in
+    breadth-first order, a depth's nodes ``level_offsets[d]:level_offsets[d + 1]``: a level
+    at a time from the root, its nodes cut in one run per thread (each node writes only its
+    children's share of ``passed`` and its own points' rows; a run's scratch is allocated
+    once). The stored numbers may be float32 or float64: dot products in their precision,
+    the rest float64."""
     q = ct.shape[0]
     width = max(np.diff(coupled_offsets).max(), np.diff(near_column_offsets).max(), 1)
     most = max(rows.max(), 1)
@@ -31,40 +35,59 @@ def nested_product(level_offsets, order, start, children, skeleton, rows, skelet
         lo, n = level_offsets[d], level_offsets[d + 1] - level_offsets[d]
         runs = min(threads, n)
         for t in prange(runs):
-            gathered = np.empty(q * width, dtype=couplings.dtype)
-            skeleton_t = np.empty(q * most, dtype=interpolation.dtype)
-            values = np.empty((most, q))
-            rest = np.empty((most, q))
+            scratch = (np.empty(q * width, dtype=couplings.dtype),
+                       np.empty(q * most, dtype=interpolation.dtype), np.empty((most, q)),
+                       np.empty((most, q)), np.empty((most, q)))
             for i in range(lo + n * t // runs, lo + n * (t + 1) // runs):
                 _product_node(i, order, start, children, skeleton, rows, skeleton_offsets,
                               pivot_offsets, pivots, interpolation_offsets, interpolation,
                               coupled_offsets, coupled, coupling_offsets, couplings,
-                              near_column_offsets, near_columns, near_offsets, near, ct, passed,
-                              out, gathered, skeleton_t, values, rest)
+                              near_column_offsets, near_columns, near_offsets, near, ct, split,
+                              vertex_used, face_used, passed, out, scratch)
 
 
 @nb.njit(cache=True, nogil=True)
-def _gather(ct, cols, buffer):
-    """ct[:, cols], (q, len(cols)) C-contiguous in ``buffer`` (1D, ct's dtype): each of
-    ct's rows (a coefficient column over the binding's columns) gathered once, written in
-    order (gathering c's rows instead, transposed, cost 60% of the dot products after it)."""
-    q = ct.shape[0]
-    into = buffer[:q * len(cols)].reshape((q, len(cols)))
-    for a in range(q):
-        row = ct[a]
+def _gather(ct, used, cols, buffer):
+    """ct[used][:, cols], (len(used), len(cols)) C-contiguous in ``buffer`` (1D, ct's dtype):
+    each of ct's rows (a coefficient column over the binding's columns) gathered once,
+    written in order (gathering c's rows instead, transposed, cost 60% of the dot products
+    after it)."""
+    into = buffer[:len(used) * len(cols)].reshape((len(used), len(cols)))
+    for a in range(len(used)):
+        row = ct[used[a]]
         dst = into[a]
         for j in range(len(cols)):
             dst[j] = row[cols[j]]
     return into
 
 
+@nb.njit(cache=True, nogil=True)
+def _segments(values, v0, n_rows, stride, cols, ct, split, vertex_used, face_used, scratch,
+              into):
+    """into (n_rows, q) += the rows ``values[v0 + s stride:][:len(cols)]`` on the sorted
+    binding columns ``cols`` times c: the vertex columns' segment against ``vertex_used``,
+    the face columns' against ``face_used``."""
+    gathered, _, part, _, _ = scratch
+    m = np.searchsorted(cols, split)
+    for used, a, b in ((vertex_used, 0, m), (face_used, m, len(cols))):
+        if b == a or len(used) == 0:
+            continue
+        block = part[:n_rows, :len(used)]
+        block[:] = 0.0
+        _rows_dot(values, v0 + a, n_rows, stride, b - a,
+                  _gather(ct, used, cols[a:b], gathered), block)
+        for s in range(n_rows):
+            for j in range(len(used)):
+                into[s, used[j]] += block[s, j]
+
+
 @nb.njit(cache=True, nogil=True, fastmath=True)
-def _rows_dot(values, v0, n_rows, width, ct, into):
-    """into[s, a] += sum_j values[v0 + s width + j] ct[a, j] for s < n_rows: contiguous dot
-    products, three columns of ct at a time against every row (those three stay in the
-    core's first cache however wide ct is: 20-38% faster on 1,000-column rows than all of
-    ct against one row at a time), vectorised along the row; the sums in the stored
-    precision, in any order."""
+def _rows_dot(values, v0, n_rows, stride, width, ct, into):
+    """into[s, a] += sum_j values[v0 + s stride + j] ct[a, j] for s < n_rows, j < width:
+    contiguous dot products, three columns of ct at a time against every row (those three
+    stay in the core's first cache however wide ct is: 20-38% faster on 1,000-column rows
+    than all of ct against one row at a time), vectorised along the row; the sums in the
+    stored precision, in any order."""
     q = ct.shape[0]
     zero = values.dtype.type(0)
     a = 0
@@ -73,7 +96,7 @@ def _rows_dot(values, v0, n_rows, width, ct, into):
         r1 = ct[a + 1]
         r2 = ct[a + 2]
         for s in range(n_rows):
-            seg = values[v0 + s * width:v0 + (s + 1) * width]   # a slice: the loop vectorises
+            seg = values[v0 + s * stride:v0 + s * stride + width]   # a slice: it vectorises
             acc0 = zero
             acc1 = zero
             acc2 = zero
@@ -89,7 +112,7 @@ def _rows_dot(values, v0, n_rows, width, ct, into):
     while a < q:
         row = ct[a]
         for s in range(n_rows):
-            seg = values[v0 + s * width:v0 + (s + 1) * width]
+            seg = values[v0 + s * stride:v0 + s * stride + width]
             acc = zero
             for j in range(width):
                 acc += seg[j] * row[j]
@@ -101,13 +124,15 @@ def _rows_dot(values, v0, n_rows, width, ct, into):
 def _product_node(i, order, start, children, skeleton, rows, skeleton_offsets, pivot_offsets,
                   pivots, interpolation_offsets, interpolation, coupled_offsets, coupled,
                   coupling_offsets, couplings, near_column_offsets, near_columns, near_offsets,
-                  near, ct, passed, out, gathered, skeleton_t, values_buf, rest_buf):
+                  near, ct, split, vertex_used, face_used, passed, out, scratch):
     q = ct.shape[0]
+    _, skeleton_t, _, rest_buf, values_buf = scratch
     k, r = skeleton[i], rows[i]
     u = passed[skeleton_offsets[i]:skeleton_offsets[i] + k]
     # the couplings times the coefficients of the columns they meet
     cols = coupled[coupled_offsets[i]:coupled_offsets[i + 1]]
-    _rows_dot(couplings, coupling_offsets[i], k, len(cols), _gather(ct, cols, gathered), u)
+    _segments(couplings, coupling_offsets[i], k, len(cols), cols, ct, split, vertex_used,
+              face_used, scratch, u)
     # the rows' values: the skeleton's own, the others interpolated
     piv = pivots[pivot_offsets[i]:pivot_offsets[i + 1]]
     values = values_buf[:r]
@@ -121,7 +146,7 @@ def _product_node(i, order, start, children, skeleton, rows, skeleton_offsets, p
                 ut[a, s] = u[s, a]
         rest = rest_buf[:r - k]
         rest[:] = 0.0
-        _rows_dot(interpolation, interpolation_offsets[i], r - k, k, ut, rest)
+        _rows_dot(interpolation, interpolation_offsets[i], r - k, k, k, ut, rest)
         for t in range(r - k):
             for a in range(q):
                 values[piv[k + t], a] = rest[t, a]
@@ -137,7 +162,8 @@ def _product_node(i, order, start, children, skeleton, rows, skeleton_offsets, p
         return
     # a leaf: its near part, and its points' rows out
     near_cols = near_columns[near_column_offsets[i]:near_column_offsets[i + 1]]
-    _rows_dot(near, near_offsets[i], r, len(near_cols), _gather(ct, near_cols, gathered), values)
+    _segments(near, near_offsets[i], r, len(near_cols), near_cols, ct, split, vertex_used,
+              face_used, scratch, values)
     for p in range(r):
         point = order[start[i] + p]
         for a in range(q):
