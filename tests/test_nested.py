@@ -166,7 +166,7 @@ def test_a_float32_layout_multiplies_like_its_float64_one(scene, q):
 def test_the_public_function_gives_a_checked_nested_binding(scene):
     import usd_somigliana as us
 
-    entry, cage, geometry, x, probes, dense = scene
+    _entry, cage, _geometry, x, _probes, _dense = scene
     binding = us.somigliana_coordinates(cage.points, cage.faces, x, tolerance=TOLERANCE,
                                         layout="nested")
     assert isinstance(binding, us.compression.NestedBinding)
