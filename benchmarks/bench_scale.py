@@ -158,8 +158,10 @@ def main() -> int:
               f"{compressed.checked_error:.2e} of the extent on its own points")
     else:
         print("stored dense (the nested layout's check failed)")
-    print(f"size: compressed {compressed.nbytes / 2**20:8.0f} MiB, dense "
-          f"{compressed.dense_nbytes / 2**20:8.0f} MiB (float32): {compressed.ratio:.2f}x smaller")
+    if hasattr(compressed, "ratio"):
+        print(f"size: compressed {compressed.nbytes / 2**20:8.0f} MiB, dense "
+              f"{compressed.dense_nbytes / 2**20:8.0f} MiB (float32): "
+              f"{compressed.ratio:.2f}x smaller")
     for name, err in errors.items():
         print(f"largest deformed error / extent on {len(sample)} points, {name}: {err:.2e} "
               f"({'within' if err <= args.tolerance else 'OVER'} the tolerance)")
