@@ -76,7 +76,7 @@ EXPECTED = {
     "somigliana:nested:coupledColumns": (T.IntArray, U, None, None),
     "somigliana:nested:nearStarts": (T.IntArray, U, None, None),
     "somigliana:nested:nearColumns": (T.IntArray, U, None, None),
-    "somigliana:nested:interpolationFactors": (T.FloatArray, U, None, None),
+    "somigliana:nested:interpolationFactors": (T.DoubleArray, U, None, None),
     "somigliana:nested:couplingFactors": (T.FloatArray, U, None, None),
     "somigliana:nested:nearFactors": (T.FloatArray, U, None, None),
 }

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..kernels import thread_count
+from ..util.memory import release_free_memory
 from .leaves import kd_leaves
 from .tree import Interactions, PointTree, interactions, point_tree, triangle_distances
 
@@ -54,10 +55,20 @@ def flat_csr(parts: list, dtype) -> tuple[np.ndarray, np.ndarray]:
     sizes = np.array([p.size for p in parts], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     flat = np.empty(int(offsets[-1]), dtype=dtype)
+    released = 0
     for i in range(len(parts)):
         flat[offsets[i]:offsets[i + 1]] = np.ravel(parts[i])
+        released += parts[i].nbytes
         parts[i] = None
+        if released >= _RELEASE_BYTES:        # the freed parts back to the system as we go
+            release_free_memory()
+            released = 0
+    release_free_memory()
     return offsets, flat
+
+
+#: Bytes of parts copied and dropped after which :func:`flat_csr` hands the freed heap back.
+_RELEASE_BYTES = 64 << 20
 
 
 @dataclass(frozen=True)
@@ -291,11 +302,12 @@ PARTS = ("pivots", "interpolation", "coupled", "couplings", "near_columns", "nea
 def assemble(tree: PointTree, width: int, skeleton: np.ndarray, rows: np.ndarray,
              parts: dict, dtype=np.float64) -> NestedLayout:
     """The layout of a build's per-node ``parts`` (a list per name of :data:`PARTS`, emptied
-    as they are copied), its factors in ``dtype``."""
+    as they are copied), its couplings and near blocks in ``dtype``, its interpolations
+    float64."""
     flat = []
     for key in PARTS:
         flat += flat_csr(parts[key], np.int64 if key in ("pivots", "coupled", "near_columns")
-                         else dtype)
+                         else np.float64 if key == "interpolation" else dtype)
     return NestedLayout(tree, width, skeleton, rows, *flat)
 
 

@@ -181,7 +181,8 @@ class NestedBinding:
         floats = {}
         for name in _FACTORS:
             a = np.asarray(arrays[name]).ravel()
-            floats[name] = a if dtype is None else np.asarray(a, dtype=dtype)
+            want = np.float64 if name == "interpolationFactors" else dtype
+            floats[name] = a if want is None else np.asarray(a, dtype=want)
         return cls(kind, cage, np.asarray(points, dtype=np.float64), tolerance,
                    _layout(ints, floats, width), extension)
 
@@ -374,13 +375,13 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
 
     What is bounded: on the checked points (:data:`CHECK_POINTS` or one in
     :data:`CHECK_STRIDE`, at random, seeded), for every probe motion and variant of the
-    flat compression's check (:func:`.build.compress`), the displacement the layout's
-    errors make is at most ``CHECK_SHARE x tolerance x`` the cage's largest extent,
-    against the exact float64 rows, the layout checked in float64 and then rounded to
-    ``dtype`` (float32 adds its own rounding, as a dense float32 binding has: checked in
-    float32, the rounding alone took 2.9e-6 of the extent on the shared beast in its cage
-    and more than half a 1e-5 tolerance on the horse, which then never passed). A layout that fails is built again with ten times smaller skeleton cuts, at
-    most :data:`.low_rank.REFINEMENTS` times, then given up (None; ``why`` says so).
+    flat compression's check (:func:`.build.compress`), the displacement the stored
+    numbers' errors make is at most ``CHECK_SHARE x tolerance x`` the cage's largest
+    extent, against the exact float64 rows: the numbers as stored, their rounding to
+    ``dtype`` included (the interpolations stay float64: see
+    :func:`.nested_build.build`). A layout that fails is built again with ten times
+    smaller skeleton cuts, at most :data:`.low_rank.REFINEMENTS` times, then given up
+    (None; ``why`` says so).
 
     Parameters
     ----------
@@ -390,7 +391,7 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         From :func:`usd_somigliana.coordinates.prepare_points`.
     tolerance : float in (0, MAX_TOLERANCE)
     dtype : {numpy.float32, numpy.float64}
-        Storage of the factors.
+        Storage of the couplings and near blocks (the interpolations are float64).
     progress : bool or callable(done, total), optional
     """
     cage, pts = prepared.cage, prepared.evaluated
@@ -411,13 +412,14 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         report = make_progress(progress, n, f"{label} (try {attempt + 1})" if attempt else label)
         try:
             layout = build(entry, cage, prepared.geometry, pts, tolerance, truncation, weights,
-                           progress=lambda done, total, r=report: r(n * done // total))
+                           progress=lambda done, total, r=report: r(n * done // total),
+                           dtype=dtype)
         finally:
             report.close()
         error = _checked_error(layout, probes, checked, target)
         if error <= allowed:
-            binding = NestedBinding(entry.name, cage, prepared.points, tolerance,
-                                    _stored(layout, dtype), prepared.extension)
+            binding = NestedBinding(entry.name, cage, prepared.points, tolerance, layout,
+                                    prepared.extension)
             binding.checked_error = error / allowed * CHECK_SHARE * tolerance
             return binding
         truncation /= REFINE_FACTOR
@@ -425,16 +427,6 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         why.append(f"left an error of {error / allowed * CHECK_SHARE:.2g} of the tolerance "
                    f"after {REFINEMENTS} refinements")
     return None
-
-
-def _stored(layout: NestedLayout, dtype) -> NestedLayout:
-    """The layout with its factors in ``dtype``, each array released once converted."""
-    import dataclasses
-
-    for name in ("interpolation", "couplings", "near"):
-        layout = dataclasses.replace(layout, **{name: np.ascontiguousarray(
-            getattr(layout, name), dtype=dtype)})
-    return layout
 
 
 def _checked_error(layout: NestedLayout, probes: np.ndarray, checked: np.ndarray,

@@ -136,8 +136,10 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
     progress : callable(done, total), optional
         Called with the levels done and the tree's levels as each finishes.
     dtype : {numpy.float64, numpy.float32}
-        The factors' storage (each node's rounded as it is made: the build holds them once
-        in this precision, then once more while they are laid end to end).
+        The couplings' and near blocks' storage (each node's rounded as it is made); the
+        interpolations stay float64 (a tenth of the numbers: rounded to float32, their
+        products down the tree's levels took 0.9-1.4e-6 of the cage's extent on the probes
+        of the shared assets in their cages, where the couplings' rounding took 0.8-1.4e-6).
     """
     if entry.name != "somigliana":
         raise ValueError(f"the nested build computes Somigliana rows only; got kind {entry.name!r}")
@@ -250,7 +252,7 @@ class _State:
         else:                                            # nothing far yet: every row kept
             pivots, T = np.arange(len(rows)), np.zeros((0, len(rows)))
         k = T.shape[1]
-        p["pivots"][i], p["interpolation"][i] = pivots.astype(np.int64), T.astype(self.dtype)
+        p["pivots"][i], p["interpolation"][i] = pivots.astype(np.int64), T
         p["coupled"][i] = column[coupled]
         p["couplings"][i] = values[pivots[:k]][:, coupled].astype(self.dtype)
         self.skeleton[i], self.rows[i] = k, len(rows)

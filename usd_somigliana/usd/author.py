@@ -687,7 +687,8 @@ class _CoordinateArrays:
                 f"({ratio_text(dense, stored)}; formatVersion {COMPRESSED_FORMAT})")
 
     def compress_nested(self, path, tolerance: float, min_ratio, progress) -> str:
-        """Build and check the nested layout (float32 factors); the note that says how."""
+        """Build and check the nested layout (float32 couplings and near blocks); the note
+        that says how."""
         why: list = []
         self.compressed = compress_nested(self.entry, self.prepared, tolerance,
                                           dtype=np.float32, progress=progress, why=why,
@@ -762,24 +763,27 @@ class _CoordinateArrays:
 
 
 def _nested_arrays(b: NestedBinding, shapes: dict) -> dict:
-    """A nested binding's formatVersion 3 values (int32 tables, float32 factors); the
-    binding then views the layer's factor arrays (held once)."""
+    """A nested binding's formatVersion 3 values (int32 tables, float32 couplings and near
+    blocks, float64 interpolations); the binding then views the layer's factor arrays, each
+    taken over as soon as it is copied (held once, but for the array being copied)."""
     import dataclasses
 
     stored = {FORMAT_VERSION_ATTR: NESTED_FORMAT, VERTEX_COORDINATES: Vt.FloatArray(),
               FACE_COORDINATES: Vt.FloatArray(), TOLERANCE: float(b.tolerance), **shapes}
-    views = {}
+    fields = {"interpolationFactors": "interpolation", "couplingFactors": "couplings",
+              "nearFactors": "near"}
     for name, values in b.arrays().items():
-        if name.endswith("Factors"):
-            stored[NESTED_ATTRIBUTES[name]] = Vt.FloatArray.FromNumpy(
-                np.ascontiguousarray(values, dtype=np.float32))
-            views[name] = np.asarray(stored[NESTED_ATTRIBUTES[name]])
+        attr = NESTED_ATTRIBUTES[name]
+        if name == "interpolationFactors":
+            stored[attr] = Vt.DoubleArray.FromNumpy(np.ascontiguousarray(values, np.float64))
+        elif name in fields:
+            stored[attr] = Vt.FloatArray.FromNumpy(np.ascontiguousarray(values, np.float32))
         else:
-            stored[NESTED_ATTRIBUTES[name]] = Vt.IntArray.FromNumpy(values.astype(np.int32))
-    b.layout = dataclasses.replace(b.layout, interpolation=views["interpolationFactors"],
-                                   couplings=views["couplingFactors"],
-                                   near=views["nearFactors"])
-    release_free_memory()
+            stored[attr] = Vt.IntArray.FromNumpy(values.astype(np.int32))
+        if name in fields:
+            del values
+            b.layout = dataclasses.replace(b.layout, **{fields[name]: np.asarray(stored[attr])})
+            release_free_memory()
     return stored
 
 

@@ -347,11 +347,12 @@ def _read_info(prim: Usd.Prim, name: str | None = None):
 
 
 def stored_bytes(values: dict, version: int) -> int:
-    """Bytes of the stored coordinate arrays (float32 and int32 values) of a binding of
-    formatVersion ``version``."""
+    """Bytes of the stored coordinate arrays (float32 and int32 values; a nested binding's
+    interpolations float64) of a binding of formatVersion ``version``."""
     names = (list(FORMAT_ARRAYS[version].values()) if version in FORMAT_ARRAYS
              else [VERTEX_COORDINATES, FACE_COORDINATES])
-    return 4 * sum(len(values[name]) for name in names if values.get(name) is not None)
+    return sum((8 if name == NESTED_ATTRIBUTES["interpolationFactors"] else 4)
+               * len(values[name]) for name in names if values.get(name) is not None)
 
 
 def bound_prims(stage: Usd.Stage, root=Sdf.Path.absoluteRootPath, *,

@@ -124,7 +124,8 @@ NESTED_ATTRIBUTES = {name: f"{NAMESPACE}:nested:{name}" for name in NESTED_ARRAY
 #: coordinate arrays are then empty, their shape attributes still the dense shapes).
 NESTED_DATA = {
     TOLERANCE: _T.Double,
-    **{attr: _T.FloatArray if name.endswith("Factors") else _T.IntArray
+    **{attr: (_T.DoubleArray if name == "interpolationFactors" else _T.FloatArray
+              if name.endswith("Factors") else _T.IntArray)
        for name, attr in NESTED_ATTRIBUTES.items()},
 }
 
