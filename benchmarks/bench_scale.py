@@ -17,7 +17,8 @@ scene it prints:
   rows for those only), relative to the cage's largest extent, for the global variant and
   the local variant with bulge, on a twisted, bent and stretched cage;
 - deform time per frame: compressed on all points against dense (float32, as USD stores
-  it) on a --subset of points, scaled by the point count.
+  it) on a --subset of points, scaled by the point count; the best of three batches of
+  --frames frames each.
 
 The machine is shared and noisy: compare the ratios within one run. Never asserts.
 Run: python benchmarks/bench_scale.py [--scene big|paper|hugging] [--points N]
@@ -64,6 +65,19 @@ class _count_sampled_leaves:
 
     def stop(self) -> None:
         self._cls.leaf = self._original
+
+
+def _best_per_frame(deform, binding, frames, runs: int = 3) -> float:
+    """The best of ``runs`` timed deformations of all ``frames``, per frame, after one
+    untimed frame: this VM hands back memory idle for a few seconds, and the first pass
+    over a binding left alone while another is computed pays its page faults again."""
+    deform(binding, frames[:1])
+    best = np.inf
+    for _ in range(runs):
+        t = time.perf_counter()
+        deform(binding, frames)
+        best = min(best, time.perf_counter() - t)
+    return best / len(frames)
 
 
 def main() -> int:
@@ -128,16 +142,10 @@ def main() -> int:
         want = us.deform(dense_sample, frames[-1:], **options)[0]
         errors[name] = float(np.abs(got - want).max() / extent)
 
-    us.deform(compressed, frames[:1])
-    t = time.perf_counter()
-    us.deform(compressed, frames)
-    per_frame = (time.perf_counter() - t) / len(frames)
     part = x[: min(n, args.subset)]
     dense_part = us.somigliana_coordinates(v, f, part, dtype=np.float32)
-    us.deform(dense_part, frames[:1])
-    t = time.perf_counter()
-    us.deform(dense_part, frames)
-    dense_per_frame = (time.perf_counter() - t) / len(frames) * n / len(part)
+    per_frame = _best_per_frame(us.deform, compressed, frames)
+    dense_per_frame = _best_per_frame(us.deform, dense_part, frames) * n / len(part)
 
     label = args.scene if args.scene != "hugging" else (
         f"hugging {args.asset} (mesh x{4 ** args.mesh_subdivide}, cage x"
