@@ -98,16 +98,19 @@ def test_the_next_writer_removes_what_a_killed_run_left(tmp_path, bound):
     assert _leftovers(tmp_path, out) == [out.name]
 
 
+@pytest.mark.parametrize("layout", ["auto", "nested"])
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_signal_stops_a_compressed_bind_promptly_and_leaves_nothing(tmp_path, signum):
-    """The compression threads stop at their next leaf: the bind exits with the signal's
-    code, writes nothing and leaves no temporary file or lock."""
+def test_a_signal_stops_a_compressed_bind_promptly_and_leaves_nothing(tmp_path, signum,
+                                                                       layout):
+    """The compression threads stop at their next leaf (the nested build at its next kernel
+    call): the bind exits with the signal's code, writes nothing and leaves no temporary
+    file or lock."""
     scene = demo.write_demo_scene(tmp_path / "scene.usda", n_around=192, n_rows=300,
                                   n_rings=7, frames=2)
     out = tmp_path / "bind.usdc"
     cmd = [sys.executable, "-m", "usd_somigliana.cli", "bind", str(scene), "--cage",
            demo.CAGE_PATH, "--meshes", demo.LIMB_PATH, "--tolerance", "1e-5", "--min-ratio",
-           "1", "-o", str(out)]
+           "1", "--layout", layout, "-o", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for_writer(out, proc)
     time.sleep(1.0)                                  # inside the compression

@@ -362,9 +362,10 @@ def nested_factor_problems(arrays: dict, slice_size: int = 1 << 24) -> list[tupl
 CHECK_POINTS = 2000
 CHECK_STRIDE = 64
 
-#: The skeletons' first cut, as a share of the tolerance (docs/theory.md section 9: 0.01
-#: left the probes' errors at 8e-7 to 4.5e-6 of the extent on the shared assets, within the
-#: check's half of 1e-5).
+#: The skeletons' first cut, as a share of the tolerance (docs/theory.md section 9): 0.01
+#: passed the check at the first try on every shared asset (1.3e-6 to 2.7e-6 of the extent
+#: at a 1e-5 tolerance, the check allowing half); 0.03 kept 7% fewer numbers on the beast in
+#: its cage but failed the horse's check, whose second try then cost more than 0.01's first.
 TRUNCATION = 0.01
 
 
@@ -407,6 +408,7 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
     entry.rows(cage, prepared.geometry, pts[checked], exact)
     target = exact @ probes
     del exact
+    extent = float(np.ptp(cage.points, axis=0).max())
     truncation, error = TRUNCATION, np.inf
     for attempt in range(REFINEMENTS + 1):
         report = make_progress(progress, n, f"{label} (try {attempt + 1})" if attempt else label)
@@ -420,7 +422,7 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         if error <= allowed:
             binding = NestedBinding(entry.name, cage, prepared.points, tolerance, layout,
                                     prepared.extension)
-            binding.checked_error = error / allowed * CHECK_SHARE * tolerance
+            binding.checked_error = error / extent
             return binding
         truncation /= REFINE_FACTOR
     if why is not None:

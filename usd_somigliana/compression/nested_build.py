@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..util.signals import check_terminated
 from .leaves import kd_leaves
 from .nested import (
     ANCESTORS,
@@ -164,6 +165,7 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
                     for i, lf in zip(level, is_leaf, strict=True)]
         for nodes, rows, faces, values in _rows_in_calls(cage, geometry, points, level,
                                                           row_sets, need, counter, buffer):
+            check_terminated()                       # a signal stops the build between calls
             with one_blas_thread():                  # a node per thread, BLAS on one
                 list(product_pool().map(
                     lambda a: state.node(*a, sets, weights, cut),
