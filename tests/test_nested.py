@@ -195,3 +195,20 @@ def test_the_product_skips_the_coefficients_zero_on_the_face_columns(scene):
     c[:split, 12] = 0.0
     want = layout.product(c)
     assert np.abs(layout.product(c, split=split) - want).max() <= 1e-12 * np.abs(want).max()
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 33])
+def test_few_points_or_none_bind_nested_or_dense_and_deform_exactly(n):
+    """A single leaf keeps every column near and every row in its skeleton (exact); no
+    points at all give the dense, empty binding."""
+    import usd_somigliana as us
+
+    v, f = icosphere(1)
+    x = np.random.default_rng(0).uniform(-0.3, 0.3, (n, 3))
+    binding = us.somigliana_coordinates(v, f, x, tolerance=TOLERANCE, layout="nested")
+    assert isinstance(binding, us.compression.NestedBinding) == (n > 0)
+    moved = v * [1.0, 1.2, 1.0]
+    want = us.deform(us.somigliana_coordinates(v, f, x), moved)
+    got = us.deform(binding, moved)
+    assert got.shape == (n, 3)
+    assert np.abs(got - want).max(initial=0.0) <= EXACT_RTOL * max(1.0, np.abs(want).max(initial=0))

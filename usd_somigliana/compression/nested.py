@@ -136,6 +136,8 @@ class NestedLayout:
         t = self.tree
         split = self.width if split is None else int(split)
         out = np.zeros((self.n_points, c.shape[1]))
+        if self.n_points == 0:
+            return out
         passed = np.zeros((int(self.skeleton.sum()), c.shape[1]))
         skeleton_offsets = np.concatenate([[0], np.cumsum(self.skeleton)]).astype(np.int64)
         from ..kernels.nested import nested_product

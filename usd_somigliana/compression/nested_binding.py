@@ -382,7 +382,7 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
     ``dtype`` included (the interpolations stay float64: see
     :func:`.nested_build.build`). A layout that fails is built again with ten times
     smaller skeleton cuts, at most :data:`.low_rank.REFINEMENTS` times, then given up
-    (None; ``why`` says so).
+    (None; ``why`` says so), as it is for no points.
 
     Parameters
     ----------
@@ -396,6 +396,10 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
     progress : bool or callable(done, total), optional
     """
     cage, pts = prepared.cage, prepared.evaluated
+    if len(pts) == 0:                 # nothing to share: a dense binding of no rows
+        if why is not None:
+            why.append("are empty")
+        return None
     nv, nf = entry.field_counts(3)
     width = nv * cage.n_vertices + nf * cage.n_faces
     probes = probe_coefficients(entry.name, cage, [np.arange(width)])[0].astype(np.float64)
