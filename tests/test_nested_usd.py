@@ -243,3 +243,14 @@ def test_points_bound_outside_the_cage_keep_their_anchors_in_a_nested_binding(sc
     want = us.deform(dense, moved)
     assert np.abs(us.deform(nested, moved) - want).max() <= \
         TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(want).max()
+
+
+def test_the_cli_refuses_a_nested_layout_it_cannot_store(scene, tmp_path):
+    out = tmp_path / "bind.usdc"
+    common = ["bind", scene, "--cage", CAGE, "--meshes", LIMB, "--layout", "nested"]
+    result = run(*common, "--coordinates", "green", "-o", out)
+    assert result.returncode == 2
+    assert "--layout nested stores somigliana coordinates only" in result.stderr
+    result = run(*common, "--tolerance", "0", "-o", out)
+    assert result.returncode == 2 and "--tolerance 0 stores dense" in result.stderr
+    assert list(tmp_path.iterdir()) == []

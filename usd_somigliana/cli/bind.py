@@ -82,6 +82,11 @@ def add_parser(sub, common) -> None:
 def run(args) -> int:
     from ..usd import bind_file
 
+    if args.layout == "nested" and args.coordinates != "somigliana":
+        args.usage_error(f"--layout nested stores somigliana coordinates only; got "
+                         f"--coordinates {args.coordinates}")
+    if args.layout == "nested" and args.tolerance == 0:
+        args.usage_error("--layout nested compresses; --tolerance 0 stores dense")
     existing_file(args.input)
     start = time.perf_counter()
     tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
