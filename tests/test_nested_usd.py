@@ -156,8 +156,8 @@ def test_a_rebind_drops_nested_data_and_the_layout_is_checked(scene):
 
 def test_the_default_min_ratio_stores_a_small_nested_bind_dense(scene, tmp_path):
     out = tmp_path / "bind.usdc"
-    result = run("bind", scene, "--cage", CAGE, "--meshes", LIMB, "--tolerance", "1e-5",
-                 "--layout", "nested", "-o", out)
+    result = run("bind", scene, "--cage", CAGE, "--meshes", LIMB, "--layout", "nested",
+                 "-o", out)                 # the note comes without -v: the layout was asked for
     assert result.returncode == 0, result.stderr
     assert re.search(r"in a nested layout, its coordinates would not be 2x smaller than "
                      r"dense .* stored dense and exact \(formatVersion 1\)", result.stderr), \

@@ -105,8 +105,9 @@ def run(args) -> int:
                f"({args.coordinates}) in {time.perf_counter() - start:.2f} s; wrote {args.out}")
     for line in bound.notes:
         print(f"note: {line}", file=sys.stderr)
-    for line in bound.storage.values():   # a note when --tolerance was given, else with -v
-        if args.tolerance is not None:
+    asked = args.tolerance is not None or args.layout == "nested"
+    for line in bound.storage.values():   # a note when compression was asked for, else -v
+        if asked:
             print(f"note: {line}", file=sys.stderr)
         else:
             say(args, line)
