@@ -381,11 +381,13 @@ def layout_problems(arrays: dict, n_points: int, n_columns: int) -> list[tuple[s
     return problems
 
 
-def factor_problems(arrays: dict, slice_size: int = 1 << 24) -> list[tuple[str, str]]:
+def factor_problems(arrays: dict, slice_size: int = 1 << 24,
+                    names=LAYOUT_ARRAYS[6:]) -> list[tuple[str, str]]:
     """[(array name, what is wrong)] for factors holding NaN or infinite values (scanned
-    ``slice_size`` values at a time)."""
+    ``slice_size`` values at a time), of the arrays ``names`` (default: the compressed
+    layout's two factor arrays)."""
     problems = []
-    for name in LAYOUT_ARRAYS[6:]:
+    for name in names:
         values = np.asarray(arrays[name]).ravel()
         count, first = 0, None
         for start in range(0, values.size, slice_size):

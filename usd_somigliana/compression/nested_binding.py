@@ -12,6 +12,7 @@ import numpy as np
 from ..kinds import kind as kind_entry
 from ..util.progress import make_progress
 from .build import CHECK_SHARE
+from .layout import factor_problems
 from .low_rank import REFINE_FACTOR, REFINEMENTS
 from .nested import NestedLayout
 from .nested_build import build
@@ -342,19 +343,9 @@ def nested_problems(arrays: dict, n_points: int, width: int) -> list[tuple[str, 
 
 
 def nested_factor_problems(arrays: dict, slice_size: int = 1 << 24) -> list[tuple[str, str]]:
-    """[(array name, what is wrong)] for factors holding NaN or infinite values."""
-    problems = []
-    for name in _FACTORS:
-        values = np.asarray(arrays[name]).ravel()
-        count, first = 0, None
-        for start in range(0, values.size, slice_size):
-            bad = np.flatnonzero(~np.isfinite(values[start:start + slice_size]))
-            if bad.size and first is None:
-                first = start + int(bad[0])
-            count += bad.size
-        if count:
-            problems.append((name, f"holds {count} non-finite values (first: value {first})"))
-    return problems
+    """[(array name, what is wrong)] for the nested factors holding NaN or infinite values
+    (:func:`.layout.factor_problems` on the three ``*Factors`` arrays)."""
+    return factor_problems(arrays, slice_size, names=_FACTORS)
 
 
 #: Points the a-posteriori check of a nested binding computes exactly, at least (and one in
