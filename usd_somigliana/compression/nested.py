@@ -190,9 +190,10 @@ def interpolative(A: np.ndarray, cut: float) -> tuple[np.ndarray, np.ndarray]:
     """(pivots (r,), T ((r - k) x k)): A's rows ``pivots[:k]`` give the others,
     ``A[pivots[k:]] ~ T @ A[pivots[:k]]``, k where the pivoted QR of A^T falls below ``cut``
     (at least 1). The QR of A^T first (LAPACK's geqrf: A^T of a C-ordered A is the
-    column-major array it takes), then the pivoted QR of its small R: the same
-    pivots as on A^T, a fraction of the time on a tall A^T."""
-    import scipy.linalg as sl
+    column-major array it takes), then the pivoted QR of its small R (geqp3): the same
+    pivots as on A^T, a fraction of the time on a tall A^T. LAPACK is called directly:
+    scipy.linalg's checks and workspace queries took a third of the time of the thousands
+    of small factorizations of a build."""
     from scipy.linalg import lapack
 
     r = A.shape[0]
@@ -202,11 +203,17 @@ def interpolative(A: np.ndarray, cut: float) -> tuple[np.ndarray, np.ndarray]:
             raise np.linalg.LinAlgError(f"geqrf failed (info {info})")
         R0 = np.triu(qr[:r])
     else:
-        R0 = A.T
-    _, R, pivots = sl.qr(R0, mode="economic", pivoting=True)
+        R0 = np.array(A.T, dtype=np.float64, order="F")
+    R, jpvt, _, _, info = lapack.dgeqp3(R0, overwrite_a=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"geqp3 failed (info {info})")
     k = max(1, int(np.sum(np.abs(np.diag(R)) > cut)))
-    T = (sl.solve_triangular(R[:k, :k], R[:k, k:]).T if k < r else np.zeros((0, k)))
-    return pivots.astype(np.int64), T
+    if k == r:
+        return (jpvt - 1).astype(np.int64), np.zeros((0, k))
+    T, info = lapack.dtrtrs(R[:k, :k], R[:k, k:])
+    if info != 0:
+        raise np.linalg.LinAlgError(f"trtrs failed (info {info})")
+    return (jpvt - 1).astype(np.int64), T.T
 
 
 #: A sketched skeleton's sketch width: SKETCH_FACTOR r + SKETCH_EXTRA columns for r rows.
