@@ -69,6 +69,7 @@ from .nested_binding import (
     nested_factor_problems,
     nested_problems,
 )
+from .nested_build import level_factor
 
 __all__ = [
     "CHECK_SHARE",
@@ -97,6 +98,7 @@ __all__ = [
     "layout_problems",
     "leaf_plan",
     "leaf_points",
+    "level_factor",
     "nested_factor_problems",
     "nested_problems",
 ]

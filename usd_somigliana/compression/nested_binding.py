@@ -15,7 +15,7 @@ from .build import CHECK_SHARE
 from .layout import factor_problems
 from .low_rank import REFINE_FACTOR, REFINEMENTS
 from .nested import NestedLayout
-from .nested_build import build
+from .nested_build import OverBudget, build
 from .probes import probe_coefficients
 from .tree import PointTree
 
@@ -361,7 +361,8 @@ TRUNCATION = 0.01
 
 
 def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, progress=None,
-                    label: str = "nested bind", why: list | None = None
+                    label: str = "nested bind", why: list | None = None,
+                    budget: float | None = None, timings: dict | None = None
                     ) -> NestedBinding | None:
     """Build the nested layout of prepared points and check it a posteriori.
 
@@ -385,7 +386,19 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
     dtype : {numpy.float32, numpy.float64}
         Storage of the couplings and near blocks (the interpolations are float64).
     progress : bool or callable(done, total), optional
+    why : list, optional
+        Receives, when the build gives up, why (a clause after "its coordinates").
+    budget : float > 0, optional
+        Seconds the whole may take: each build is given what is left of it and gives up
+        (None, ``why`` says so) where its first leaves predict more
+        (:func:`.nested_build.build`, :class:`.nested_build.OverBudget`). None: no limit.
+    timings : dict, optional
+        Gets the last build's seconds (``"setup"``, ``"leaves"``, ``"build"``: see
+        :func:`.nested_build.build`) and the whole's (``"total"``, the check included).
     """
+    import time
+
+    started = time.perf_counter()
     cage, pts = prepared.cage, prepared.evaluated
     if len(pts) == 0:                 # nothing to share: a dense binding of no rows
         if why is not None:
@@ -407,13 +420,22 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
     truncation, error = TRUNCATION, np.inf
     for attempt in range(REFINEMENTS + 1):
         report = make_progress(progress, n, f"{label} (try {attempt + 1})" if attempt else label)
+        left = None if budget is None else budget - (time.perf_counter() - started)
         try:
             layout = build(entry, cage, prepared.geometry, pts, tolerance, truncation, weights,
                            progress=lambda done, total, r=report: r(n * done // total),
-                           dtype=dtype)
+                           dtype=dtype, budget=left, timings=timings)
+        except OverBudget as over:
+            if why is not None:
+                why.append(f"would take about {_seconds(budget - left + over.predicted)} to "
+                           f"build and check, more than the {_seconds(budget)} allowed "
+                           f"(judged on its first {over.leaves:,} leaves)")
+            return None
         finally:
             report.close()
         error = _checked_error(layout, probes, checked, target)
+        if timings is not None:
+            timings["total"] = time.perf_counter() - started
         if error <= allowed:
             binding = NestedBinding(entry.name, cage, prepared.points, tolerance, layout,
                                     prepared.extension)
@@ -424,6 +446,10 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         why.append(f"left an error of {error / allowed * CHECK_SHARE:.2g} of the tolerance "
                    f"after {REFINEMENTS} refinements")
     return None
+
+
+def _seconds(seconds: float) -> str:
+    return f"{seconds:,.0f} s" if seconds >= 10 else f"{seconds:.2g} s"
 
 
 def _checked_error(layout: NestedLayout, probes: np.ndarray, checked: np.ndarray,

@@ -47,6 +47,29 @@ CALL_BYTES = 32 << 20
 #: Nodes whose distances to every face are held at once when choosing their cells' faces.
 _DISTANCE_NODES = 2048
 
+#: A build's time after its set up (the tree, its far sets, the kernels loaded) over its
+#: leaf level's, the check of :func:`.nested_binding.compress_nested` included, is
+#: LEVEL_BASE + LEVEL_SLOPE x F / sqrt(N) (:func:`level_factor`): the more faces against
+#: the points, the more the levels above the leaves compute. Fitted (least squares) on
+#: the shared assets in their own cages and subdivided once with them (15,002-193,934
+#: points in 98-864 faces, F / sqrt(N) 0.45-3.5): measured 3.9-10.2, the fit -20% .. +37%
+#: of each (``python benchmarks/bench_default.py --calibrate`` prints both per scene).
+LEVEL_BASE, LEVEL_SLOPE = 3.4, 1.84
+
+
+def level_factor(n_points: int, n_faces: int) -> float:
+    """What a nested build of ``n_points`` in ``n_faces`` takes after its set up, in units
+    of its leaf level (:data:`LEVEL_BASE`)."""
+    return LEVEL_BASE + LEVEL_SLOPE * n_faces / max(1.0, float(n_points)) ** 0.5
+
+
+class OverBudget(Exception):
+    """A build with a ``budget`` predicted to take longer (``predicted`` seconds in all)."""
+
+    def __init__(self, predicted: float, budget: float, leaves: int):
+        super().__init__(f"predicted {predicted:.3g} s, more than the budget of {budget:.3g} s")
+        self.predicted, self.budget, self.leaves = predicted, budget, leaves
+
 
 def _mask(csr: tuple, n: int, width: int) -> np.ndarray:
     indptr, indices = csr
@@ -114,7 +137,8 @@ class _Sets:
 
 def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncation: float,
           weights: np.ndarray, *, leaf: int = 32, eta: float = ETA, counter: list | None = None,
-          progress=None, dtype=np.float64) -> NestedLayout:
+          progress=None, dtype=np.float64, budget: float | None = None,
+          timings: dict | None = None) -> NestedLayout:
     """The nested layout of ``points`` (N, 3) in ``cage``, as
     :func:`.nested.reference_build` defines it, a level at a time in compiled calls.
 
@@ -141,7 +165,23 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
         interpolations stay float64 (a tenth of the numbers: rounded to float32, their
         products down the tree's levels took 0.9-1.4e-6 of the cage's extent on the probes
         of the shared assets in their cages, where the couplings' rounding took 0.8-1.4e-6).
+    budget : float > 0, optional
+        Seconds the build may take, its check included: after the second kernel call of
+        the leaf level (its leaves spread over the whole tree), the set up plus the leaf
+        level's time (so far, and the rest at the second call's rate) times
+        :func:`level_factor` predicts the whole; a prediction
+        over the budget raises :class:`OverBudget` there. None: no limit.
+    timings : dict, optional
+        Gets the seconds of the set up (``"setup"``), of the leaf level (``"leaves"``) and
+        of the whole build (``"build"``). With a budget, the kernels are loaded (compiled,
+        the first time in an install) before the clock starts: the budget judges the
+        build, not the install.
+
+    The leaf level is computed in the bit-reversed order of its nodes (any first part is
+    spread over the tree); the layout does not depend on the order.
     """
+    import time
+
     if entry.name != "somigliana":
         raise ValueError(f"the nested build computes Somigliana rows only; got kind {entry.name!r}")
     points = np.ascontiguousarray(points, dtype=np.float64)
@@ -150,35 +190,99 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
     weights = np.asarray(weights, dtype=np.float64)
     if weights.shape != (width,):
         raise ValueError(f"weights must be ({width},); got shape {weights.shape}")
+    buffer = [np.empty(0)]
+    if budget is not None:      # before the clock: a first compile is the install's, once
+        _load_kernels(cage, geometry, points, buffer)
+    started = time.perf_counter()
     tree = point_tree(points, leaf)
     sets = _Sets(tree, interactions(tree, cage.points, cage.faces, eta), cage)
     cut = truncation * tolerance * float(np.ptp(cage.points, axis=0).max())
     state = _State(tree, width, dtype)
-    buffer = [np.empty(0)]
-    for d in range(int(tree.depth.max(initial=0)), -1, -1):      # children before parents
+    deepest = int(tree.depth.max(initial=0))
+    setup = time.perf_counter() - started
+    judge = None if budget is None else _Judge(budget, started, setup,
+                                               level_factor(len(points), cage.n_faces))
+    for d in range(deepest, -1, -1):      # children before parents
         level = np.flatnonzero(tree.depth == d)
+        if d == deepest:
+            level = level[_bit_reversed(len(level))]
         is_leaf = tree.children[level, 0] < 0
         need = sets.shaping(level)
         need[is_leaf] |= sets.touching(level[is_leaf])
         row_sets = [tree.points_of(i) if lf else
                     np.concatenate([state.skeleton_points[c] for c in tree.children[i]])
                     for i, lf in zip(level, is_leaf, strict=True)]
-        for nodes, rows, faces, values in _rows_in_calls(cage, geometry, points, level,
-                                                          row_sets, need, counter, buffer):
+        for nodes, rows, faces, values, share in _rows_in_calls(
+                cage, geometry, points, level, row_sets, need, counter, buffer):
             check_terminated()                       # a signal stops the build between calls
             with one_blas_thread():                  # a node per thread, BLAS on one
                 list(product_pool().map(
                     lambda a: state.node(*a, sets, weights, cut),
                     [(i, r, verts, fs, v) for i, r, (verts, fs), v
                      in zip(nodes, rows, faces, values, strict=True)]))
+            if judge is not None and d == deepest:
+                judge.called(share, len(nodes))
+        if d == deepest and timings is not None:
+            timings["leaves"] = time.perf_counter() - started - setup
         if progress is not None:
-            levels = int(tree.depth.max(initial=0)) + 1
-            progress(levels - d, levels)
-    return state.layout()
+            progress(deepest + 1 - d, deepest + 1)
+    layout = state.layout()
+    if timings is not None:
+        timings.update(setup=setup, build=time.perf_counter() - started)
+    return layout
+
+
+class _Judge:
+    """A build's time predicted from its leaf level's first two kernel calls (the first also
+    prepares the level's calls): the level so far, the rest at the second call's rate,
+    times the level factor, plus the set up."""
+
+    def __init__(self, budget: float, started: float, setup: float, factor: float):
+        self.budget, self.started, self.setup, self.factor = budget, started, setup, factor
+        self.calls: list = []
+        self.last = 0.0
+
+    def called(self, share: float, nodes: int) -> None:
+        """A call of ``share`` of the level's values (``nodes`` nodes) is done: raise
+        :class:`OverBudget` where the prediction is over the budget (judged once)."""
+        import time
+
+        now = time.perf_counter()
+        self.calls.append((share, nodes))
+        done = sum(a for a, _ in self.calls)
+        if len(self.calls) == 2 or (len(self.calls) == 1 and done >= 1.0 - 1e-9):
+            rest = max(0.0, 1.0 - done) / share if len(self.calls) == 2 else 0.0
+            leaves = now - self.started - self.setup + (now - self.last) * rest
+            predicted = self.setup + leaves * self.factor
+            if predicted > self.budget:
+                raise OverBudget(predicted, self.budget, sum(m for _, m in self.calls))
+        self.last = now
+
+
+def _bit_reversed(n: int) -> np.ndarray:
+    """The positions 0..n-1 in the order of their bit-reversed indices: every first part of
+    the order is spread evenly over the positions (a level's nodes, left to right)."""
+    i = np.arange(n, dtype=np.int64)
+    bits = max(1, int(n - 1).bit_length())
+    flipped = np.zeros(n, dtype=np.int64)
+    for b in range(bits):
+        flipped |= ((i >> b) & 1) << (bits - 1 - b)
+    return np.argsort(flipped, kind="stable")
+
+
+def _load_kernels(cage, geometry, points, buffer) -> None:
+    """Run the build's kernels and factorizations once on one point and one face (numba
+    loads them from its cache on a first call: not the build's time to extrapolate)."""
+    need = np.zeros((1, cage.n_faces), dtype=bool)
+    need[0, 0] = True
+    for *_, values, _share in _rows_in_calls(cage, geometry, points[:1], np.zeros(1, np.int64),
+                                             [np.zeros(1, np.int64)], need, None, buffer):
+        sketched_interpolative(np.vstack([values[0], values[0] + 1.0]), 0.0)
 
 
 def _rows_in_calls(cage, geometry, points, level, row_sets, need, counter, buffer):
-    """Yield (nodes, their rows, their (vertices, faces), their (r, 10 n_v + 7 n_f) values) a
+    """Yield (nodes, their rows, their (vertices, faces), their (r, 10 n_v + 7 n_f) values,
+    the call's share of the level's values) a
     kernel call at a time, each call at most CALL_BYTES of values (or one node's), written
     into ``buffer[0]`` (grown as needed, kept between calls: pages touched once, not once
     per call; the values yielded are views into it, valid until the next call)."""
@@ -215,7 +319,7 @@ def _rows_in_calls(cage, geometry, points, level, row_sets, need, counter, buffe
         yield (level[sel], [row_sets[j] for j in sel],
                [(vs[vo[j]:vo[j + 1]], faces[face_offsets[j]:face_offsets[j + 1]]) for j in sel],
                [out[out_offsets[j - a]:out_offsets[j - a + 1]].reshape(rows_count[j], widths[j])
-                for j in sel])
+                for j in sel], float(sizes[sel].sum()) / max(1.0, float(sizes.sum())))
         a = b
 
 
