@@ -183,16 +183,22 @@ def test_the_default_never_binds_slower_than_dense_unless_dense_cannot_fit():
     compression is the only way and needs no check; --min-ratio 1 (below the default)
     compresses whenever it is smaller, unchecked. Beyond the estimate's error the default
     stores dense at once (the wide cage of the test above)."""
-    e = estimate_bind(40_000, 502, 1000, tolerance=1e-5)
+    e = _flat(estimate_bind(40_000, 502, 1000, tolerance=1e-5))
     assert e.dense_seconds < e.compressed_seconds < ESTIMATE_SLACK * e.dense_seconds
     assert e.compressed and e.speed_check and e.compressed_bytes * 4 < e.dense_bytes
     tight = (e.dense_peak_bytes + e.compressed_peak_bytes) // 2
-    cramped = estimate_bind(40_000, 502, 1000, tolerance=1e-5, free_bytes=tight)
+    cramped = _flat(estimate_bind(40_000, 502, 1000, tolerance=1e-5, free_bytes=tight))
     assert cramped.compressed and not cramped.speed_check
-    roomy = estimate_bind(40_000, 502, 1000, tolerance=1e-5, free_bytes=2 * e.dense_peak_bytes)
+    roomy = _flat(estimate_bind(40_000, 502, 1000, tolerance=1e-5,
+                                free_bytes=2 * e.dense_peak_bytes))
     assert roomy.compressed and roomy.speed_check
-    anyway = estimate_bind(40_000, 502, 1000, tolerance=1e-5, min_ratio=1.0)
+    anyway = _flat(estimate_bind(40_000, 502, 1000, tolerance=1e-5, min_ratio=1.0))
     assert anyway.compressed and not anyway.speed_check
+
+
+def _flat(e):
+    """The flat-block decision of an estimate: its fallback where it tries nested first."""
+    return e.fallback if e.nested else e
 
 
 def test_the_estimate_compresses_where_compression_pays():
@@ -205,7 +211,11 @@ def test_the_estimate_compresses_where_compression_pays():
     v, f = hull_cage(502)
     x = bumpy_surface(300_000)
     plan = compression.leaf_plan("somigliana", validate_cage(v, f), x)
-    e = estimate_bind(len(x), len(v), len(f), tolerance=1e-5, leaves=plan)
+    nested = estimate_bind(len(x), len(v), len(f), tolerance=1e-5, leaves=plan)
+    # the nested layout first (measured 42x smaller), within the dense bind's time
+    assert nested.nested and nested.compressed and nested.seconds == nested.nested_seconds
+    assert nested.nested_seconds < nested.nested_budget == nested.dense_seconds
+    e = nested.fallback
     assert e.compressed and not e.reason and e.peak_bytes < e.dense_peak_bytes
     # estimated slower than dense by less than the estimate's error: the bind times its
     # first leaves against the dense kernel before it goes on
@@ -265,3 +275,25 @@ def test_a_compressed_bind_in_a_wide_cage_has_a_bounded_working_set():
         tracemalloc.stop()
     assert isinstance(binding, compression.CompressedBinding)
     assert peak <= 2 * binding.nbytes + 0.5e9, (peak, binding.nbytes)
+
+
+def test_the_default_tries_the_nested_layout_where_it_may_bind_no_slower_than_dense():
+    """Somigliana coordinates of many points in a large cage (the shared horse subdivided
+    once, 193,934 points in 392 faces: measured 13x smaller nested, in 0.63x the dense
+    bind's time) try the nested layout first, its build given the dense estimate as its
+    budget; a mesh in its own small cage (the beast: 28,388 points in 104 faces, measured
+    3x slower nested) does not, nor do few points or other kinds."""
+    big = estimate_bind(193_934, 198, 392, tolerance=1e-5)
+    assert big.nested and big.compressed and big.nested_budget == big.dense_seconds
+    assert big.seconds == big.nested_seconds < estimate.NESTED_SLACK * big.dense_seconds
+    assert "nested" in big.describe() and "first leaves" in big.describe()
+    small = estimate_bind(28_388, 54, 104, tolerance=1e-5)
+    assert not small.nested and small.fallback is None
+    assert small.nested_seconds > estimate.NESTED_SLACK * small.dense_seconds
+    assert estimate_bind(estimate.NESTED_MIN_POINTS - 1, 198, 392,
+                         tolerance=1e-5).nested_seconds is None
+    assert estimate_bind(193_934, 198, 392, "green", tolerance=1e-5).nested_seconds is None
+    assert estimate_bind(193_934, 198, 392).nested_seconds is None         # dense: no tolerance
+    # several prims: each decides; the sum says whether any is nested
+    both = estimate_bind([193_934, 5_000], 198, 392, tolerance=1e-5)
+    assert both.nested and [p.nested for p in both.parts] == [True, False]

@@ -166,6 +166,84 @@ def test_the_default_min_ratio_stores_a_small_nested_bind_dense(scene, tmp_path)
     assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.DENSE_FORMAT
 
 
+def _auto_bind(scene, monkeypatch, dense_pair_seconds):
+    """The default layout's bind of the limb as if it had 8,000 points' worth of time: the
+    nested layout tried whatever its estimate (NESTED_SLACK), within the dense bind's
+    estimate made from ``dense_pair_seconds`` per (point, face) pair."""
+    from usd_somigliana import estimate
+
+    monkeypatch.setattr(estimate, "NESTED_MIN_POINTS", 1000)
+    monkeypatch.setattr(estimate, "NESTED_SLACK", 1e9)
+    monkeypatch.setitem(estimate.PAIR_SECONDS, "somigliana", dense_pair_seconds)
+    stage = Usd.Stage.Open(str(scene))
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    stage.GetSessionLayer().subLayerPaths.append(layer.identifier)
+    result = su.bind(stage, CAGE, LIMB, layer=layer, tolerance=TOLERANCE, min_ratio=1.0)
+    e = result.estimate.parts[0]
+    assert e.nested and e.compressed and e.nested_budget == e.dense_seconds
+    assert e.fallback is not None and not e.fallback.nested
+    return result, stage
+
+
+def test_the_default_layout_binds_nested_within_the_dense_bind_s_time(scene, monkeypatch):
+    """Given a dense estimate of minutes (a slow machine), the nested build's first leaves
+    predict less: the default bind stores formatVersion 3 and says so."""
+    result, stage = _auto_bind(scene, monkeypatch, 1e-3)
+    prim = stage.GetPrimAtPath(LIMB)
+    note = result.storage[Sdf.Path(LIMB)]
+    assert re.search(r"in a nested layout of depth \d+: .*; formatVersion 3\)$", note), note
+    assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.NESTED_FORMAT
+    assert isinstance(result[Sdf.Path(LIMB)], compression.NestedBinding)
+    assert su.binding_status(prim) == []
+
+
+def test_the_default_layout_gives_the_nested_build_up_past_the_dense_bind_s_time(
+        scene, monkeypatch):
+    """Given a dense estimate of microseconds, the nested build gives up on its first leaves
+    (or before them) and the prim is stored dense at once, the note saying why, flat blocks
+    not tried (they bind slower still)."""
+    from usd_somigliana.usd import author
+
+    def flat(*args, **kwargs):
+        raise AssertionError("flat blocks tried")
+
+    monkeypatch.setattr(author, "compress", flat)
+    result, stage = _auto_bind(scene, monkeypatch, 1e-12)
+    prim = stage.GetPrimAtPath(LIMB)
+    note = result.storage[Sdf.Path(LIMB)]
+    assert re.search(r"in a nested layout its coordinates would take about .* to build and "
+                     r"check, more than the .* allowed \(judged on its first [\d,]+ leaves\) "
+                     r"\(3138 points\): stored dense and exact \(formatVersion 1\)$", note), note
+    assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.DENSE_FORMAT
+
+
+def test_a_nested_build_over_its_budget_gives_up_early():
+    """compress_nested(budget=): a budget its set up alone exceeds gives up after the leaf
+    level's first calls, long before the whole build; a budget of hours gives the same
+    layout as none."""
+    import time
+
+    from usd_somigliana.coordinates import prepare_points
+    from usd_somigliana.kinds import kind
+
+    v, f = demo.limb_cage()
+    x = demo.limb_mesh().points
+    prepared = prepare_points(v, f, x)
+    entry = kind("somigliana")
+    start = time.perf_counter()
+    free = compression.compress_nested(entry, prepared, TOLERANCE)
+    whole = time.perf_counter() - start
+    why: list = []
+    start = time.perf_counter()
+    assert compression.compress_nested(entry, prepared, TOLERANCE, budget=1e-6, why=why) is None
+    assert time.perf_counter() - start < whole
+    assert re.match(r"would take about .* to build and check, more than the 1e-06 s allowed "
+                    r"\(judged on its first [\d,]+ leaves\)$", why[0]), why
+    roomy = compression.compress_nested(entry, prepared, TOLERANCE, budget=3600.0)
+    for name, values in free.arrays().items():
+        assert np.array_equal(values, roomy.arrays()[name]), name
+
+
 def _damage(name, change):
     def edit(stage):
         attr = stage.GetPrimAtPath(LIMB).GetAttribute(schema.NESTED_ATTRIBUTES[name])

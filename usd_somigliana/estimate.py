@@ -23,6 +23,13 @@ machine (2 cores, 24 GiB) through ``usd_somigliana.usd.bind_file`` in a warm pro
   against their sizes and with how round the leaf is (:data:`RANKS`); the memory is what
   is stored, the probe coefficients, and each thread's leaf working set.
 
+- nested (Somigliana coordinates, at least :data:`NESTED_MIN_POINTS` points): a set up per
+  point, the leaf level's time per point times
+  :func:`usd_somigliana.compression.level_factor`, the probe coefficients and the file's
+  write; within :data:`NESTED_SLACK` of the dense bind, the bind tries it first with the
+  dense estimate as its build's budget (``BindEstimate.nested``), its size and peak taken
+  as the flat blocks'.
+
 Where the points lie against the cage decides most of the compressed figures, and the
 sizes alone do not tell it: a bind passes the geometry of its leaves
 (:func:`usd_somigliana.compression.leaf_plan`, ``leaves=``); without it the points are
@@ -31,6 +38,7 @@ assumed on a sphere well inside a round cage (:data:`ASSUMED_DEPTH`), a rough gu
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,6 +50,7 @@ from .compression import (
     builds_from_samples,
     check_tolerance,
     leaf_points,
+    level_factor,
 )
 from .coordinates import CHUNK_BYTES, DEFAULT_CHUNK
 from .kernels import thread_count
@@ -150,6 +159,22 @@ LEAF_WORKING = 2.0
 #: 1,000-face cage; it falls faster with n there, so this overstates the near share).
 NEAR_SURFACE = 3.5
 
+#: A nested build's leaf level, seconds per point: the sub-cage kernel on each leaf's near
+#: and shaping faces and the leaves' skeletons. Measured 14-32 us on the shared assets in
+#: their own cages and subdivided once (15,002-193,934 points, 98-864 faces); the whole
+#: build is its set up plus this times :func:`usd_somigliana.compression.level_factor`
+#: (``benchmarks/bench_default.py --calibrate`` prints both): 0.62-1.37x the builds
+#: measured.
+NESTED_LEAF_SECONDS = 2.0e-5
+
+#: A nested build's set up per point (the tree, its far sets, the check's exact rows),
+#: besides the probe coefficients (PROBE_COLUMN_SECONDS): measured 4.9-8.2 us.
+NESTED_SETUP_SECONDS = 6e-6
+
+#: Fewer points than this are never bound in the nested layout by default: its tree is a
+#: few levels, and no such nested bind measured came near the dense one's time.
+NESTED_MIN_POINTS = 4096
+
 # --- the decision ------------------------------------------------------------------------
 
 #: By default (``min_ratio`` at least :data:`MIN_RATIO`) a compression predicted slower
@@ -168,6 +193,14 @@ SLOW_COMPRESSION = "only where the dense bind would not fit in the free memory"
 #: its first leaves against the dense kernel on the same points and decides on that
 #: (``BindEstimate.speed_check``, :func:`usd_somigliana.compression.compress`).
 ESTIMATE_SLACK = 2.0
+
+#: A Somigliana bind with a tolerance tries the nested layout (docs/theory.md section 9)
+#: where its estimate (NESTED_LEAF_SECONDS) is within this factor of the dense bind's, the
+#: estimate's error (above); the build itself then decides on its first leaves, and gives
+#: up where they predict a longer bind than the dense estimate
+#: (:func:`usd_somigliana.compression.compress_nested`, ``budget=``). The layout of its
+#: fallback (``BindEstimate.fallback``) is chosen as without it.
+NESTED_SLACK = 1.6
 
 
 @dataclass(frozen=True)
@@ -204,6 +237,19 @@ class BindEstimate:
         Compressed, though estimated slower than dense by less than
         :data:`ESTIMATE_SLACK`: the bind times its first leaves against the dense kernel
         on the same points and stores dense if compression is slower.
+    nested : bool
+        The bind builds the nested layout (formatVersion 3), within ``nested_budget``
+        seconds: ``seconds``, ``stored_bytes`` and ``peak_bytes`` are its estimate. Where
+        the build gives up, the bind does what ``fallback`` says.
+    nested_seconds : float or None
+        The nested layout's estimated bind (Somigliana coordinates with a tolerance, at
+        least :data:`NESTED_MIN_POINTS` points; None otherwise).
+    nested_budget : float or None
+        The seconds the nested build may take (the dense bind's estimate), or None: no
+        limit (the dense bind would not fit in the free memory).
+    fallback : BindEstimate or None
+        With ``nested``: the estimate of this prim without the nested layout (dense or
+        flat blocks).
     """
 
     kind: str
@@ -224,6 +270,10 @@ class BindEstimate:
     reason: str = ""
     parts: tuple = field(default=(), repr=False)
     speed_check: bool = False
+    nested: bool = False
+    nested_seconds: float | None = None
+    nested_budget: float | None = None
+    fallback: BindEstimate | None = field(default=None, repr=False)
 
     @property
     def ratio(self) -> float | None:
@@ -235,14 +285,17 @@ class BindEstimate:
     def describe(self) -> str:
         """One line: ``somigliana bind of 1,728 points to a 10,242-vertex, 20,480-face cage:
         about 17 s, 1,846.2 MiB at its peak, storing 1,620.1 MiB dense (...)``."""
-        how = "compressed" if self.compressed else "dense"
+        how = "nested" if self.nested else "compressed" if self.compressed else "dense"
         line = (f"{self.kind} bind of {self.n_points:,} points to a "
                 f"{self.n_cage_vertices:,}-vertex, {self.n_cage_faces:,}-face cage: about "
                 f"{_seconds_text(self.seconds)}, {size_text(self.peak_bytes)} at its peak, "
                 f"storing {size_text(self.stored_bytes)} {how}")
         if self.compressed and self.ratio is not None:
-            return (f"{line} (about {self.ratio:.1f}x smaller than dense, in "
+            line = (f"{line} (about {self.ratio:.1f}x smaller than dense, in "
                     f"{self.seconds / max(self.dense_seconds, 1e-9):.1f}x its time)")
+            if self.nested_budget is not None:
+                line += ", where its first leaves predict a bind no longer than dense"
+            return line
         if self.reason:
             return f"{line} (compressed, its coordinates {self.reason})"
         return line
@@ -375,12 +428,25 @@ def _one_prim(entry, n: int, V: int, F: int, tolerance, min_ratio, plan,
     speed_check = bool(chosen and min_ratio is not None and min_ratio >= MIN_RATIO and n
                        and seconds > dense_seconds
                        and not only_compressed)
-    return BindEstimate(compressed=chosen, seconds=seconds if chosen else dense_seconds,
+    flat = BindEstimate(compressed=chosen, seconds=seconds if chosen else dense_seconds,
                         peak_bytes=peak if chosen else dense_peak,
                         stored_bytes=stored if chosen else dense_bytes,
                         compressed_bytes=stored, compressed_seconds=seconds,
                         compressed_peak_bytes=peak, reason=reason, speed_check=speed_check,
                         **common)
+    if entry.name != "somigliana" or n < NESTED_MIN_POINTS:
+        return flat
+    nested = (PROBE_COLUMN_SECONDS[entry.name] * width + stored * STORE_BYTE_SECONDS
+              + n * (NESTED_SETUP_SECONDS + NESTED_LEAF_SECONDS * level_factor(n, F))) * speed
+    if nested > NESTED_SLACK * dense_seconds and not only_compressed:
+        return dataclasses.replace(flat, nested_seconds=nested)
+    # the nested layout's size and peak taken as the flat blocks' (it measured 1.0-3x
+    # smaller than them on every scene)
+    return dataclasses.replace(flat, compressed=True, seconds=nested, peak_bytes=peak,
+                               stored_bytes=stored, reason="", speed_check=False,
+                               nested=True, nested_seconds=nested,
+                               nested_budget=None if only_compressed else dense_seconds,
+                               fallback=flat)
 
 
 def _dense_working(step: int, width: int, F: int) -> int:
@@ -485,7 +551,8 @@ def _sum(parts: list) -> BindEstimate:
         compressed_seconds=total("compressed_seconds"),
         compressed_peak_bytes=compressed_peak,
         reason="; ".join(reasons) if not any(p.compressed for p in parts) else "",
-        parts=tuple(parts), speed_check=any(p.speed_check for p in parts))
+        parts=tuple(parts), speed_check=any(p.speed_check for p in parts),
+        nested=any(p.nested for p in parts), nested_seconds=total("nested_seconds"))
 
 
 def check_free_memory(estimate: BindEstimate, force: bool = False,

@@ -63,10 +63,13 @@ def add_parser(sub, common) -> None:
                             f"bind slower than dense, unless dense does not fit in memory; "
                             f"1: whenever it is smaller)")
     group.add_argument("--layout", choices=LAYOUTS, default="auto",
-                       help="with a tolerance: auto stores each prim dense or in the flat "
-                            "blocks of formatVersion 2, as the estimate chooses; nested "
-                            "stores the nested layout of formatVersion 3 (somigliana "
-                            "coordinates; built here even with --workers or --scheduler)")
+                       help="with a tolerance: auto stores each prim as the estimate "
+                            "chooses, somigliana coordinates in the nested layout of "
+                            "formatVersion 3 where its build predicts, on its first leaves, "
+                            "a bind no longer than dense, otherwise dense or in the flat "
+                            "blocks of formatVersion 2 (with --workers or --scheduler only "
+                            "those); nested stores the nested layout whatever it costs "
+                            "(built here even with --workers or --scheduler)")
     add_parameters(p, "stored on the binding", stored=False)
     add_cluster(p, "compute (and compress) the coordinate rows block by block",
                  "(the bind layer is written here)")

@@ -203,8 +203,13 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         Called with the estimate once it is made and accepted, before anything is computed
         (the command line prints it with ``-v``).
     layout : {"auto", "nested"}, default "auto"
-        With ``tolerance``: "auto" stores each prim dense or in the flat blocks of
-        formatVersion 2, as the estimate chooses (``min_ratio``); "nested" in the nested
+        With ``tolerance``: "auto" stores each prim as the estimate chooses: for
+        Somigliana coordinates where the nested layout's estimated bind is near the dense
+        one's (:data:`usd_somigliana.estimate.NESTED_SLACK`), its build first, given the
+        dense estimate as its budget: it gives up on its first leaves where they predict a
+        longer bind, and the prim is then stored dense; otherwise dense or in the flat
+        blocks of formatVersion 2 (``min_ratio``; the flat blocks only where a
+        ``batches_map`` is given: the nested build does not spread); "nested" in the nested
         layout of formatVersion 3 (somigliana coordinates; docs/theory.md section 9), built
         and checked a posteriori as :func:`usd_somigliana.compression.compress_nested` says,
         dense where the check fails after its refinements or where it is not ``min_ratio``
@@ -460,17 +465,31 @@ def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_
         if callable(progress):
             def report(d, _t, _offset=done):
                 progress(_offset + d, total)
-        if tolerance is not None and layout == "nested":
-            storage[prim.GetPath()] = item.compress_nested(prim.GetPath(), tolerance, min_ratio,
-                                                           report)
+        path, tried, slow = prim.GetPath(), "", False
+        if tolerance is not None and layout == "auto" and part.nested:
+            # the nested layout, where its estimate is near the dense bind's: its build
+            # gives up on its first leaves where they predict a longer bind (not on a
+            # cluster, which spreads only the flat blocks)
+            if batches_map is None:
+                tried = item.compress_nested(path, tolerance, min_ratio, report,
+                                             budget=part.nested_budget, fallback=True)
+            # given up within the dense bind's time: flat blocks would be slower still
+            slow = bool(tried) and part.nested_budget is not None
+            part = part.fallback
+        if item.compressed is not None:
+            storage[path] = tried
+        elif tried and slow:
+            storage[path] = f"{tried}stored dense and exact (formatVersion {DENSE_FORMAT})"
+        elif tolerance is not None and layout == "nested":
+            storage[path] = item.compress_nested(path, tolerance, min_ratio, report)
         elif tolerance is not None and not part.compressed:
-            storage[prim.GetPath()] = item.dense_note(prim.GetPath(), tolerance, part.reason)
+            storage[path] = tried + item.dense_note(path, tolerance, part.reason)
         elif tolerance is not None:
             # estimated slower than dense within the estimate's error: timed on the first
             # leaves (here; a cluster's times are not this machine's)
             check = STORE_BYTE_SECONDS if part.speed_check and batches_map is None else None
-            storage[prim.GetPath()] = item.compress(prim.GetPath(), tolerance, min_ratio,
-                                                    report, batches_map, check)
+            storage[path] = tried + item.compress(path, tolerance, min_ratio, report,
+                                                  batches_map, check)
         if item.compressed is None and rows_map is None:
             item.compute(chunk_size, report)
         done += item.n
@@ -686,17 +705,23 @@ class _CoordinateArrays:
                 f"{size_text(stored)} instead of {size_text(dense)} dense "
                 f"({ratio_text(dense, stored)}; formatVersion {COMPRESSED_FORMAT})")
 
-    def compress_nested(self, path, tolerance: float, min_ratio, progress) -> str:
-        """Build and check the nested layout (float32 couplings and near blocks); the note
-        that says how."""
+    def compress_nested(self, path, tolerance: float, min_ratio, progress, *, budget=None,
+                        fallback: bool = False) -> str:
+        """Build and check the nested layout (float32 couplings and near blocks), in at most
+        ``budget`` seconds where given; the note that says how. Where it gives up, the note
+        says the prim is stored dense, or with ``fallback`` only why (ending ": "), to be
+        followed by what is stored instead."""
         why: list = []
         self.compressed = compress_nested(self.entry, self.prepared, tolerance,
                                           dtype=np.float32, progress=progress, why=why,
-                                          label=f"{self.entry.name} nested bind")
+                                          label=f"{self.entry.name} nested bind",
+                                          budget=budget)
         if (self.compressed is not None and min_ratio is not None
                 and self.compressed.ratio < min_ratio):
             self.compressed = None
             why.append(f"would not be {min_ratio:g}x smaller than dense")
+        if self.compressed is None and fallback:
+            return f"{path}: in a nested layout its coordinates {why[0]} ({self.n} points): "
         if self.compressed is None:
             return (f"{path}: compressed within {tolerance:g} in a nested layout, its "
                     f"coordinates {why[0]} ({self.n} points): stored dense and exact "
