@@ -412,10 +412,7 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
     n = len(pts)
     checked = np.sort(np.random.default_rng(0).choice(
         n, min(n, max(CHECK_POINTS, n // CHECK_STRIDE)), replace=False))
-    exact = np.empty((len(checked), width))
-    entry.rows(cage, prepared.geometry, pts[checked], exact)
-    target = exact @ probes
-    del exact
+    target = None                           # the checked points' exact products, once built
     extent = float(np.ptp(cage.points, axis=0).max())
     truncation, error = TRUNCATION, np.inf
     for attempt in range(REFINEMENTS + 1):
@@ -433,6 +430,11 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
             return None
         finally:
             report.close()
+        if target is None:
+            exact = np.empty((len(checked), width))
+            entry.rows(cage, prepared.geometry, pts[checked], exact)
+            target = exact @ probes
+            del exact
         error = _checked_error(layout, probes, checked, target)
         if timings is not None:
             timings["total"] = time.perf_counter() - started

@@ -93,13 +93,14 @@ def point_tree(points: np.ndarray, leaf: int) -> PointTree:
         raise ValueError(f"leaf must be at least 1; got {leaf}")
     order = np.arange(len(points), dtype=np.int64)
     start, stop, parent, depth = [0], [len(points)], [-1], [0]
-    children = []
+    children, boxes = [], {}
     i = 0
     while i < len(start):                    # breadth first: children join the end
         a, b = start[i], stop[i]
         if b - a > leaf:
             p = points[order[a:b]]
-            axis = int(np.argmax(np.ptp(p, axis=0)))
+            boxes[i] = (p.min(axis=0), p.max(axis=0))
+            axis = int(np.argmax(boxes[i][1] - boxes[i][0]))
             order[a:b] = order[a:b][np.argsort(p[:, axis], kind="stable")]
             half = a + (b - a) // 2
             children.append((len(start), len(start) + 1))
@@ -111,14 +112,16 @@ def point_tree(points: np.ndarray, leaf: int) -> PointTree:
             children.append((-1, -1))
         i += 1
     start_a, stop_a = np.array(start, dtype=np.int64), np.array(stop, dtype=np.int64)
-    lo = np.empty((len(start), 3))
-    hi = np.empty((len(start), 3))
-    for node, (a, b) in enumerate(zip(start_a, stop_a, strict=True)):
-        if b > a:
-            p = points[order[a:b]]
-            lo[node], hi[node] = p.min(axis=0), p.max(axis=0)
-        else:
-            lo[node] = hi[node] = 0.0
+    lo, hi = np.zeros((len(start), 3)), np.zeros((len(start), 3))
+    for node, (low, high) in boxes.items():
+        lo[node], hi[node] = low, high
+    # the leaves' boxes in two passes over the points in order (the leaves tile it)
+    leaves = np.flatnonzero((np.array([c[0] for c in children]) < 0) & (stop_a > start_a))
+    leaves = leaves[np.argsort(start_a[leaves])]
+    if len(leaves):
+        p = points[order]
+        lo[leaves] = np.minimum.reduceat(p, start_a[leaves], axis=0)
+        hi[leaves] = np.maximum.reduceat(p, start_a[leaves], axis=0)
     return PointTree(order, start_a, stop_a, np.array(children, dtype=np.int64).reshape(-1, 2),
                      np.array(parent, dtype=np.int64), np.array(depth, dtype=np.int64), lo, hi)
 
@@ -185,42 +188,41 @@ def interactions(tree: PointTree, cage_points: np.ndarray, cage_faces: np.ndarra
     incidence = csr_matrix((np.ones(3 * F), (np.repeat(np.arange(F), 3), cage_faces.ravel())),
                            shape=(F, V))
     n = tree.n_nodes
-    far_f, far_v, near_f, near_v = ([[] for _ in range(n)] for _ in range(4))
-    far_of = {}                                              # node -> (far faces, far vertices)
+    parts: dict = {"far_f": [], "far_v": [], "near_f": [], "near_v": []}
     leaf = tree.children[:, 0] < 0
+    row_of = np.full(n, -1, dtype=np.int64)          # a node's row in its level's far flags
+    previous = (np.zeros((0, F), dtype=bool), np.zeros((0, V), dtype=bool))
     for d in range(int(tree.depth.max(initial=0)) + 1):
-        level = np.flatnonzero(tree.depth == d)
-        next_far = {}
+        level = np.flatnonzero(tree.depth == d)      # breadth first: in node order
+        row_of[level] = np.arange(len(level))
+        level_far = (np.zeros((len(level), F), dtype=bool),
+                     np.zeros((len(level), V), dtype=bool))
         for c0 in range(0, len(level), _CHUNK):
             nodes = level[c0:c0 + _CHUNK]
             gap = triangle_distances(centres[nodes], triangles) - 0.5 * diagonals[nodes, None]
             far = eta * gap > diagonals[nodes, None]
             parents = tree.parent[nodes]
+            has = parents >= 0
             pf = np.zeros((len(nodes), F), dtype=bool)
             pv = np.zeros((len(nodes), V), dtype=bool)
-            for j, p in enumerate(parents):
-                if p >= 0:
-                    pf[j], pv[j] = far_of[p]
+            pf[has] = previous[0][row_of[parents[has]]]
+            pv[has] = previous[1][row_of[parents[has]]]
             far |= pf
             vertex_far = np.asarray(incidence.T @ (~far).T.astype(np.float64)).T == 0
             vertex_far |= pv
-            for j, node in enumerate(nodes):
-                far_f[node] = np.flatnonzero(far[j] & ~pf[j])
-                far_v[node] = np.flatnonzero(vertex_far[j] & ~pv[j])
-                if leaf[node]:
-                    near_f[node] = np.flatnonzero(~far[j])
-                    near_v[node] = np.flatnonzero(~vertex_far[j])
-                else:
-                    next_far[node] = (far[j], vertex_far[j])
-        far_of = next_far
+            is_leaf = leaf[nodes, None]
+            for key, mask in (("far_f", far & ~pf), ("far_v", vertex_far & ~pv),
+                              ("near_f", ~far & is_leaf), ("near_v", ~vertex_far & is_leaf)):
+                rows, cols = np.nonzero(mask)           # row by row, each row's sorted
+                parts[key].append((np.bincount(rows, minlength=len(nodes)), cols))
+            level_far[0][c0:c0 + len(nodes)] = far
+            level_far[1][c0:c0 + len(nodes)] = vertex_far
+        previous = level_far
 
-    def csr(lists):
-        sizes = np.array([len(x) for x in lists], dtype=np.int64)
+    def csr(pieces):
+        sizes = np.concatenate([c for c, _ in pieces]).astype(np.int64)
         indptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        indices = (np.concatenate(lists).astype(np.int64) if len(lists)
-                   else np.zeros(0, dtype=np.int64))
-        return indptr, indices
+        return indptr, np.concatenate([i for _, i in pieces]).astype(np.int64)
 
-    near_f = [x if len(x) else np.zeros(0, dtype=np.int64) for x in near_f]
-    near_v = [x if len(x) else np.zeros(0, dtype=np.int64) for x in near_v]
+    far_f, far_v, near_f, near_v = (parts[k] for k in ("far_f", "far_v", "near_f", "near_v"))
     return Interactions(csr(far_f), csr(far_v), csr(near_f), csr(near_v))
