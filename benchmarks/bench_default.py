@@ -17,8 +17,9 @@ hundred of its points once (the kernels load from numba's cache), then times
 Printed per bind: wall seconds, peak RSS above the start, the file's MiB and what was
 stored; per scene the default's time and size over the dense bind's. Then, with
 ``--calibrate``, one ``compress_nested`` per scene with its timings: the set up, the leaf
-level (seconds per point), the whole over the leaf level after the set up (the factor the
-build's budget extrapolates by) against the model of estimate.py
+level (seconds per point, measured and as the budget's judgement predicts it from its first
+tenth), the whole after the set up over the judged leaf level (the factor the build's
+budget extrapolates by) against the model of estimate.py
 (``NESTED_LEAF_SECONDS``, ``compression.level_factor``).
 
 The machine is shared and noisy: compare within a run, run it twice.
@@ -119,7 +120,8 @@ def calibrate(scene: str) -> dict:
     after = timings["total"] - timings["setup"]
     return {"scene": scene, "points": n, "faces": len(f), "total": timings["total"],
             "setup_per_point": timings["setup"] / n, "leaf_per_point": timings["leaves"] / n,
-            "factor": after / timings["leaves"], "model_factor":
+            "judged_per_point": timings["judged_leaves"] / n,
+            "factor": after / timings["judged_leaves"], "model_factor":
             compression.level_factor(n, len(f)), "model_total":
             n * (NESTED_SETUP_SECONDS + NESTED_LEAF_SECONDS * compression.level_factor(n, len(f))),
             "ratio": binding.ratio if binding is not None else None}
@@ -172,7 +174,8 @@ def main(argv=None) -> int:
                 c = _run_child(["--child", f"{scene}:calibrate"])
                 print(f"{scene:20s} nested build {c['total']:6.2f} s (model "
                       f"{c['model_total']:6.2f} s): set up {c['setup_per_point'] * 1e6:5.1f} "
-                      f"us/point, leaves {c['leaf_per_point'] * 1e6:5.1f} us/point, factor "
+                      f"us/point, leaves {c['leaf_per_point'] * 1e6:5.1f} us/point (judged "
+                      f"{c['judged_per_point'] * 1e6:5.1f}), factor "
                       f"{c['factor']:4.2f} (model {c['model_factor']:4.2f}), ratio "
                       f"{c['ratio'] or 0:.2f}x", flush=True)
     return 0

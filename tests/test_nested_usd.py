@@ -212,8 +212,9 @@ def test_the_default_layout_gives_the_nested_build_up_past_the_dense_bind_s_time
     prim = stage.GetPrimAtPath(LIMB)
     note = result.storage[Sdf.Path(LIMB)]
     assert re.search(r"in a nested layout its coordinates would take about .* to build and "
-                     r"check, more than the .* allowed \(judged on its first [\d,]+ leaves\) "
-                     r"\(3138 points\): stored dense and exact \(formatVersion 1\)$", note), note
+                     r"check, more than \d+% of the .* allowed \(judged on its first [\d,]+ "
+                     r"leaves\) \(3138 points\): stored dense and exact \(formatVersion 1\)$",
+                     note), note
     assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.DENSE_FORMAT
 
 
@@ -237,8 +238,8 @@ def test_a_nested_build_over_its_budget_gives_up_early():
     start = time.perf_counter()
     assert compression.compress_nested(entry, prepared, TOLERANCE, budget=1e-6, why=why) is None
     assert time.perf_counter() - start < whole
-    assert re.match(r"would take about .* to build and check, more than the 1e-06 s allowed "
-                    r"\(judged on its first [\d,]+ leaves\)$", why[0]), why
+    assert re.match(r"would take about .* to build and check, more than 83% of the 1e-06 s "
+                    r"allowed \(judged on its first [\d,]+ leaves\)$", why[0]), why
     roomy = compression.compress_nested(entry, prepared, TOLERANCE, budget=3600.0)
     for name, values in free.arrays().items():
         assert np.array_equal(values, roomy.arrays()[name]), name

@@ -160,7 +160,7 @@ LEAF_WORKING = 2.0
 NEAR_SURFACE = 3.5
 
 #: A nested build's leaf level, seconds per point: the sub-cage kernel on each leaf's near
-#: and shaping faces and the leaves' skeletons. Measured 14-32 us on the shared assets in
+#: and shaping faces and the leaves' skeletons. Measured 14-38 us on the shared assets in
 #: their own cages and subdivided once (15,002-193,934 points, 98-864 faces); the whole
 #: build is its set up plus this times :func:`usd_somigliana.compression.level_factor`
 #: (``benchmarks/bench_default.py --calibrate`` prints both): 0.62-1.37x the builds
@@ -168,8 +168,8 @@ NEAR_SURFACE = 3.5
 NESTED_LEAF_SECONDS = 2.0e-5
 
 #: A nested build's set up per point (the tree, its far sets, the check's exact rows),
-#: besides the probe coefficients (PROBE_COLUMN_SECONDS): measured 4.9-8.2 us.
-NESTED_SETUP_SECONDS = 6e-6
+#: besides the probe coefficients (PROBE_COLUMN_SECONDS): measured 1.9-5.0 us.
+NESTED_SETUP_SECONDS = 4e-6
 
 #: Fewer points than this are never bound in the nested layout by default: its tree is a
 #: few levels, and no such nested bind measured came near the dense one's time.
@@ -200,7 +200,7 @@ ESTIMATE_SLACK = 2.0
 #: up where they predict a longer bind than the dense estimate
 #: (:func:`usd_somigliana.compression.compress_nested`, ``budget=``). The layout of its
 #: fallback (``BindEstimate.fallback``) is chosen as without it.
-NESTED_SLACK = 1.6
+NESTED_SLACK = 1.3
 
 
 @dataclass(frozen=True)

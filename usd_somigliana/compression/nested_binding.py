@@ -15,7 +15,7 @@ from .build import CHECK_SHARE
 from .layout import factor_problems
 from .low_rank import REFINE_FACTOR, REFINEMENTS
 from .nested import NestedLayout
-from .nested_build import OverBudget, build
+from .nested_build import HEADROOM, OverBudget, build
 from .probes import probe_coefficients
 from .tree import PointTree
 
@@ -425,8 +425,9 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         except OverBudget as over:
             if why is not None:
                 why.append(f"would take about {_seconds(budget - left + over.predicted)} to "
-                           f"build and check, more than the {_seconds(budget)} allowed "
-                           f"(judged on its first {over.leaves:,} leaves)")
+                           f"build and check, more than {1 / HEADROOM:.0%} of the "
+                           f"{_seconds(budget)} allowed (judged on its first {over.leaves:,} "
+                           f"leaves)")
             return None
         finally:
             report.close()

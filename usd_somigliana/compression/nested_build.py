@@ -50,11 +50,12 @@ _DISTANCE_NODES = 2048
 #: A build's time after its set up (the tree, its far sets, the kernels loaded) over its
 #: leaf level's, the check of :func:`.nested_binding.compress_nested` included, is
 #: LEVEL_BASE + LEVEL_SLOPE x F / sqrt(N) (:func:`level_factor`): the more faces against
-#: the points, the more the levels above the leaves compute. Fitted (least squares) on
-#: the shared assets in their own cages and subdivided once with them (15,002-193,934
-#: points in 98-864 faces, F / sqrt(N) 0.45-3.5): measured 3.9-10.2, the fit -20% .. +37%
-#: of each (``python benchmarks/bench_default.py --calibrate`` prints both per scene).
-LEVEL_BASE, LEVEL_SLOPE = 3.4, 1.84
+#: the points, the more the levels above the leaves compute. Fitted (least squares, on the
+#: means of two runs) on the shared assets in their own cages and subdivided once with
+#: them (15,002-193,934 points in 98-864 faces, F / sqrt(N) 0.45-3.5): measured 3.8-9.9,
+#: the fit -11% .. +17% of the means, a run 20% off its scene's mean at most
+#: (``python benchmarks/bench_default.py --calibrate`` prints both per scene).
+LEVEL_BASE, LEVEL_SLOPE = 3.5, 1.6
 
 
 def level_factor(n_points: int, n_faces: int) -> float:
@@ -166,13 +167,15 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
         products down the tree's levels took 0.9-1.4e-6 of the cage's extent on the probes
         of the shared assets in their cages, where the couplings' rounding took 0.8-1.4e-6).
     budget : float > 0, optional
-        Seconds the build may take, its check included: after the second kernel call of
-        the leaf level (its leaves spread over the whole tree), the set up plus the leaf
-        level's time (so far, and the rest at the second call's rate) times
-        :func:`level_factor` predicts the whole; a prediction
-        over the budget raises :class:`OverBudget` there. None: no limit.
+        Seconds the build may take, its check included: after :data:`JUDGE_SHARE` of the
+        leaf level (its leaves spread over the whole tree; two calls at least), the set up
+        plus the leaf level's time (so far, and the rest at the rate of the calls after
+        the first) times :func:`level_factor` predicts the whole; a prediction that
+        :data:`HEADROOM` puts over the budget raises :class:`OverBudget` there. None: no
+        limit.
     timings : dict, optional
-        Gets the seconds of the set up (``"setup"``), of the leaf level (``"leaves"``) and
+        Gets the seconds of the set up (``"setup"``), of the leaf level (``"leaves"``; and
+        ``"judged_leaves"``, as a budget's judgement predicts it from its first part) and
         of the whole build (``"build"``). With a budget, the kernels are loaded (compiled,
         the first time in an install) before the clock starts: the budget judges the
         build, not the install.
@@ -200,8 +203,9 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
     state = _State(tree, width, dtype)
     deepest = int(tree.depth.max(initial=0))
     setup = time.perf_counter() - started
-    judge = None if budget is None else _Judge(budget, started, setup,
-                                               level_factor(len(points), cage.n_faces))
+    judge = None if budget is None and timings is None else _Judge(
+        np.inf if budget is None else budget, started, setup,
+        level_factor(len(points), cage.n_faces))
     for d in range(deepest, -1, -1):      # children before parents
         level = np.flatnonzero(tree.depth == d)
         if d == deepest:
@@ -223,7 +227,8 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
             if judge is not None and d == deepest:
                 judge.called(share, len(nodes))
         if d == deepest and timings is not None:
-            timings["leaves"] = time.perf_counter() - started - setup
+            timings.update(leaves=time.perf_counter() - started - setup,
+                           judged_leaves=judge.leaves)
         if progress is not None:
             progress(deepest + 1 - d, deepest + 1)
     layout = state.layout()
@@ -232,31 +237,48 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
     return layout
 
 
+#: The share of the leaf level a build with a budget computes before it judges itself: two
+#: calls of 4% each (113,546 points) predicted the armadillo's build (60,002 points in 864
+#: faces) at 13 to 21 s from run to run, where it measured 18-20 s.
+JUDGE_SHARE = 0.1
+
+#: The headroom a build with a budget keeps: it goes on only where its prediction times
+#: this is within the budget (a run's level factor measured up to 20% above the fit).
+HEADROOM = 1.2
+
+
 class _Judge:
-    """A build's time predicted from its leaf level's first two kernel calls (the first also
-    prepares the level's calls): the level so far, the rest at the second call's rate,
-    times the level factor, plus the set up."""
+    """A build's time predicted from its leaf level's first calls, at least
+    :data:`JUDGE_SHARE` of it (the first call also prepares the level's calls): the level so
+    far, the rest at the later calls' rate, times the level factor, plus the set up."""
 
     def __init__(self, budget: float, started: float, setup: float, factor: float):
         self.budget, self.started, self.setup, self.factor = budget, started, setup, factor
         self.calls: list = []
-        self.last = 0.0
+        self.judged = False
+        self.leaves = None                   # the leaf level's time, as predicted
 
     def called(self, share: float, nodes: int) -> None:
         """A call of ``share`` of the level's values (``nodes`` nodes) is done: raise
-        :class:`OverBudget` where the prediction is over the budget (judged once)."""
+        :class:`OverBudget` where the prediction (times :data:`HEADROOM`) is over the
+        budget; judged once."""
         import time
 
+        if self.judged:
+            return
         now = time.perf_counter()
-        self.calls.append((share, nodes))
-        done = sum(a for a, _ in self.calls)
-        if len(self.calls) == 2 or (len(self.calls) == 1 and done >= 1.0 - 1e-9):
-            rest = max(0.0, 1.0 - done) / share if len(self.calls) == 2 else 0.0
-            leaves = now - self.started - self.setup + (now - self.last) * rest
-            predicted = self.setup + leaves * self.factor
-            if predicted > self.budget:
-                raise OverBudget(predicted, self.budget, sum(m for _, m in self.calls))
-        self.last = now
+        self.calls.append((now, share, nodes))
+        done = sum(c[1] for c in self.calls)
+        complete = done >= 1.0 - 1e-9
+        if not complete and (done < JUDGE_SHARE or len(self.calls) < 2):
+            return
+        self.judged = True
+        first_end, first_share, _ = self.calls[0]
+        rest = 0.0 if complete else (1.0 - done) * (now - first_end) / (done - first_share)
+        self.leaves = now - self.started - self.setup + rest
+        predicted = self.setup + self.leaves * self.factor
+        if predicted * HEADROOM > self.budget:
+            raise OverBudget(predicted, self.budget, sum(c[2] for c in self.calls))
 
 
 def _bit_reversed(n: int) -> np.ndarray:
