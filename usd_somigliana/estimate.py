@@ -163,8 +163,8 @@ NEAR_SURFACE = 3.5
 #: and shaping faces and the leaves' skeletons. Measured 14-38 us on the shared assets in
 #: their own cages and subdivided once (15,002-193,934 points, 98-864 faces); the whole
 #: build is its set up plus this times :func:`usd_somigliana.compression.level_factor`
-#: (``benchmarks/bench_default.py --calibrate`` prints both): 0.62-1.37x the builds
-#: measured.
+#: (``benchmarks/bench_default.py --calibrate`` prints both): 0.55-1.51x the builds
+#: measured (the armadillo in its cage subdivided once, 864 faces, the 0.55x).
 NESTED_LEAF_SECONDS = 2.0e-5
 
 #: A nested build's set up per point (the tree, its far sets, the check's exact rows),
