@@ -197,9 +197,10 @@ ESTIMATE_SLACK = 2.0
 #: A Somigliana bind with a tolerance tries the nested layout (docs/theory.md section 9)
 #: where its estimate (NESTED_LEAF_SECONDS) is within this factor of the dense bind's, the
 #: estimate's error (above); the build itself then decides on its first leaves, and gives
-#: up where they predict a longer bind than the dense estimate
-#: (:func:`usd_somigliana.compression.compress_nested`, ``budget=``). The layout of its
-#: fallback (``BindEstimate.fallback``) is chosen as without it.
+#: up where they do not predict a bind well within the dense estimate
+#: (:func:`usd_somigliana.compression.compress_nested`, ``budget=``; the headroom is
+#: ``compression.nested_build.HEADROOM``). Where it gives up the prim is stored dense;
+#: ``BindEstimate.fallback`` is the estimate without the nested layout.
 NESTED_SLACK = 1.3
 
 
@@ -240,7 +241,8 @@ class BindEstimate:
     nested : bool
         The bind builds the nested layout (formatVersion 3), within ``nested_budget``
         seconds: ``seconds``, ``stored_bytes`` and ``peak_bytes`` are its estimate. Where
-        the build gives up, the bind does what ``fallback`` says.
+        the build gives up the bind stores dense (flat blocks would be slower still), or,
+        without a budget, does what ``fallback`` says.
     nested_seconds : float or None
         The nested layout's estimated bind (Somigliana coordinates with a tolerance, at
         least :data:`NESTED_MIN_POINTS` points; None otherwise).
@@ -249,7 +251,8 @@ class BindEstimate:
         limit (the dense bind would not fit in the free memory).
     fallback : BindEstimate or None
         With ``nested``: the estimate of this prim without the nested layout (dense or
-        flat blocks).
+        flat blocks; what a bind on a cluster does, and one without a budget whose nested
+        build fails).
     """
 
     kind: str
@@ -294,7 +297,8 @@ class BindEstimate:
             line = (f"{line} (about {self.ratio:.1f}x smaller than dense, in "
                     f"{self.seconds / max(self.dense_seconds, 1e-9):.1f}x its time)")
             if self.nested_budget is not None:
-                line += ", where its first leaves predict a bind no longer than dense"
+                line += (", where its first leaves predict a bind well within the dense "
+                         "one's estimate")
             return line
         if self.reason:
             return f"{line} (compressed, its coordinates {self.reason})"
@@ -440,8 +444,8 @@ def _one_prim(entry, n: int, V: int, F: int, tolerance, min_ratio, plan,
               + n * (NESTED_SETUP_SECONDS + NESTED_LEAF_SECONDS * level_factor(n, F))) * speed
     if nested > NESTED_SLACK * dense_seconds and not only_compressed:
         return dataclasses.replace(flat, nested_seconds=nested)
-    # the nested layout's size and peak taken as the flat blocks' (it measured 1.0-3x
-    # smaller than them on every scene)
+    # the nested layout's size and peak taken as the flat blocks' (it measured 0.9-3x
+    # smaller than them on the scenes measured: bench_scale.py)
     return dataclasses.replace(flat, compressed=True, seconds=nested, peak_bytes=peak,
                                stored_bytes=stored, reason="", speed_check=False,
                                nested=True, nested_seconds=nested,

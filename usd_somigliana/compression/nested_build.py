@@ -237,9 +237,10 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
     return layout
 
 
-#: The share of the leaf level a build with a budget computes before it judges itself: two
-#: calls of 4% each (113,546 points) predicted the armadillo's build (60,002 points in 864
-#: faces) at 13 to 21 s from run to run, where it measured 18-20 s.
+#: The share of the leaf level a build with a budget computes before it judges itself (two
+#: calls at least). Its first two calls alone (7% of the level) predicted the armadillo's
+#: build (60,002 points in 864 faces) at 13 to 21 s from run to run where it measured
+#: 18-21 s; a tenth is more calls to average, for a few percent of the build.
 JUDGE_SHARE = 0.1
 
 #: The headroom a build with a budget keeps: it goes on only where its prediction times
@@ -274,7 +275,8 @@ class _Judge:
             return
         self.judged = True
         first_end, first_share, _ = self.calls[0]
-        rest = 0.0 if complete else (1.0 - done) * (now - first_end) / (done - first_share)
+        rest = 0.0 if complete else ((1.0 - done) * (now - first_end)
+                                     / max(done - first_share, 1e-12))
         self.leaves = now - self.started - self.setup + rest
         predicted = self.setup + self.leaves * self.factor
         if predicted * HEADROOM > self.budget:
