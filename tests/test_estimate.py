@@ -297,3 +297,6 @@ def test_the_default_tries_the_nested_layout_where_it_may_bind_no_slower_than_de
     # several prims: each decides; the sum says whether any is nested
     both = estimate_bind([193_934, 5_000], 198, 392, tolerance=1e-5)
     assert both.nested and [p.nested for p in both.parts] == [True, False]
+    assert both.nested_budget is None                 # not every prim has one
+    one = estimate_bind([193_934], 198, 392, tolerance=1e-5)       # what a bind passes
+    assert one.nested_budget == big.nested_budget and "first leaves" in one.describe()

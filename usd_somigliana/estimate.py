@@ -556,7 +556,8 @@ def _sum(parts: list) -> BindEstimate:
         compressed_peak_bytes=compressed_peak,
         reason="; ".join(reasons) if not any(p.compressed for p in parts) else "",
         parts=tuple(parts), speed_check=any(p.speed_check for p in parts),
-        nested=any(p.nested for p in parts), nested_seconds=total("nested_seconds"))
+        nested=any(p.nested for p in parts), nested_seconds=total("nested_seconds"),
+        nested_budget=total("nested_budget"))
 
 
 def check_free_memory(estimate: BindEstimate, force: bool = False,
