@@ -295,6 +295,28 @@ def test_distributed_compressed_bind_has_the_local_blocks_within_the_tolerance(
 
 
 @needs_dask
+def test_a_distributed_nested_bind_equals_the_local_one(bound, tmp_path, scheduler):
+    """bind --layout nested on a cluster: each task builds a subtree (build_subtree), the
+    client the levels above; every stored array equals the single-process bind's."""
+    from usd_somigliana import farm
+    from usd_somigliana.usd import schema
+
+    bind_path, _ = bound
+    shot_path = bind_path.parent / "shot.usda"
+    options = {"time": 1, "tolerance": 1e-5, "min_ratio": None, "layout": "nested"}
+    spread, local = tmp_path / "spread.usdc", tmp_path / "local.usdc"
+    farm.bind_distributed(shot_path, spread, CAGE, [DOTS], scheduler=scheduler, **options)
+    su.bind_file(shot_path, local, CAGE, [DOTS], **options)
+    a, b = Usd.Stage.Open(str(local)), Usd.Stage.Open(str(spread))
+    pa, pb = a.GetPrimAtPath(DOTS), b.GetPrimAtPath(DOTS)
+    assert pb.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.NESTED_FORMAT
+    for name, attr in schema.NESTED_ATTRIBUTES.items():
+        assert np.array_equal(np.asarray(pa.GetAttribute(attr).Get()),
+                              np.asarray(pb.GetAttribute(attr).Get())), name
+    assert su.binding_status(pb) == []
+
+
+@needs_dask
 def test_a_chunked_bake_of_compressed_bindings_equals_their_single_bake(tmp_path, scheduler):
     """Compressed bindings (formatVersion 2) deform on workers as on the client: the chunks
     stitched equal one bake of the same binding file."""

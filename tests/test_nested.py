@@ -119,6 +119,35 @@ def test_compiled_build_reports_and_refuses(scene):
         nested_build.build(kind("green"), cage, geometry, x[:300], TOLERANCE, 0.01, weights)
 
 
+@pytest.mark.parametrize("n", [40, 3000])
+def test_subtrees_built_elsewhere_give_the_same_layout(scene, n):
+    """A build whose subtrees come from ``map_subtrees`` (each through build_subtree, as a
+    cluster's task runs it, here in reverse order) stores exactly the numbers of the build
+    made here alone; a tree shallower than the split sends its root."""
+    entry, cage, geometry, x, probes, _ = scene
+    weights = np.abs(probes).max(axis=1)
+    here = nested_build.build(entry, cage, geometry, x[:n], TOLERANCE, 0.01, weights,
+                              dtype=np.float32)
+    sent = []
+
+    def elsewhere(jobs):
+        sent.extend(job[8] for job in jobs)
+        for job in reversed(jobs):
+            yield nested_build.build_subtree(*job)
+
+    spread = nested_build.build(entry, cage, geometry, x[:n], TOLERANCE, 0.01, weights,
+                                dtype=np.float32, map_subtrees=elsewhere)
+    depth = int(here.tree.depth.max())
+    assert sorted(sent) == list(np.flatnonzero(
+        here.tree.depth == min(depth, nested_build.SUBTREE_DEPTH)))
+    for field in ("skeleton", "rows", "pivots", "interpolation", "coupled", "couplings",
+                  "near_columns", "near", "coupling_offsets", "near_offsets"):
+        np.testing.assert_array_equal(getattr(spread, field), getattr(here, field), field)
+    with pytest.raises(ValueError, match="not with map_subtrees"):
+        nested_build.build(entry, cage, geometry, x[:n], TOLERANCE, 0.01, weights,
+                           budget=10.0, map_subtrees=elsewhere)
+
+
 @pytest.mark.parametrize("n", [150, 3000])
 def test_sketched_skeletons_interpolate_within_their_cut(n):
     """On rows whose spectrum falls from 1 to 1e-12, the skeleton of the exact QR and of

@@ -69,7 +69,7 @@ def add_parser(sub, common) -> None:
                             "a bind no longer than dense, otherwise dense or in the flat "
                             "blocks of formatVersion 2 (with --workers or --scheduler only "
                             "those); nested stores the nested layout whatever it costs "
-                            "(built here even with --workers or --scheduler)")
+                            "(with --workers or --scheduler a task per subtree)")
     add_parameters(p, "stored on the binding", stored=False)
     add_cluster(p, "compute (and compress) the coordinate rows block by block",
                  "(the bind layer is written here)")

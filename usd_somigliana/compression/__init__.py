@@ -69,7 +69,7 @@ from .nested_binding import (
     nested_factor_problems,
     nested_problems,
 )
-from .nested_build import level_factor
+from .nested_build import build_subtree, level_factor
 
 __all__ = [
     "CHECK_SHARE",
@@ -89,6 +89,7 @@ __all__ = [
     "CompressedBinding",
     "LeafPlan",
     "NestedBinding",
+    "build_subtree",
     "builds_from_samples",
     "check_tolerance",
     "compress",

@@ -362,8 +362,8 @@ TRUNCATION = 0.01
 
 def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, progress=None,
                     label: str = "nested bind", why: list | None = None,
-                    budget: float | None = None, timings: dict | None = None
-                    ) -> NestedBinding | None:
+                    budget: float | None = None, timings: dict | None = None,
+                    map_subtrees=None) -> NestedBinding | None:
     """Build the nested layout of prepared points and check it a posteriori.
 
     What is bounded: on the checked points (:data:`CHECK_POINTS` or one in
@@ -392,6 +392,8 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         Seconds the whole may take: each build is given what is left of it and gives up
         (None, ``why`` says so) where its first leaves predict more
         (:func:`.nested_build.build`, :class:`.nested_build.OverBudget`). None: no limit.
+    map_subtrees : callable(jobs), optional
+        Builds the subtrees elsewhere (:func:`.nested_build.build`): the same layout.
     timings : dict, optional
         Gets the last build's seconds (``"setup"``, ``"leaves"``, ``"build"``: see
         :func:`.nested_build.build`) and the whole's (``"total"``, the check included).
@@ -421,7 +423,8 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         try:
             layout = build(entry, cage, prepared.geometry, pts, tolerance, truncation, weights,
                            progress=lambda done, total, r=report: r(n * done // total),
-                           dtype=dtype, budget=left, timings=timings)
+                           dtype=dtype, budget=left, timings=timings,
+                           map_subtrees=map_subtrees)
         except OverBudget as over:
             if why is not None:
                 why.append(f"would take about {_seconds(budget - left + over.predicted)} to "

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry.cage import validate_cage
+from ..kinds import kind
 from ..util.signals import check_terminated
 from .leaves import kd_leaves
 from .nested import (
@@ -139,7 +141,7 @@ class _Sets:
 def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncation: float,
           weights: np.ndarray, *, leaf: int = 32, eta: float = ETA, counter: list | None = None,
           progress=None, dtype=np.float64, budget: float | None = None,
-          timings: dict | None = None) -> NestedLayout:
+          timings: dict | None = None, map_subtrees=None) -> NestedLayout:
     """The nested layout of ``points`` (N, 3) in ``cage``, as
     :func:`.nested.reference_build` defines it, a level at a time in compiled calls.
 
@@ -180,6 +182,14 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
         the first time in an install) before the clock starts: the budget judges the
         build, not the install.
 
+    map_subtrees : callable(jobs), optional
+        Builds subtrees elsewhere (a cluster: see :func:`usd_somigliana.farm.bind_distributed`):
+        the levels from the leaves up to depth :data:`SUBTREE_DEPTH` are cut into one job per
+        node there, ``jobs`` a list of ``(kind name, cage points, cage triangles, points,
+        tolerance, truncation, weights, dtype, root, leaf, eta)``, each for
+        :func:`build_subtree`; it yields their results in any order. The levels above are
+        built here. The layout is the same as built here alone. Not with ``budget``.
+
     The leaf level is computed in the bit-reversed order of its nodes (any first part is
     spread over the tree); the layout does not depend on the order.
     """
@@ -193,23 +203,115 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
     weights = np.asarray(weights, dtype=np.float64)
     if weights.shape != (width,):
         raise ValueError(f"weights must be ({width},); got shape {weights.shape}")
-    buffer = [np.empty(0)]
+    if budget is not None and map_subtrees is not None:
+        raise ValueError("a budget judges a build made here: not with map_subtrees")
+    run = _Levels(cage, geometry, points, weights, truncation * tolerance
+                  * float(np.ptp(cage.points, axis=0).max()), counter)
     if budget is not None:      # before the clock: a first compile is the install's, once
-        _load_kernels(cage, geometry, points, buffer)
+        _load_kernels(cage, geometry, points, run.buffer)
     started = time.perf_counter()
     tree = point_tree(points, leaf)
-    sets = _Sets(tree, interactions(tree, cage.points, cage.faces, eta), cage)
-    cut = truncation * tolerance * float(np.ptp(cage.points, axis=0).max())
-    state = _State(tree, width, dtype)
+    run.set_tree(tree, _Sets(tree, interactions(tree, cage.points, cage.faces, eta), cage),
+                 _State(tree, width, dtype))
     deepest = int(tree.depth.max(initial=0))
     setup = time.perf_counter() - started
     judge = None if budget is None and timings is None else _Judge(
         np.inf if budget is None else budget, started, setup,
         level_factor(len(points), cage.n_faces))
-    for d in range(deepest, -1, -1):      # children before parents
+    top = deepest
+    if map_subtrees is not None:
+        top = min(deepest, SUBTREE_DEPTH) - 1
+        roots = np.flatnonzero(tree.depth == top + 1)
+        jobs = [(entry.name, cage.points, cage.faces, points, tolerance, truncation, weights,
+                 np.dtype(dtype).str, int(r), leaf, eta) for r in roots]
+        for result in map_subtrees(jobs):
+            check_terminated()
+            run.state.adopt(result)
+        if progress is not None:
+            progress(deepest - top, deepest + 1)
+    for d in range(top, -1, -1):          # children before parents
+        run.level(d, judge=judge if d == deepest else None)
+        if d == deepest and timings is not None:
+            timings.update(leaves=time.perf_counter() - started - setup,
+                           judged_leaves=judge.leaves)
+        if progress is not None:
+            progress(deepest + 1 - d, deepest + 1)
+    layout = run.state.layout()
+    if timings is not None:
+        timings.update(setup=setup, build=time.perf_counter() - started)
+    return layout
+
+
+#: The depth whose nodes root the subtrees a spread build sends out (16 of them, each
+#: every level below it).
+SUBTREE_DEPTH = 4
+
+
+def build_subtree(kind_name: str, cage_points: np.ndarray, cage_faces: np.ndarray,
+                  points: np.ndarray, tolerance: float, truncation: float,
+                  weights: np.ndarray, dtype: str, root: int, leaf: int = 32,
+                  eta: float = ETA) -> dict:
+    """Build the subtree under node ``root`` elsewhere (a task on a cluster; see
+    :func:`build`, ``map_subtrees``): node -> its parts, skeleton size, rows and skeleton
+    points, as :func:`build` computes them for those nodes (the tree and its far sets made
+    again from all the points; the last ones kept between calls)."""
+    from ..kernels.rows3d import face_geometry
+
+    key = (cage_points.tobytes(), cage_faces.tobytes(), points.tobytes(), leaf, float(eta))
+    if not _WORKER_TREE or _WORKER_TREE[0][0] != key:
+        cage = validate_cage(cage_points, cage_faces)
+        tree = point_tree(points, leaf)
+        _WORKER_TREE[:] = [(key, cage, face_geometry(cage), tree,
+                            _Sets(tree, interactions(tree, cage.points, cage.faces, eta), cage))]
+    _, cage, geometry, tree, sets = _WORKER_TREE[0]
+    nv, nf = kind(kind_name).field_counts(3)
+    run = _Levels(cage, geometry, np.ascontiguousarray(points, dtype=np.float64),
+                  np.asarray(weights, dtype=np.float64), truncation * tolerance
+                  * float(np.ptp(cage.points, axis=0).max()), None)
+    run.set_tree(tree, sets, _State(tree, nv * cage.n_vertices + nf * cage.n_faces, dtype))
+    members = _subtree(tree, root)
+    for d in range(int(tree.depth.max(initial=0)), int(tree.depth[root]) - 1, -1):
+        run.level(d, members=members)
+    return run.state.export(np.flatnonzero(members))
+
+
+_WORKER_TREE: list = []
+
+
+def _subtree(tree, root: int) -> np.ndarray:
+    """(n,) bool: the nodes under ``root`` (itself included)."""
+    inside = np.zeros(tree.n_nodes, dtype=bool)
+    inside[root] = True
+    for d in range(int(tree.depth[root]) + 1, int(tree.depth.max(initial=0)) + 1):
         level = np.flatnonzero(tree.depth == d)
-        if d == deepest:
+        inside[level] = inside[tree.parent[level]]
+    return inside
+
+
+class _Levels:
+    """What building a level needs: the cage, its geometry, the points, the weights and cut
+    of the skeletons, the kernel calls' buffer, and the tree, its sets and the parts."""
+
+    def __init__(self, cage, geometry, points, weights, cut, counter):
+        self.cage, self.geometry, self.points = cage, geometry, points
+        self.weights, self.cut, self.counter = weights, cut, counter
+        self.buffer = [np.empty(0)]
+        self.tree = self.sets = self.state = None
+
+    def set_tree(self, tree, sets, state) -> None:
+        self.tree, self.sets, self.state = tree, sets, state
+
+    def level(self, d: int, *, members=None, judge=None) -> None:
+        """Build the nodes at depth ``d`` (those of ``members`` (n,) bool, where given): the
+        deepest level in bit-reversed order; ``judge`` told of each kernel call."""
+        tree, sets, state = self.tree, self.sets, self.state
+        level = np.flatnonzero(tree.depth == d)
+        if d == int(tree.depth.max(initial=0)):
             level = level[_bit_reversed(len(level))]
+        if members is not None:
+            level = level[members[level]]
+        if len(level) == 0:
+            return
         is_leaf = tree.children[level, 0] < 0
         need = sets.shaping(level)
         need[is_leaf] |= sets.touching(level[is_leaf])
@@ -217,24 +319,16 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
                     np.concatenate([state.skeleton_points[c] for c in tree.children[i]])
                     for i, lf in zip(level, is_leaf, strict=True)]
         for nodes, rows, faces, values, share in _rows_in_calls(
-                cage, geometry, points, level, row_sets, need, counter, buffer):
+                self.cage, self.geometry, self.points, level, row_sets, need, self.counter,
+                self.buffer):
             check_terminated()                       # a signal stops the build between calls
             with one_blas_thread():                  # a node per thread, BLAS on one
                 list(product_pool().map(
-                    lambda a: state.node(*a, sets, weights, cut),
+                    lambda a: state.node(*a, sets, self.weights, self.cut),
                     [(i, r, verts, fs, v) for i, r, (verts, fs), v
                      in zip(nodes, rows, faces, values, strict=True)]))
-            if judge is not None and d == deepest:
+            if judge is not None:
                 judge.called(share, len(nodes))
-        if d == deepest and timings is not None:
-            timings.update(leaves=time.perf_counter() - started - setup,
-                           judged_leaves=judge.leaves)
-        if progress is not None:
-            progress(deepest + 1 - d, deepest + 1)
-    layout = state.layout()
-    if timings is not None:
-        timings.update(setup=setup, build=time.perf_counter() - started)
-    return layout
 
 
 #: The share of the leaf level a build with a budget computes before it judges itself (two
@@ -387,6 +481,19 @@ class _State:
         p["couplings"][i] = values[pivots[:k]][:, coupled].astype(self.dtype)
         self.skeleton[i], self.rows[i] = k, len(rows)
         self.skeleton_points[i] = rows[pivots[:k]]
+
+    def export(self, nodes: np.ndarray) -> dict:
+        """node -> (its parts in :data:`.nested.PARTS` order, k, r, skeleton points)."""
+        return {int(i): (tuple(self.parts[key][i] for key in PARTS), int(self.skeleton[i]),
+                         int(self.rows[i]), self.skeleton_points[i]) for i in nodes}
+
+    def adopt(self, exported: dict) -> None:
+        """Take the nodes :meth:`export` gave (elsewhere) as if built here."""
+        for i, (parts, k, r, skeleton_points) in exported.items():
+            for key, part in zip(PARTS, parts, strict=True):
+                self.parts[key][i] = np.array(part)         # own arrays, not a message's
+            self.skeleton[i], self.rows[i] = k, r
+            self.skeleton_points[i] = np.array(skeleton_points)
 
     def layout(self) -> NestedLayout:
         return assemble(self.tree, self.width, self.skeleton, self.rows, self.parts, self.dtype)

@@ -9,7 +9,7 @@ from contextlib import closing
 
 import numpy as np
 
-from ..compression import compress_batch
+from ..compression import build_subtree, compress_batch
 from ..coordinates import block_rows
 from ..util.text import plural
 from .cluster import cluster, distributed_module, task_results
@@ -56,7 +56,11 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
     :data:`usd_somigliana.compression.LEAF_BATCH` leaves
     (:func:`usd_somigliana.compression.compress_batch`), the same batches and seeds as a
     single-process bind, and the client keeps the compressed leaves; prims stored dense
-    get their rows as above.
+    get their rows as above. With ``layout="nested"`` each task builds one subtree of the
+    nested layout (:func:`usd_somigliana.compression.build_subtree`, 16 of them below
+    depth :data:`usd_somigliana.compression.nested_build.SUBTREE_DEPTH`), the levels above
+    built on the client: the same layout as a local bind. The default layout does not
+    try the nested one on a cluster (its build's budget judges a build made here).
 
     Parameters
     ----------
@@ -111,9 +115,24 @@ def bind_distributed(input_path, output_path, cage, meshes, *, workers: int | No
                 for indices, packed in results:
                     yield indices, [_own_leaf(leaf) for leaf in packed]
 
+        def subtrees_map(jobs):
+            """Yield the built subtrees of a nested layout, as they come."""
+            if not jobs:
+                return
+            kind_name, cage_points, cage_faces, points, *_ = jobs[0]
+            remote_points, remote_faces = _scattered_cage(client, cages, cage_points,
+                                                          cage_faces)
+            remote_x = client.scatter(points, broadcast=True)
+            futures = {client.submit(build_subtree, kind_name, remote_points, remote_faces,
+                                     remote_x, *job[4:], pure=False): job[8] for job in jobs}
+            with closing(task_results(distributed, futures)) as results:
+                for _root, built in results:
+                    yield built
+
         start = time.perf_counter()
         bound = bind_file(input_path, output_path, cage, meshes, rows_map=rows_map,
-                          batches_map=batches_map, force=force, **options)
+                          batches_map=batches_map, subtrees_map=subtrees_map, force=force,
+                          **options)
         n = len(client.scheduler_info(n_workers=-1)["workers"])
         log(f"bound {plural(len(bound), 'prim')} on {plural(n, 'worker')} in "
             f"{time.perf_counter() - start:.2f} s")

@@ -116,7 +116,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
          tolerance: float | None = None, min_ratio: float | None = MIN_RATIO,
          batches_map=None, force: bool = False,
          on_estimate: Callable[[BindEstimate], None] | None = None,
-         name: str | None = None, layout: str = "auto") -> dict:
+         name: str | None = None, layout: str = "auto", subtrees_map=None) -> dict:
     """Bind point-based prims to a cage Mesh and author the binding into a layer.
 
     Parameters
@@ -208,13 +208,17 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         one's (:data:`usd_somigliana.estimate.NESTED_SLACK`), its build first, given the
         dense estimate as its budget: it gives up on its first leaves where they predict a
         longer bind, and the prim is then stored dense; otherwise dense or in the flat
-        blocks of formatVersion 2 (``min_ratio``; the flat blocks only where a
-        ``batches_map`` is given: the nested build does not spread); "nested" in the nested
+        blocks of formatVersion 2 (``min_ratio``; only these where a ``batches_map`` is
+        given: the nested build's budget judges a build made here); "nested" in the nested
         layout of formatVersion 3 (somigliana coordinates; docs/theory.md section 9), built
         and checked a posteriori as :func:`usd_somigliana.compression.compress_nested` says,
         dense where the check fails after its refinements or where it is not ``min_ratio``
-        times smaller than dense. ``batches_map`` is not used for it (the nested build runs
-        here).
+        times smaller than dense, its subtrees built by ``subtrees_map`` where given.
+    subtrees_map : callable(jobs), optional
+        With ``layout="nested"``: builds the nested layout's subtrees elsewhere (a cluster:
+        see :func:`usd_somigliana.farm.bind_distributed`), ``jobs`` and what it yields those
+        of ``map_subtrees`` in :func:`usd_somigliana.compression.compress_nested`; the same
+        binding as built here.
     name : str, optional
         Add or replace the prims' binding of this name (``SomiglianaNamedBindingAPI:<name>``,
         its properties ``somigliana:<name>:*``: docs/schema.md), beside their other
@@ -312,7 +316,7 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     arrays, storage = _compute(entry, cage, prims, pts, estimate, chunk_size=chunk_size,
                                outside=outside, tolerance=tolerance, min_ratio=min_ratio,
                                progress=progress, rows_map=rows_map, batches_map=batches_map,
-                               layout=layout)
+                               layout=layout, subtrees_map=subtrees_map)
     prepared = []
     for prim, matrix, x, item in zip(prims, matrices, pts, arrays):
         binding = item.binding()
@@ -449,7 +453,8 @@ def _bound_prims(stage: Usd.Stage, paths: list, layer: Sdf.Layer, name=None) -> 
 
 
 def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_size,
-             outside, tolerance, min_ratio, progress, rows_map, batches_map, layout):
+             outside, tolerance, min_ratio, progress, rows_map, batches_map, layout,
+             subtrees_map=None):
     """Compute (or compress) every prim's coordinates: ([_CoordinateArrays], {prim path:
     storage note}). Dense rows are computed here chunk by chunk, or by ``rows_map``."""
     arrays = []
@@ -481,7 +486,8 @@ def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_
         elif tried and slow:
             storage[path] = f"{tried}stored dense and exact (formatVersion {DENSE_FORMAT})"
         elif tolerance is not None and layout == "nested":
-            storage[path] = item.compress_nested(path, tolerance, min_ratio, report)
+            storage[path] = item.compress_nested(path, tolerance, min_ratio, report,
+                                                 subtrees_map=subtrees_map)
         elif tolerance is not None and not part.compressed:
             storage[path] = tried + item.dense_note(path, tolerance, part.reason)
         elif tolerance is not None:
@@ -706,7 +712,7 @@ class _CoordinateArrays:
                 f"({ratio_text(dense, stored)}; formatVersion {COMPRESSED_FORMAT})")
 
     def compress_nested(self, path, tolerance: float, min_ratio, progress, *, budget=None,
-                        fallback: bool = False) -> str:
+                        fallback: bool = False, subtrees_map=None) -> str:
         """Build and check the nested layout (float32 couplings and near blocks), in at most
         ``budget`` seconds where given; the note that says how. Where it gives up, the note
         says the prim is stored dense, or with ``fallback`` only why (ending ": "), to be
@@ -715,7 +721,7 @@ class _CoordinateArrays:
         self.compressed = compress_nested(self.entry, self.prepared, tolerance,
                                           dtype=np.float32, progress=progress, why=why,
                                           label=f"{self.entry.name} nested bind",
-                                          budget=budget)
+                                          budget=budget, map_subtrees=subtrees_map)
         if (self.compressed is not None and min_ratio is not None
                 and self.compressed.ratio < min_ratio):
             self.compressed = None

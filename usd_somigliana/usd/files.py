@@ -265,7 +265,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
               outside: str = "extend", rows_map=None, tolerance: float | None = None,
               min_ratio: float | None = MIN_RATIO, batches_map=None,
               force: bool = False, on_estimate=None, name: str | None = None,
-              layout: str = "auto") -> list:
+              layout: str = "auto", subtrees_map=None) -> list:
     """Bind prims of a USD file to a cage, into a new file that sublayers the input.
 
     Parameters
@@ -289,9 +289,9 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
         As in :func:`usd_somigliana.usd.bind`.
     outside : {"extend", "error"}, default "extend"
         As in :func:`usd_somigliana.usd.bind`.
-    rows_map, batches_map : callable, optional
-        As in :func:`usd_somigliana.usd.bind` (a cluster computes the rows, or compresses
-        them).
+    rows_map, batches_map, subtrees_map : callable, optional
+        As in :func:`usd_somigliana.usd.bind` (a cluster computes the rows, compresses
+        them, or builds the nested layout's subtrees).
     tolerance : float in [0, 0.1), optional
         Compressed coordinates within this fraction of the cage's extent, stored as
         formatVersion 2, or 3 with ``layout="nested"`` (see :func:`usd_somigliana.usd.bind`);
@@ -343,7 +343,7 @@ def bind_file(input_path, output_path, cage, meshes, *, time=None,
                           outside=outside,
                           rows_map=rows_map, tolerance=tolerance, min_ratio=min_ratio,
                           batches_map=batches_map, force=force, on_estimate=on_estimate,
-                          name=name, layout=layout)
+                          name=name, layout=layout, subtrees_map=subtrees_map)
         finally:
             del stage
     bound = BoundPrims(result)
