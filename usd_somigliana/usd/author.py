@@ -474,7 +474,7 @@ def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_
         if tolerance is not None and layout == "auto" and part.nested:
             # the nested layout, where its estimate is near the dense bind's: its build
             # gives up on its first leaves where they predict a longer bind (not on a
-            # cluster, which spreads only the flat blocks)
+            # cluster: the budget judges a build made here)
             if batches_map is None:
                 tried = item.compress_nested(path, tolerance, min_ratio, report,
                                              budget=part.nested_budget, fallback=True)
