@@ -219,11 +219,10 @@ def test_the_default_layout_gives_the_nested_build_up_past_the_dense_bind_s_time
 
 
 def test_a_nested_build_over_its_budget_gives_up_early():
-    """compress_nested(budget=): a budget its set up alone exceeds gives up after the leaf
-    level's first calls, long before the whole build; a budget of hours gives the same
-    layout as none."""
-    import time
-
+    """compress_nested(budget=): a budget its set up alone exceeds gives up in the leaf level,
+    after a tenth of it at least (the limb's 128 leaves are one kernel call: judged after
+    it), before any level above; a budget of hours gives the same layout as none."""
+    from usd_somigliana.compression import nested_build
     from usd_somigliana.coordinates import prepare_points
     from usd_somigliana.kinds import kind
 
@@ -231,15 +230,15 @@ def test_a_nested_build_over_its_budget_gives_up_early():
     x = demo.limb_mesh().points
     prepared = prepare_points(v, f, x)
     entry = kind("somigliana")
-    start = time.perf_counter()
     free = compression.compress_nested(entry, prepared, TOLERANCE)
-    whole = time.perf_counter() - start
+    leaves = len(free.layout.tree.leaves)
     why: list = []
-    start = time.perf_counter()
     assert compression.compress_nested(entry, prepared, TOLERANCE, budget=1e-6, why=why) is None
-    assert time.perf_counter() - start < whole
-    assert re.match(r"would take about .* to build and check, more than 83% of the 1e-06 s "
-                    r"allowed \(judged on its first [\d,]+ leaves\)$", why[0]), why
+    match = re.match(r"would take about .* to build and check, more than 83% of the 1e-06 s "
+                     r"allowed \(judged on its first ([\d,]+) leaves\)$", why[0])
+    assert match, why
+    judged = int(match.group(1).replace(",", ""))
+    assert nested_build.JUDGE_SHARE * leaves <= judged <= leaves
     roomy = compression.compress_nested(entry, prepared, TOLERANCE, budget=3600.0)
     for name, values in free.arrays().items():
         assert np.array_equal(values, roomy.arrays()[name]), name
