@@ -205,8 +205,7 @@ def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncatio
         raise ValueError(f"weights must be ({width},); got shape {weights.shape}")
     if budget is not None and map_subtrees is not None:
         raise ValueError("a budget judges a build made here: not with map_subtrees")
-    run = _Levels(cage, geometry, points, weights, truncation * tolerance
-                  * float(np.ptp(cage.points, axis=0).max()), counter)
+    run = _Levels(cage, geometry, points, weights, tolerance, truncation, counter)
     if budget is not None:      # before the clock: a first compile is the install's, once
         _load_kernels(cage, geometry, points, run.buffer)
     started = time.perf_counter()
@@ -266,8 +265,7 @@ def build_subtree(kind_name: str, cage_points: np.ndarray, cage_faces: np.ndarra
     _, cage, geometry, tree, sets = _WORKER_TREE[0]
     nv, nf = kind(kind_name).field_counts(3)
     run = _Levels(cage, geometry, np.ascontiguousarray(points, dtype=np.float64),
-                  np.asarray(weights, dtype=np.float64), truncation * tolerance
-                  * float(np.ptp(cage.points, axis=0).max()), None)
+                  np.asarray(weights, dtype=np.float64), tolerance, truncation, None)
     run.set_tree(tree, sets, _State(tree, nv * cage.n_vertices + nf * cage.n_faces, dtype))
     members = _subtree(tree, root)
     for d in range(int(tree.depth.max(initial=0)), int(tree.depth[root]) - 1, -1):
@@ -292,9 +290,11 @@ class _Levels:
     """What building a level needs: the cage, its geometry, the points, the weights and cut
     of the skeletons, the kernel calls' buffer, and the tree, its sets and the parts."""
 
-    def __init__(self, cage, geometry, points, weights, cut, counter):
+    def __init__(self, cage, geometry, points, weights, tolerance, truncation, counter):
         self.cage, self.geometry, self.points = cage, geometry, points
-        self.weights, self.cut, self.counter = weights, cut, counter
+        self.weights, self.counter = weights, counter
+        # a skeleton keeps the rows above this (see build's tolerance and truncation)
+        self.cut = truncation * tolerance * float(np.ptp(cage.points, axis=0).max())
         self.buffer = [np.empty(0)]
         self.tree = self.sets = self.state = None
 
