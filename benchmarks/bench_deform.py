@@ -16,9 +16,10 @@ bench_bind.py), the size of Chen et al. 2023. Measured, in one run:
 - the first frame of a fresh float64 binding: in its own precision (the default, which
   follows numpy's convention) against a float32 product, which first converts the binding;
 - frames per second over a 100-frame batch (one call, frames batched into wide products);
-- the scene compressed at tolerance 1e-5 (float32 and float64): the product of its factors
-  with one frame's coefficients, in GB/s of the factors read, against the floor over the
-  same bytes and the dense product (``--no-compressed`` skips it).
+- the scene compressed at tolerance 1e-5 (flat blocks in float32 and float64, and the nested
+  layout in float32): the product of its factors with one frame's coefficients, in GB/s of
+  the factors read, against the floor over the same bytes and the dense product
+  (``--no-compressed`` skips it).
 
 Run: ``python benchmarks/bench_deform.py [--points N] [--random-binding]``. Binding the real
 coordinates takes a few seconds; ``--random-binding`` fills the binding with random numbers
@@ -244,14 +245,20 @@ def compressed_lines(v, f, pts, dense: dict, repeat: int) -> None:
     rng = np.random.default_rng(1)
     print("compressed product, tolerance 1e-5 (GB/s of the factors read; the floor is A@x "
           "over an array of the same bytes):")
-    for name, dtype in (("float32", np.float32), ("float64", np.float64)):
+    for name, dtype, layout in (("float32", np.float32, "auto"),
+                                ("float64", np.float64, "auto"),
+                                ("float32 nested", np.float32, "nested")):
         t = time.perf_counter()
-        b = somigliana_coordinates(v, f, pts, tolerance=1e-5, dtype=dtype)
+        b = somigliana_coordinates(v, f, pts, tolerance=1e-5, dtype=dtype, layout=layout)
         t_bind = time.perf_counter() - t
-        if not hasattr(b, "leaf_u"):
+        if not getattr(type(b), "is_compressed", False):
             print(f"  {name}: stored dense (not compressed), skipped")
             continue
-        size = sum(u.nbytes for u in b.leaf_u) + sum(w.nbytes for w in b.block_vt)
+        # the factors (the nested layout's interpolations are float64: the floor reads an
+        # array of as many bytes)
+        size = (sum(u.nbytes for u in b.leaf_u) + sum(w.nbytes for w in b.block_vt)
+                if layout == "auto" else sum(getattr(b.layout, p).nbytes
+                                             for p in ("near", "interpolation", "couplings")))
         flat = np.ones((size // np.dtype(dtype).itemsize // b.n_columns, b.n_columns), dtype)
         x = np.ones(b.n_columns, dtype)
         print(f"  {name}: bound in {t_bind:.1f} s, {b.ratio:.1f}x smaller than dense, "
@@ -261,11 +268,12 @@ def compressed_lines(v, f, pts, dense: dict, repeat: int) -> None:
             time.sleep(BLAS_SPIN_SECONDS)
             t_prod, t_floor = best_of_pair(lambda c=C, b=b, d=dtype: b.product(c, d),
                                            lambda a=flat, y=x: a @ y, repeat)
+            dense_key = name.split()[0], k
             label = "local" if k == "local" else f"k={k:2d}"
             print(f"    {label}: {size / 1e9 / t_prod:5.1f} GB/s ({t_prod * 1e3:6.2f} ms)  floor "
                   f"{size / 1e9 / t_floor:5.1f} GB/s ({t_floor * 1e3:6.2f} ms)  ratio "
-                  f"{t_prod / t_floor:4.2f}  ({t_prod / dense[name, k]:.2f} x the dense "
-                  f"{name} product)")
+                  f"{t_prod / t_floor:4.2f}  ({t_prod / dense[dense_key]:.2f} x the dense "
+                  f"{dense_key[0]} product)")
         b = flat = None                                  # free both before the next
 
 

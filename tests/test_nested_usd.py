@@ -166,15 +166,18 @@ def test_the_default_min_ratio_stores_a_small_nested_bind_dense(scene, tmp_path)
     assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.DENSE_FORMAT
 
 
-def _auto_bind(scene, monkeypatch, dense_pair_seconds):
+def _auto_bind(scene, monkeypatch, dense_seconds=None):
     """The default layout's bind of the limb as if it had 8,000 points' worth of time: the
-    nested layout tried whatever its estimate (NESTED_SLACK), within the dense bind's
-    estimate made from ``dense_pair_seconds`` per (point, face) pair."""
+    nested layout tried whatever its estimate (NESTED_SLACK), racing a dense bind timed as
+    taking ``dense_seconds`` (None: timed for real, on a sample of the limb's points)."""
     from usd_somigliana import estimate
+    from usd_somigliana.usd import author
 
     monkeypatch.setattr(estimate, "NESTED_MIN_POINTS", 1000)
     monkeypatch.setattr(estimate, "NESTED_SLACK", 1e9)
-    monkeypatch.setitem(estimate.PAIR_SECONDS, "somigliana", dense_pair_seconds)
+    if dense_seconds is not None:
+        monkeypatch.setattr(author._CoordinateArrays, "timed_dense_seconds",
+                            lambda self, chunk_size: (dense_seconds, 256))
     stage = Usd.Stage.Open(str(scene))
     layer = Sdf.Layer.CreateAnonymous(".usda")
     stage.GetSessionLayer().subLayerPaths.append(layer.identifier)
@@ -186,9 +189,10 @@ def _auto_bind(scene, monkeypatch, dense_pair_seconds):
 
 
 def test_the_default_layout_binds_nested_within_the_dense_bind_s_time(scene, monkeypatch):
-    """Given a dense estimate of minutes (a slow machine), the nested build's first leaves
-    predict less: the default bind stores formatVersion 3 and says so."""
-    result, stage = _auto_bind(scene, monkeypatch, 1e-3)
+    """Where the dense bind, timed in the same run, takes minutes (a slow machine), the
+    nested build's first leaves predict less: the default bind stores formatVersion 3 and
+    says so."""
+    result, stage = _auto_bind(scene, monkeypatch, 600.0)
     prim = stage.GetPrimAtPath(LIMB)
     note = result.storage[Sdf.Path(LIMB)]
     assert re.search(r"in a nested layout of depth \d+: .*; formatVersion 3\)$", note), note
@@ -199,23 +203,59 @@ def test_the_default_layout_binds_nested_within_the_dense_bind_s_time(scene, mon
 
 def test_the_default_layout_gives_the_nested_build_up_past_the_dense_bind_s_time(
         scene, monkeypatch):
-    """Given a dense estimate of microseconds, the nested build gives up on its first leaves
-    (or before them) and the prim is stored dense at once, the note saying why, flat blocks
-    not tried (they bind slower still)."""
+    """Where the dense bind, timed in the same run, takes microseconds, the nested build
+    gives up on its first leaves (or before them) and the prim is stored dense at once, the
+    note saying why, flat blocks not tried (they bind slower still)."""
     from usd_somigliana.usd import author
 
     def flat(*args, **kwargs):
         raise AssertionError("flat blocks tried")
 
     monkeypatch.setattr(author, "compress", flat)
-    result, stage = _auto_bind(scene, monkeypatch, 1e-12)
+    result, stage = _auto_bind(scene, monkeypatch, 1e-9)
     prim = stage.GetPrimAtPath(LIMB)
     note = result.storage[Sdf.Path(LIMB)]
     assert re.search(r"in a nested layout its coordinates would take about .* to build and "
-                     r"check, more than \d+% of the .* allowed \(judged on its first [\d,]+ "
-                     r"leaves\) \(3138 points\): stored dense and exact \(formatVersion 1\)$",
-                     note), note
+                     r"check, more than \d+% of the .* a dense bind takes \(timed on 256 of its "
+                     r"points\) \(judged on its first [\d,]+ leaves\) \(3138 points\): stored "
+                     r"dense and exact \(formatVersion 1\)$", note), note
     assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.DENSE_FORMAT
+
+
+def test_the_nested_build_races_a_dense_bind_timed_on_a_sample(scene, monkeypatch, tmp_path):
+    """The nested try's budget is the prim's dense bind timed in the same run: its rows, the
+    layer's arrays and a .usdc file, on an even sample of its points (2%, at least 256 of
+    the limb's 3,138), scaled to all of them; the scratch file is gone after and the prim's
+    own arrays are not filled by it."""
+    import tempfile
+
+    from usd_somigliana.usd import author
+
+    timed, budgets = [], []
+    timer = author._CoordinateArrays.timed_dense_seconds
+    build = author.compress_nested
+
+    def spy(self, chunk_size):
+        out = timer(self, chunk_size)
+        assert self.vertex is None and self.compressed is None
+        assert list(tmp_path.iterdir()) == []
+        timed.append(out)
+        return out
+
+    def spy_build(*args, budget=None, **kwargs):
+        budgets.append(budget)
+        return build(*args, budget=budget, **kwargs)
+
+    monkeypatch.setattr(author._CoordinateArrays, "timed_dense_seconds", spy)
+    monkeypatch.setattr(author, "compress_nested", spy_build)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    result, _stage = _auto_bind(scene, monkeypatch)
+    [(seconds, sampled)] = timed
+    assert sampled == author.DENSE_SAMPLE_POINTS == 256
+    assert seconds > 0 and budgets == [seconds]
+    note = result.storage[Sdf.Path(LIMB)]
+    assert ("formatVersion 3)" in note
+            or "a dense bind takes (timed on 256 of its points)" in note), note
 
 
 def test_a_nested_build_over_its_budget_gives_up_early():

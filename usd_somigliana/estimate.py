@@ -26,9 +26,9 @@ machine (2 cores, 24 GiB) through ``usd_somigliana.usd.bind_file`` in a warm pro
 - nested (Somigliana coordinates, at least :data:`NESTED_MIN_POINTS` points): a set up per
   point, the leaf level's time per point times
   :func:`usd_somigliana.compression.level_factor`, the probe coefficients and the file's
-  write; within :data:`NESTED_SLACK` of the dense bind, the bind tries it first with the
-  dense estimate as its build's budget (``BindEstimate.nested``), its size and peak taken
-  as the flat blocks'.
+  write; within :data:`NESTED_SLACK` of the dense bind, the bind tries it first
+  (``BindEstimate.nested``), racing the dense bind, which it times on a sample of the
+  points in the same run; its size and peak taken as the flat blocks'.
 
 Where the points lie against the cage decides most of the compressed figures, and the
 sizes alone do not tell it: a bind passes the geometry of its leaves
@@ -247,8 +247,9 @@ class BindEstimate:
         The nested layout's estimated bind (Somigliana coordinates with a tolerance, at
         least :data:`NESTED_MIN_POINTS` points; None otherwise).
     nested_budget : float or None
-        The seconds the nested build may take (the dense bind's estimate), or None: no
-        limit (the dense bind would not fit in the free memory).
+        The dense bind's estimated seconds, which the nested build races (a bind times the
+        dense bind on a sample of the points and gives the build that as its budget), or
+        None: no limit (the dense bind would not fit in the free memory).
     fallback : BindEstimate or None
         With ``nested``: the estimate of this prim without the nested layout (dense or
         flat blocks; what a bind on a cluster does, and one without a budget whose nested
@@ -298,7 +299,7 @@ class BindEstimate:
                     f"{self.seconds / max(self.dense_seconds, 1e-9):.1f}x its time)")
             if self.nested_budget is not None:
                 line += (", where its first leaves predict a bind well within the dense "
-                         "one's estimate")
+                         "one's, timed on a sample")
             return line
         if self.reason:
             return f"{line} (compressed, its coordinates {self.reason})"

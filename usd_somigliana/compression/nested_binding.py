@@ -362,8 +362,8 @@ TRUNCATION = 0.01
 
 def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, progress=None,
                     label: str = "nested bind", why: list | None = None,
-                    budget: float | None = None, timings: dict | None = None,
-                    map_subtrees=None) -> NestedBinding | None:
+                    budget: float | None = None, budget_name: str = "allowed",
+                    timings: dict | None = None, map_subtrees=None) -> NestedBinding | None:
     """Build the nested layout of prepared points and check it a posteriori.
 
     What is bounded: on the checked points (:data:`CHECK_POINTS` or one in
@@ -392,6 +392,8 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         Seconds the whole may take: each build is given what is left of it and gives up
         (None, ``why`` says so) where its first leaves predict more
         (:func:`.nested_build.build`, :class:`.nested_build.OverBudget`). None: no limit.
+    budget_name : str, default "allowed"
+        What the budget is, as the words after its seconds in ``why`` ("the 21 s allowed").
     map_subtrees : callable(jobs), optional
         Builds the subtrees elsewhere (:func:`.nested_build.build`): the same layout.
     timings : dict, optional
@@ -429,8 +431,8 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
             if why is not None:
                 why.append(f"would take about {_seconds(budget - left + over.predicted)} to "
                            f"build and check, more than {1 / HEADROOM:.0%} of the "
-                           f"{_seconds(budget)} allowed (judged on its first {over.leaves:,} "
-                           f"leaves)")
+                           f"{_seconds(budget)} {budget_name} (judged on its first "
+                           f"{over.leaves:,} leaves)")
             return None
         finally:
             report.close()

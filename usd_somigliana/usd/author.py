@@ -9,8 +9,11 @@ evaluate without the schema plugin (docs/schema.md).
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
+from time import perf_counter
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
@@ -205,9 +208,10 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
     layout : {"auto", "nested"}, default "auto"
         With ``tolerance``: "auto" stores each prim as the estimate chooses: for
         Somigliana coordinates where the nested layout's estimated bind is near the dense
-        one's (:data:`usd_somigliana.estimate.NESTED_SLACK`), its build first, given the
-        dense estimate as its budget: it gives up on its first leaves where they predict a
-        longer bind, and the prim is then stored dense; otherwise dense or in the flat
+        one's (:data:`usd_somigliana.estimate.NESTED_SLACK`), its build first, racing the
+        dense bind timed in the same run on a sample of the prim's points (its rows, arrays
+        and file: :data:`DENSE_SAMPLE_SHARE`): it gives up on its first leaves where they
+        predict a longer bind, and the prim is then stored dense; otherwise dense or in the flat
         blocks of formatVersion 2 (``min_ratio``; only these where a ``batches_map`` is
         given: the nested build's budget judges a build made here); "nested" in the nested
         layout of formatVersion 3 (somigliana coordinates; docs/theory.md section 9), built
@@ -473,11 +477,16 @@ def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_
         path, tried, slow = prim.GetPath(), "", False
         if tolerance is not None and layout == "auto" and part.nested:
             # the nested layout, where its estimate is near the dense bind's: its build
-            # gives up on its first leaves where they predict a longer bind (not on a
-            # cluster: the budget judges a build made here)
+            # gives up on its first leaves where they predict a longer bind than the dense
+            # one, timed here on a sample (not on a cluster: the budget judges a build
+            # made here)
             if batches_map is None:
+                budget, name = None, "allowed"
+                if part.nested_budget is not None:
+                    budget, sampled = item.timed_dense_seconds(chunk_size)
+                    name = f"a dense bind takes (timed on {sampled:,} of its points)"
                 tried = item.compress_nested(path, tolerance, min_ratio, report,
-                                             budget=part.nested_budget, fallback=True)
+                                             budget=budget, budget_name=name, fallback=True)
             # given up within the dense bind's time: flat blocks would be slower still
             slow = bool(tried) and part.nested_budget is not None
             part = part.fallback
@@ -641,6 +650,18 @@ def resolve_bind_time(stage: Usd.Stage, cage: Usd.Prim, time) -> tuple[Usd.TimeC
     return time, None
 
 
+#: The share of a prim's points on which a bind times the dense bind that the nested
+#: layout's build races (:meth:`_CoordinateArrays.timed_dense_seconds`): rows, the layer's
+#: arrays and a .usdc file. A real mesh in its cage subdivided to 113,546 points in 416 faces
+#: took 1.7 s to compute its dense rows, 9.4 s to fill the layer's arrays and 9.6 s to save
+#: them, so the rows alone, or a fixed estimate, said little of the bind; a 2% sample took
+#: about 2% of the bind.
+DENSE_SAMPLE_SHARE = 0.02
+
+#: Points the dense bind is timed on at least (or all of a smaller prim's).
+DENSE_SAMPLE_POINTS = 256
+
+
 class _CoordinateArrays:
     """The coordinate data of one prim as the layer stores them: dense float32 arrays filled
     block by block straight into the Vt arrays the layer stores (allocated on first use), or
@@ -649,7 +670,7 @@ class _CoordinateArrays:
 
     def __init__(self, entry, cage, points: np.ndarray, chunk_size, outside):
         nv, nf = entry.field_counts(3)
-        self.entry, self.cage, self.points = entry, cage, points
+        self.entry, self.cage, self.points, self.outside = entry, cage, points, outside
         self.n, self.nv, self.nf = len(points), nv, nf
         self.vw, self.fw = nv * cage.n_vertices, nf * cage.n_faces
         self.prepared = prepare_points(cage.points, cage.faces, points,
@@ -683,6 +704,28 @@ class _CoordinateArrays:
         if self.vertex is None:     # no points
             self.fill(0, 0, np.zeros((0, self.width)))
 
+    def timed_dense_seconds(self, chunk_size) -> tuple[float, int]:
+        """The seconds a dense bind of this prim takes, timed in this run on an even sample
+        of its points (:data:`DENSE_SAMPLE_SHARE`, at least :data:`DENSE_SAMPLE_POINTS`):
+        their rows computed and filled as :meth:`compute` fills them, and saved to a scratch
+        .usdc file (removed after), scaled to every point; and the sample's size. This
+        prim's own arrays are left as they are."""
+        n = self.n
+        m = min(n, max(DENSE_SAMPLE_POINTS, int(DENSE_SAMPLE_SHARE * n)))
+        pick = np.linspace(0, n - 1, m).round().astype(np.int64)
+        sample = _CoordinateArrays(self.entry, self.cage, self.points[pick], chunk_size,
+                                   self.outside)
+        started = perf_counter()
+        sample.compute(chunk_size, None)
+        with tempfile.TemporaryDirectory(prefix="usdsomigliana-timing-") as folder:
+            layer = Sdf.Layer.CreateNew(os.path.join(folder, "dense.usdc"))
+            spec = Sdf.CreatePrimInLayer(layer, "/Sample")
+            for name, values in (("vertex", sample.vertex), ("face", sample.face)):
+                Sdf.AttributeSpec(spec, name, Sdf.ValueTypeNames.FloatArray).default = values
+            layer.Save()
+            del layer
+        return (perf_counter() - started) * n / max(1, m), m
+
     def dense_note(self, path, tolerance: float, reason: str) -> str:
         """The note of a prim the estimate stores dense: why (``reason``, a clause of
         :class:`usd_somigliana.estimate.BindEstimate`)."""
@@ -712,7 +755,8 @@ class _CoordinateArrays:
                 f"({ratio_text(dense, stored)}; formatVersion {COMPRESSED_FORMAT})")
 
     def compress_nested(self, path, tolerance: float, min_ratio, progress, *, budget=None,
-                        fallback: bool = False, subtrees_map=None) -> str:
+                        budget_name: str = "allowed", fallback: bool = False,
+                        subtrees_map=None) -> str:
         """Build and check the nested layout (float32 couplings and near blocks), in at most
         ``budget`` seconds where given; the note that says how. Where it gives up, the note
         says the prim is stored dense, or with ``fallback`` only why (ending ": "), to be
@@ -721,7 +765,8 @@ class _CoordinateArrays:
         self.compressed = compress_nested(self.entry, self.prepared, tolerance,
                                           dtype=np.float32, progress=progress, why=why,
                                           label=f"{self.entry.name} nested bind",
-                                          budget=budget, map_subtrees=subtrees_map)
+                                          budget=budget, budget_name=budget_name,
+                                          map_subtrees=subtrees_map)
         if (self.compressed is not None and min_ratio is not None
                 and self.compressed.ratio < min_ratio):
             self.compressed = None
