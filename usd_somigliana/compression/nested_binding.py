@@ -437,10 +437,7 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         finally:
             report.close()
         if target is None:
-            exact = np.empty((len(checked), width))
-            entry.rows(cage, prepared.geometry, pts[checked], exact)
-            target = exact @ probes
-            del exact
+            target = _exact_products(entry, cage, prepared.geometry, pts[checked], probes)
         error = _checked_error(layout, probes, checked, target)
         if timings is not None:
             timings["total"] = time.perf_counter() - started
@@ -454,6 +451,26 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
         why.append(f"left an error of {error / allowed * CHECK_SHARE:.2g} of the tolerance "
                    f"after {REFINEMENTS} refinements")
     return None
+
+
+#: Rows of the checked points computed at a time (float64): their products with the probes
+#: are kept, the rows not. All at once, a million points' 15,625 checked rows on a 1,664-face
+#: cage (19,988 numbers each) took 2.5 GB, twice the binding they check.
+CHECK_ROWS_BYTES = 64 << 20
+
+
+def _exact_products(entry, cage, geometry, points: np.ndarray, probes: np.ndarray) -> np.ndarray:
+    """The exact rows of ``points`` times ``probes`` (width, P): (len(points), P) float64,
+    the rows computed a block of at most :data:`CHECK_ROWS_BYTES` at a time."""
+    width = probes.shape[0]
+    step = max(1, CHECK_ROWS_BYTES // (8 * max(1, width)))
+    out = np.empty((len(points), probes.shape[1]))
+    rows = np.empty((min(step, len(points)), width))
+    for a in range(0, len(points), step):
+        b = min(len(points), a + step)
+        entry.rows(cage, geometry, points[a:b], rows[:b - a])
+        out[a:b] = rows[:b - a] @ probes
+    return out
 
 
 def _seconds(seconds: float) -> str:
