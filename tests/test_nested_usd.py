@@ -258,6 +258,25 @@ def test_the_nested_build_races_a_dense_bind_timed_on_a_sample(scene, monkeypatc
             or "a dense bind takes (timed on 256 of its points)" in note), note
 
 
+def test_without_a_scratch_file_the_race_is_against_the_dense_estimate(
+        scene, monkeypatch, tmp_path):
+    """Where the dense bind cannot be timed (no folder for its scratch file), the nested
+    build races the dense bind's estimate instead, and the note says so."""
+    import tempfile
+
+    from usd_somigliana import estimate
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "absent"))
+    monkeypatch.setitem(estimate.PAIR_SECONDS, "somigliana", 1e-12)
+    monkeypatch.setattr(estimate, "STORE_BYTE_SECONDS", 1e-15)
+    result, _stage = _auto_bind(scene, monkeypatch)
+    note = result.storage[Sdf.Path(LIMB)]
+    assert re.search(r"more than \d+% of the .* allowed \(the dense bind's estimate\) "
+                     r"\(judged on its first [\d,]+ leaves\) \(3138 points\): stored dense",
+                     note), note
+    assert not (tmp_path / "absent").exists()
+
+
 def test_a_nested_build_over_its_budget_gives_up_early():
     """compress_nested(budget=): a budget its set up alone exceeds gives up in the leaf level,
     after a tenth of it at least (the limb's 128 leaves are one kernel call: judged after

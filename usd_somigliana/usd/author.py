@@ -481,10 +481,13 @@ def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_
             # one, timed here on a sample (not on a cluster: the budget judges a build
             # made here)
             if batches_map is None:
-                budget, name = None, "allowed"
-                if part.nested_budget is not None:
-                    budget, sampled = item.timed_dense_seconds(chunk_size)
-                    name = f"a dense bind takes (timed on {sampled:,} of its points)"
+                budget, name = part.nested_budget, "allowed (the dense bind's estimate)"
+                if budget is not None:
+                    try:
+                        budget, sampled = item.timed_dense_seconds(chunk_size)
+                        name = f"a dense bind takes (timed on {sampled:,} of its points)"
+                    except (OSError, RuntimeError):   # no scratch file: the estimate
+                        pass
                 tried = item.compress_nested(path, tolerance, min_ratio, report,
                                              budget=budget, budget_name=name, fallback=True)
             # given up within the dense bind's time: flat blocks would be slower still
@@ -709,7 +712,8 @@ class _CoordinateArrays:
         of its points (:data:`DENSE_SAMPLE_SHARE`, at least :data:`DENSE_SAMPLE_POINTS`):
         their rows computed and filled as :meth:`compute` fills them, and saved to a scratch
         .usdc file (removed after), scaled to every point; and the sample's size. This
-        prim's own arrays are left as they are."""
+        prim's own arrays are left as they are. Raises OSError (or USD's RuntimeError)
+        where the scratch file cannot be written."""
         n = self.n
         m = min(n, max(DENSE_SAMPLE_POINTS, int(DENSE_SAMPLE_SHARE * n)))
         pick = np.linspace(0, n - 1, m).round().astype(np.int64)
@@ -719,6 +723,8 @@ class _CoordinateArrays:
         sample.compute(chunk_size, None)
         with tempfile.TemporaryDirectory(prefix="usdsomigliana-timing-") as folder:
             layer = Sdf.Layer.CreateNew(os.path.join(folder, "dense.usdc"))
+            if layer is None:
+                raise OSError(f"could not create a scratch layer in {folder}")
             spec = Sdf.CreatePrimInLayer(layer, "/Sample")
             for name, values in (("vertex", sample.vertex), ("face", sample.face)):
                 Sdf.AttributeSpec(spec, name, Sdf.ValueTypeNames.FloatArray).default = values
