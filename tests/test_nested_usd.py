@@ -25,6 +25,7 @@ import usd_somigliana.usd as su
 from usd_somigliana import compression, demo
 from usd_somigliana.usd import schema
 from usd_somigliana.usd.inspection import inspect_error
+from usd_somigliana.util.text import seconds_text
 
 LIMB, CAGE = demo.LIMB_PATH, demo.CAGE_PATH
 TOLERANCE = 1e-5
@@ -188,6 +189,16 @@ def _auto_bind(scene, monkeypatch, dense_seconds=None):
     return result, stage
 
 
+def _instant_nested_estimate(monkeypatch):
+    """The nested build estimated at no time, so that the bind begins it whatever the
+    dense bind's time (and its own first leaves judge it)."""
+    from usd_somigliana import estimate
+
+    for name in ("NESTED_LEAF_SECONDS", "NESTED_SETUP_SECONDS", "STORE_BYTE_SECONDS"):
+        monkeypatch.setattr(estimate, name, 1e-18)
+    monkeypatch.setitem(estimate.PROBE_COLUMN_SECONDS, "somigliana", 1e-18)
+
+
 def test_the_default_layout_binds_nested_within_the_dense_bind_s_time(scene, monkeypatch):
     """Where the dense bind, timed in the same run, takes minutes (a slow machine), the
     nested build's first leaves predict less: the default bind stores formatVersion 3 and
@@ -203,22 +214,46 @@ def test_the_default_layout_binds_nested_within_the_dense_bind_s_time(scene, mon
 
 def test_the_default_layout_gives_the_nested_build_up_past_the_dense_bind_s_time(
         scene, monkeypatch):
-    """Where the dense bind, timed in the same run, takes microseconds, the nested build
-    gives up on its first leaves (or before them) and the prim is stored dense at once, the
-    note saying why, flat blocks not tried (they bind slower still)."""
+    """Where the dense bind, timed in the same run, takes a microsecond and the nested
+    build's estimate is well inside it, the build gives up on its first leaves (or before
+    them) and the prim is stored dense at once, the note saying why, flat blocks not tried
+    (they bind slower still)."""
     from usd_somigliana.usd import author
 
     def flat(*args, **kwargs):
         raise AssertionError("flat blocks tried")
 
     monkeypatch.setattr(author, "compress", flat)
-    result, stage = _auto_bind(scene, monkeypatch, 1e-9)
+    _instant_nested_estimate(monkeypatch)
+    result, stage = _auto_bind(scene, monkeypatch, 1e-6)
     prim = stage.GetPrimAtPath(LIMB)
     note = result.storage[Sdf.Path(LIMB)]
     assert re.search(r"in a nested layout its coordinates would take about .* to build and "
-                     r"check, more than \d+% of the .* a dense bind takes \(timed on 256 of its "
-                     r"points\) \(judged on its first [\d,]+ leaves\) \(3138 points\): stored "
-                     r"dense and exact \(formatVersion 1\)$", note), note
+                     r"check, more than \d+% of the 1e-06 s a dense bind takes \(timed on 256 of "
+                     r"its points\) \(judged on its first [\d,]+ leaves\) \(3138 points\): "
+                     r"stored dense and exact \(formatVersion 1\)$", note), note
+    assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.DENSE_FORMAT
+
+
+def test_the_default_layout_does_not_begin_a_nested_build_its_estimate_says_is_too_slow(
+        scene, monkeypatch):
+    """Where the nested build's estimate is not 20% inside the dense bind timed in the same
+    run, the build is not begun (no set up, no first leaves to pay for): the prim is stored
+    dense, the note giving both times."""
+    from usd_somigliana.usd import author
+
+    def build(*args, **kwargs):
+        raise AssertionError("the nested build was begun")
+
+    monkeypatch.setattr(author, "compress_nested", build)
+    result, stage = _auto_bind(scene, monkeypatch, 1e-9)
+    e = result.estimate.parts[0]
+    note = result.storage[Sdf.Path(LIMB)]
+    assert note.endswith(f"in a nested layout its coordinates would take about "
+                         f"{seconds_text(e.nested_seconds)} to build (estimated), more than 83% "
+                         f"of the 1e-09 s a dense bind takes (timed on 256 of its points) "
+                         f"(3138 points): stored dense and exact (formatVersion 1)"), note
+    prim = stage.GetPrimAtPath(LIMB)
     assert prim.GetAttribute(schema.FORMAT_VERSION_ATTR).Get() == schema.DENSE_FORMAT
 
 
@@ -249,6 +284,7 @@ def test_the_nested_build_races_a_dense_bind_timed_on_a_sample(scene, monkeypatc
     monkeypatch.setattr(author._CoordinateArrays, "timed_dense_seconds", spy)
     monkeypatch.setattr(author, "compress_nested", spy_build)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    _instant_nested_estimate(monkeypatch)
     result, _stage = _auto_bind(scene, monkeypatch)
     [(seconds, sampled)] = timed
     assert sampled == author.DENSE_SAMPLE_POINTS == 256
@@ -271,9 +307,8 @@ def test_without_a_scratch_file_the_race_is_against_the_dense_estimate(
     monkeypatch.setattr(estimate, "STORE_BYTE_SECONDS", 1e-15)
     result, _stage = _auto_bind(scene, monkeypatch)
     note = result.storage[Sdf.Path(LIMB)]
-    assert re.search(r"more than \d+% of the .* allowed \(the dense bind's estimate\) "
-                     r"\(judged on its first [\d,]+ leaves\) \(3138 points\): stored dense",
-                     note), note
+    assert re.search(r"to build \(estimated\), more than \d+% of the .* allowed \(the dense "
+                     r"bind's estimate\) \(3138 points\): stored dense", note), note
     assert not (tmp_path / "absent").exists()
 
 

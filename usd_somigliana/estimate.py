@@ -57,7 +57,7 @@ from .kernels import thread_count
 from .kinds import kind as kind_entry
 from .util.checks import ParameterError
 from .util.memory import free_memory
-from .util.text import size_text
+from .util.text import seconds_text, size_text
 
 __all__ = [
     "ESTIMATE_SLACK",
@@ -292,7 +292,7 @@ class BindEstimate:
         how = "nested" if self.nested else "compressed" if self.compressed else "dense"
         line = (f"{self.kind} bind of {self.n_points:,} points to a "
                 f"{self.n_cage_vertices:,}-vertex, {self.n_cage_faces:,}-face cage: about "
-                f"{_seconds_text(self.seconds)}, {size_text(self.peak_bytes)} at its peak, "
+                f"{seconds_text(self.seconds)}, {size_text(self.peak_bytes)} at its peak, "
                 f"storing {size_text(self.stored_bytes)} {how}")
         if self.compressed and self.ratio is not None:
             line = (f"{line} (about {self.ratio:.1f}x smaller than dense, in "
@@ -304,10 +304,6 @@ class BindEstimate:
         if self.reason:
             return f"{line} (compressed, its coordinates {self.reason})"
         return line
-
-
-def _seconds_text(seconds: float) -> str:
-    return f"{seconds:,.0f} s" if seconds >= 10 else f"{seconds:.2g} s"
 
 
 def estimate_bind(n_points, n_cage_vertices: int, n_cage_faces: int,

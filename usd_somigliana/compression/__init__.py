@@ -69,12 +69,13 @@ from .nested_binding import (
     nested_factor_problems,
     nested_problems,
 )
-from .nested_build import build_subtree, level_factor
+from .nested_build import HEADROOM, build_subtree, level_factor
 
 __all__ = [
     "CHECK_SHARE",
     "DEFAULT_TOLERANCE",
     "GROUP_ELEMENTS",
+    "HEADROOM",
     "LAYOUTS",
     "LAYOUT_ARRAYS",
     "LEAF_BATCH",

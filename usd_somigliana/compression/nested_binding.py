@@ -11,6 +11,7 @@ import numpy as np
 
 from ..kinds import kind as kind_entry
 from ..util.progress import make_progress
+from ..util.text import seconds_text
 from .build import CHECK_SHARE
 from .layout import factor_problems
 from .low_rank import REFINE_FACTOR, REFINEMENTS
@@ -429,9 +430,9 @@ def compress_nested(entry, prepared, tolerance: float, *, dtype=np.float32, prog
                            map_subtrees=map_subtrees)
         except OverBudget as over:
             if why is not None:
-                why.append(f"would take about {_seconds(budget - left + over.predicted)} to "
+                why.append(f"would take about {seconds_text(budget - left + over.predicted)} to "
                            f"build and check, more than {1 / HEADROOM:.0%} of the "
-                           f"{_seconds(budget)} {budget_name} (judged on its first "
+                           f"{seconds_text(budget)} {budget_name} (judged on its first "
                            f"{over.leaves:,} leaves)")
             return None
         finally:
@@ -471,10 +472,6 @@ def _exact_products(entry, cage, geometry, points: np.ndarray, probes: np.ndarra
         entry.rows(cage, geometry, points[a:b], rows[:b - a])
         out[a:b] = rows[:b - a] @ probes
     return out
-
-
-def _seconds(seconds: float) -> str:
-    return f"{seconds:,.0f} s" if seconds >= 10 else f"{seconds:.2g} s"
 
 
 def _checked_error(layout: NestedLayout, probes: np.ndarray, checked: np.ndarray,

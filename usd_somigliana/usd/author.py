@@ -20,6 +20,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from ..binding.extension import OUTSIDE_MODES
 from ..compression import (
+    HEADROOM,
     LAYOUTS,
     MIN_RATIO,
     NestedBinding,
@@ -44,7 +45,7 @@ from ..util import tolerances as tol
 from ..util.checks import ParameterError, check_choice, check_chunk_size
 from ..util.memory import release_free_memory
 from ..util.progress import check_progress, make_progress
-from ..util.text import plural, ratio_text, size_text
+from ..util.text import plural, ratio_text, seconds_text, size_text
 from ._registration import SCHEMA_NAME, require_schema
 from .read import stored_bytes
 from .schema import (
@@ -210,8 +211,9 @@ def bind(stage: Usd.Stage, cage_path, mesh_paths, *, time=DEFAULT_TIME,
         Somigliana coordinates where the nested layout's estimated bind is near the dense
         one's (:data:`usd_somigliana.estimate.NESTED_SLACK`), its build first, racing the
         dense bind timed in the same run on a sample of the prim's points (its rows, arrays
-        and file: :data:`DENSE_SAMPLE_SHARE`): it gives up on its first leaves where they
-        predict a longer bind, and the prim is then stored dense; otherwise dense or in the flat
+        and file: :data:`DENSE_SAMPLE_SHARE`): not begun where its estimate is not inside
+        that time, given up on its first leaves where they predict a longer bind, and the
+        prim then stored dense; otherwise dense or in the flat
         blocks of formatVersion 2 (``min_ratio``; only these where a ``batches_map`` is
         given: the nested build's budget judges a build made here); "nested" in the nested
         layout of formatVersion 3 (somigliana coordinates; docs/theory.md section 9), built
@@ -481,15 +483,7 @@ def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_
             # one, timed here on a sample (not on a cluster: the budget judges a build
             # made here)
             if batches_map is None:
-                budget, name = part.nested_budget, "allowed (the dense bind's estimate)"
-                if budget is not None:
-                    try:
-                        budget, sampled = item.timed_dense_seconds(chunk_size)
-                        name = f"a dense bind takes (timed on {sampled:,} of its points)"
-                    except (OSError, RuntimeError):   # no scratch file: the estimate
-                        pass
-                tried = item.compress_nested(path, tolerance, min_ratio, report,
-                                             budget=budget, budget_name=name, fallback=True)
+                tried = _try_nested(item, part, path, tolerance, min_ratio, report, chunk_size)
             # given up within the dense bind's time: flat blocks would be slower still
             slow = bool(tried) and part.nested_budget is not None
             part = part.fallback
@@ -515,6 +509,28 @@ def _compute(entry, cage: _BindCage, prims: list, pts: list, estimate, *, chunk_
     if rows_map is not None and dense:
         _map_rows(rows_map, entry, cage.rest, dense, progress, sum(item.n for item in dense))
     return arrays, storage
+
+
+def _try_nested(item, part, path, tolerance: float, min_ratio, report, chunk_size) -> str:
+    """The default's nested try of one prim (``part`` its estimate): the dense bind timed on
+    a sample (or, where no scratch file can be written, its estimate) is the budget; where
+    the nested build's estimate is not :data:`HEADROOM` inside it, the build is not begun
+    (the note says why), else it judges itself on its first leaves. The note where it gave
+    up (ending ": "), or where it succeeded."""
+    budget, name = part.nested_budget, "allowed (the dense bind's estimate)"
+    if budget is None:                         # no dense bind could run: no race
+        return item.compress_nested(path, tolerance, min_ratio, report, fallback=True)
+    try:
+        budget, sampled = item.timed_dense_seconds(chunk_size)
+        name = f"a dense bind takes (timed on {sampled:,} of its points)"
+    except (OSError, RuntimeError):            # no scratch file: the estimate
+        pass
+    if part.nested_seconds * HEADROOM > budget:
+        return (f"{path}: in a nested layout its coordinates would take about "
+                f"{seconds_text(part.nested_seconds)} to build (estimated), more than "
+                f"{1 / HEADROOM:.0%} of the {seconds_text(budget)} {name} ({item.n} points): ")
+    return item.compress_nested(path, tolerance, min_ratio, report, budget=budget,
+                                budget_name=name, fallback=True)
 
 
 def _extension_note(prim: Usd.Prim, extension, n_points: int, cage: _BindCage) -> str:

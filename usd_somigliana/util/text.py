@@ -3,7 +3,7 @@ sizes (one formatter, so that every note, help text and ``info`` line says the s
 
 from __future__ import annotations
 
-__all__ = ["join_words", "plural", "ratio_text", "size_text"]
+__all__ = ["join_words", "plural", "ratio_text", "seconds_text", "size_text"]
 
 #: Bytes in a MiB: every size the package prints is in MiB (2**20 bytes).
 MIB = 2 ** 20
@@ -28,6 +28,11 @@ def join_words(words) -> str:
     if len(words) <= 1:
         return "".join(words)
     return f"{', '.join(words[:-1])} and {words[-1]}"
+
+
+def seconds_text(seconds: float) -> str:
+    """A duration as notes print it: "21 s", "1,234 s", "2.5 s", "0.0031 s"."""
+    return f"{seconds:,.0f} s" if seconds >= 10 else f"{seconds:.2g} s"
 
 
 def size_text(nbytes: float) -> str:
