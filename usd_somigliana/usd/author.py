@@ -9,6 +9,7 @@ evaluate without the schema plugin (docs/schema.md).
 
 from __future__ import annotations
 
+import ctypes
 import os
 import tempfile
 from collections.abc import Callable
@@ -669,6 +670,20 @@ def resolve_bind_time(stage: Usd.Stage, cage: Usd.Prim, time) -> tuple[Usd.TimeC
     return time, None
 
 
+def _writable(values: Vt.FloatArray) -> np.ndarray:
+    """A writable float32 view of a Vt.FloatArray's own storage, which its buffer shows to
+    numpy read only: for filling in place an array made here that nothing else holds yet
+    (a copy through ``Vt.FloatArray.FromNumpy`` and a slice assignment per block took 2.5 s
+    of the 9.4 s a 2.3 GB dense binding's arrays took to fill)."""
+    view = np.asarray(values)
+    if view.dtype != np.float32 or not view.flags.c_contiguous:
+        raise TypeError(f"expected contiguous float32 storage; got {view.dtype}")
+    if view.size == 0:
+        return np.zeros(0, dtype=np.float32)
+    address = view.__array_interface__["data"][0]
+    return np.ctypeslib.as_array((ctypes.c_float * view.size).from_address(address))
+
+
 #: The share of a prim's points on which a bind times the dense bind that the nested
 #: layout's build races (:meth:`_CoordinateArrays.timed_dense_seconds`): rows, the layer's
 #: arrays and a .usdc file. A real mesh in its cage subdivided to 113,546 points in 416 faces
@@ -708,11 +723,9 @@ class _CoordinateArrays:
             self.vertex = Vt.FloatArray(self.n * self.vw)
             self.face = Vt.FloatArray(self.n * self.fw)
         vw, fw = self.vw, self.fw
-        self.vertex[a * vw:b * vw] = Vt.FloatArray.FromNumpy(
-            np.ascontiguousarray(rows[:, :vw], dtype=np.float32).ravel())
+        _writable(self.vertex).reshape(self.n, vw)[a:b] = rows[:, :vw]
         if fw:
-            self.face[a * fw:b * fw] = Vt.FloatArray.FromNumpy(
-                np.ascontiguousarray(rows[:, vw:], dtype=np.float32).ravel())
+            _writable(self.face).reshape(self.n, fw)[a:b] = rows[:, vw:]
 
     def compute(self, chunk_size, progress) -> None:
         """Compute every row here, chunk by chunk."""
