@@ -687,9 +687,9 @@ def _writable(values: Vt.FloatArray) -> np.ndarray:
 #: The share of a prim's points on which a bind times the dense bind that the nested
 #: layout's build races (:meth:`_CoordinateArrays.timed_dense_seconds`): rows, the layer's
 #: arrays and a .usdc file. A real mesh in its cage subdivided to 113,546 points in 416 faces
-#: took 1.7 s to compute its dense rows, 9.4 s to fill the layer's arrays and 9.6 s to save
-#: them, so the rows alone, or a fixed estimate, said little of the bind; a 2% sample took
-#: about 2% of the bind.
+#: took 1.7 s to compute its dense rows, 2.5-3.8 s to fill the layer's arrays (most of it
+#: their first touch) and 8.2-8.4 s to save them, so the rows alone, or a fixed estimate,
+#: said little of the bind; a 2% sample took about 2% of the bind.
 DENSE_SAMPLE_SHARE = 0.02
 
 #: Points the dense bind is timed on at least (or all of a smaller prim's).
