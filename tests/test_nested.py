@@ -226,6 +226,24 @@ def test_the_product_skips_the_coefficients_zero_on_the_face_columns(scene):
     assert np.abs(layout.product(c, split=split) - want).max() <= 1e-12 * np.abs(want).max()
 
 
+@pytest.mark.parametrize("subtrees", [0, 1, 10**9], ids=["all", "one-a-run", "none"])
+def test_the_product_goes_depth_first_from_any_depth(scene, monkeypatch, subtrees):
+    """The product goes through subtrees depth first from the first depth with enough nodes
+    (:data:`usd_somigliana.compression.nested.SUBTREES` per thread) and level by level above
+    it. From the root, from the first depth with a node per thread, or never: each node's
+    sums are the same, so are the results, to the last bit."""
+    entry, cage, geometry, x, probes, dense = scene
+    layout = nested_build.build(entry, cage, geometry, x, TOLERANCE, 0.01,
+                                np.abs(probes).max(axis=1))
+    assert layout.tree.depth.max() >= 4           # subtrees below levels above
+    split = entry.field_counts(3)[0] * cage.n_vertices
+    c = np.random.default_rng(6).standard_normal((dense.shape[1], 12))
+    c[split:, :9] = 0.0
+    want = layout.product(c, split=split)
+    monkeypatch.setattr(nested, "SUBTREES", subtrees)
+    assert np.array_equal(layout.product(c, split=split), want)
+
+
 @pytest.mark.parametrize("n", [0, 1, 2, 33])
 def test_few_points_or_none_bind_nested_or_dense_and_deform_exactly(n):
     """A single leaf keeps every column near and every row in its skeleton (exact); no

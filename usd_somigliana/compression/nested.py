@@ -40,6 +40,10 @@ from .tree import Interactions, PointTree, interactions, point_tree, triangle_di
 #: far from its parent to shape its skeleton (see :func:`reference_build`).
 CELL_FACES = 32
 
+#: Subtrees per thread in the product (see :func:`usd_somigliana.kernels.nested.nested_product`):
+#: enough that the runs' shares even out where subtrees differ in size.
+SUBTREES = 8
+
 #: Cells at least (smaller cells in small cages): measured on a real mesh in its own
 #: 104-face cage, four cells of 32 faces left errors of 6.3e-5 of the extent where every
 #: far face shaping the skeletons left 6.7e-7 and sixteen cells 3.1e-6.
@@ -138,11 +142,16 @@ class NestedLayout:
         out = np.zeros((self.n_points, c.shape[1]))
         if self.n_points == 0:
             return out
-        passed = np.zeros((int(self.skeleton.sum()), c.shape[1]))
         skeleton_offsets = np.concatenate([[0], np.cumsum(self.skeleton)]).astype(np.int64)
         from ..kernels.nested import nested_product
 
         levels = np.searchsorted(t.depth, np.arange(int(t.depth.max(initial=0)) + 2))
+        threads = thread_count()
+        # subtrees from the first depth with SUBTREES runs' worth of nodes, each depth first
+        wide = np.flatnonzero(np.diff(levels) >= SUBTREES * threads)
+        top = int(wide[0]) if len(wide) else len(levels) - 1
+        passed = np.zeros((skeleton_offsets[levels[min(top + 1, len(levels) - 1)]],
+                           c.shape[1]))
         vertex_used = np.flatnonzero(np.any(c[:split] != 0, axis=0))
         face_used = np.flatnonzero(np.any(c[split:] != 0, axis=0))
         if np.array_equal(vertex_used, face_used):
@@ -156,7 +165,7 @@ class NestedLayout:
                        self.coupled, self.coupling_offsets, self.couplings,
                        self.near_column_offsets, self.near_columns, self.near_offsets,
                        self.near, np.ascontiguousarray(c.T, dtype=self.couplings.dtype),
-                       split, vertex_used, face_used, passed, out, thread_count())
+                       split, vertex_used, face_used, top, passed, out, threads)
         return out
 
 

@@ -16,34 +16,86 @@ from .rows3d import LANES
 def nested_product(level_offsets, order, start, children, skeleton, rows, skeleton_offsets,
                    pivot_offsets, pivots, interpolation_offsets, interpolation,
                    coupled_offsets, coupled, coupling_offsets, couplings, near_column_offsets,
-                   near_columns, near_offsets, near, ct, split, vertex_used, face_used, passed,
-                   out, threads):
+                   near_columns, near_offsets, near, ct, split, vertex_used, face_used, top,
+                   passed, out, threads):
     """out (N, q) = the layout's rows times c (B, q), given as ``ct`` = c.T (q, B) C-contiguous
-    in the stored numbers' dtype; ``passed`` (sum k, q) zeros, where each node finds what
-    its parent passes down (see the module docstring). The binding columns from ``split`` on
-    (the face fields) meet only c's columns ``face_used``, those before it ``vertex_used``
-    (the others are zero there: a local frame's face fields meet 3 of its 12). Nodes in
-    breadth-first order, a depth's nodes ``level_offsets[d]:level_offsets[d + 1]``: a level
-    at a time from the root, its nodes cut in one run per thread (each node writes only its
-    children's share of ``passed`` and its own points' rows; a run's scratch is allocated
-    once). The stored numbers may be float32 or float64: dot products in their precision,
-    the rest float64."""
+    in the stored numbers' dtype. The binding columns from ``split`` on (the face fields)
+    meet only c's columns ``face_used``, those before it ``vertex_used`` (the others are
+    zero there: a local frame's face fields meet 3 of its 12). Nodes in breadth-first order,
+    a depth's nodes ``level_offsets[d]:level_offsets[d + 1]``.
+
+    The depths before ``top`` go a level at a time from the root, its nodes cut in one run
+    per thread, each node passing its children their share in ``passed`` (at least the
+    skeleton rows of the nodes before depth top + 1, float64, the root's zeros). The nodes
+    at depth ``top`` are the roots of subtrees, cut in one run per thread, each gone through
+    depth first: what a node passes down waits on a stack of one slot per depth, so the
+    numbers passed stay in the core's caches instead of a (sum k, q) array written and read
+    back (at eight local frames, 233 MB of new memory per call against a 260 MB binding).
+    The stored numbers may be float32 or float64: dot products in their precision, the rest
+    float64."""
     q = ct.shape[0]
-    width = max(np.diff(coupled_offsets).max(), np.diff(near_column_offsets).max(), 1)
-    most = max(rows.max(), 1)
-    for d in range(len(level_offsets) - 1):
+    n_levels = len(level_offsets) - 1
+    for d in range(min(top, n_levels)):
         lo, n = level_offsets[d], level_offsets[d + 1] - level_offsets[d]
         runs = min(threads, n)
         for t in prange(runs):
-            scratch = (np.empty(q * width, dtype=couplings.dtype),
-                       np.empty(q * most, dtype=interpolation.dtype), np.empty((most, q)),
-                       np.empty((most, q)), np.empty((most, q)))
+            scratch = _scratch(q, coupled_offsets, near_column_offsets, rows, couplings.dtype,
+                               interpolation.dtype)
             for i in range(lo + n * t // runs, lo + n * (t + 1) // runs):
-                _product_node(i, order, start, children, skeleton, rows, skeleton_offsets,
-                              pivot_offsets, pivots, interpolation_offsets, interpolation,
-                              coupled_offsets, coupled, coupling_offsets, couplings,
-                              near_column_offsets, near_columns, near_offsets, near, ct, split,
-                              vertex_used, face_used, passed, out, scratch)
+                u = passed[skeleton_offsets[i]:skeleton_offsets[i] + skeleton[i]]
+                if _product_node(i, u, order, start, children, skeleton, rows, pivot_offsets,
+                                 pivots, interpolation_offsets, interpolation,
+                                 coupled_offsets, coupled, coupling_offsets, couplings,
+                                 near_column_offsets, near_columns, near_offsets, near, ct,
+                                 split, vertex_used, face_used, out, scratch):
+                    values = scratch[2]
+                    for side in range(2):
+                        c = children[i, side]
+                        lo_c = 0 if side == 0 else skeleton[children[i, 0]]
+                        passed[skeleton_offsets[c]:skeleton_offsets[c] + skeleton[c]] = \
+                            values[lo_c:lo_c + skeleton[c]]
+    if top >= n_levels:
+        return
+    lo, n = level_offsets[top], level_offsets[top + 1] - level_offsets[top]
+    runs = min(threads, n)
+    widest = max(skeleton[lo:].max(), 1)
+    for t in prange(runs):
+        scratch = _scratch(q, coupled_offsets, near_column_offsets, rows, couplings.dtype,
+                           interpolation.dtype)
+        stack = np.empty(n_levels - top + 1, dtype=np.int64)
+        slots = np.empty((n_levels - top + 1, widest, q))
+        for root in range(lo + n * t // runs, lo + n * (t + 1) // runs):
+            slots[0, :skeleton[root]] = passed[skeleton_offsets[root]:
+                                               skeleton_offsets[root] + skeleton[root]]
+            stack[0] = root
+            depth = 1
+            while depth > 0:
+                depth -= 1
+                i = stack[depth]
+                if _product_node(i, slots[depth, :skeleton[i]], order, start, children,
+                                 skeleton, rows, pivot_offsets, pivots, interpolation_offsets,
+                                 interpolation, coupled_offsets, coupled, coupling_offsets,
+                                 couplings, near_column_offsets, near_columns, near_offsets,
+                                 near, ct, split, vertex_used, face_used, out, scratch):
+                    # the second child waits in this node's slot, the first goes next
+                    values = scratch[2]
+                    c0, c1 = children[i, 0], children[i, 1]
+                    k0 = skeleton[c0]
+                    slots[depth, :skeleton[c1]] = values[k0:k0 + skeleton[c1]]
+                    stack[depth] = c1
+                    slots[depth + 1, :k0] = values[:k0]
+                    stack[depth + 1] = c0
+                    depth += 2
+
+
+@nb.njit(cache=True, nogil=True)
+def _scratch(q, coupled_offsets, near_column_offsets, rows, stored, interpolated):
+    """One run's buffers: gathered coefficients, a node's skeleton values transposed, its
+    rows' values, and the indices 0, 1, ..."""
+    width = max(np.diff(coupled_offsets).max(), np.diff(near_column_offsets).max(), 1)
+    most = max(rows.max(), 1)
+    return (np.empty(q * width, dtype=stored), np.empty(q * most, dtype=interpolated),
+            np.empty((most, q)), np.arange(max(most, q)))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -66,24 +118,20 @@ def _segments(values, v0, n_rows, stride, cols, ct, split, vertex_used, face_use
               into):
     """into (n_rows, q) += the rows ``values[v0 + s stride:][:len(cols)]`` on the sorted
     binding columns ``cols`` times c: the vertex columns' segment against ``vertex_used``,
-    the face columns' against ``face_used``."""
-    gathered, _, part, _, _ = scratch
+    the face columns' against ``face_used``, each added into its columns of ``into``."""
+    gathered, _, _, identity = scratch
     m = np.searchsorted(cols, split)
     for used, a, b in ((vertex_used, 0, m), (face_used, m, len(cols))):
         if b == a or len(used) == 0:
             continue
-        block = part[:n_rows, :len(used)]
-        block[:] = 0.0
         _rows_dot(values, v0 + a, n_rows, stride, b - a,
-                  _gather(ct, used, cols[a:b], gathered), block)
-        for s in range(n_rows):
-            for j in range(len(used)):
-                into[s, used[j]] += block[s, j]
+                  _gather(ct, used, cols[a:b], gathered), into, identity, used)
 
 
 @nb.njit(cache=True, nogil=True, fastmath=True)
-def _rows_dot(values, v0, n_rows, stride, width, ct, into):
-    """into[s, a] += sum_j values[v0 + s stride + j] ct[a, j] for s < n_rows, j < width:
+def _rows_dot(values, v0, n_rows, stride, width, ct, into, rows_at, columns_at):
+    """into[rows_at[s], columns_at[a]] += sum_j values[v0 + s stride + j] ct[a, j] for
+    s < n_rows, j < width (each sum added where it goes: no block to clear and scatter):
     contiguous dot products, six columns of ct at a time against every row, then three,
     then one (a few columns stay in the core's first cache however wide ct is: three were
     20-38% faster on 1,000-column rows than all of ct against one row at a time, and six
@@ -115,12 +163,12 @@ def _rows_dot(values, v0, n_rows, stride, width, ct, into):
                 acc3 += x * r3[j]
                 acc4 += x * r4[j]
                 acc5 += x * r5[j]
-            into[s, a] += acc0
-            into[s, a + 1] += acc1
-            into[s, a + 2] += acc2
-            into[s, a + 3] += acc3
-            into[s, a + 4] += acc4
-            into[s, a + 5] += acc5
+            into[rows_at[s], columns_at[a]] += acc0
+            into[rows_at[s], columns_at[a + 1]] += acc1
+            into[rows_at[s], columns_at[a + 2]] += acc2
+            into[rows_at[s], columns_at[a + 3]] += acc3
+            into[rows_at[s], columns_at[a + 4]] += acc4
+            into[rows_at[s], columns_at[a + 5]] += acc5
         a += 6
     while a + 3 <= q:
         r0 = ct[a]
@@ -136,9 +184,9 @@ def _rows_dot(values, v0, n_rows, stride, width, ct, into):
                 acc0 += x * r0[j]
                 acc1 += x * r1[j]
                 acc2 += x * r2[j]
-            into[s, a] += acc0
-            into[s, a + 1] += acc1
-            into[s, a + 2] += acc2
+            into[rows_at[s], columns_at[a]] += acc0
+            into[rows_at[s], columns_at[a + 1]] += acc1
+            into[rows_at[s], columns_at[a + 2]] += acc2
         a += 3
     while a < q:
         row = ct[a]
@@ -147,19 +195,22 @@ def _rows_dot(values, v0, n_rows, stride, width, ct, into):
             acc = zero
             for j in range(width):
                 acc += seg[j] * row[j]
-            into[s, a] += acc
+            into[rows_at[s], columns_at[a]] += acc
         a += 1
 
 
 @nb.njit(cache=True, nogil=True)
-def _product_node(i, order, start, children, skeleton, rows, skeleton_offsets, pivot_offsets,
-                  pivots, interpolation_offsets, interpolation, coupled_offsets, coupled,
+def _product_node(i, u, order, start, children, skeleton, rows, pivot_offsets, pivots,
+                  interpolation_offsets, interpolation, coupled_offsets, coupled,
                   coupling_offsets, couplings, near_column_offsets, near_columns, near_offsets,
-                  near, ct, split, vertex_used, face_used, passed, out, scratch):
+                  near, ct, split, vertex_used, face_used, out, scratch):
+    """Node i, ``u`` (k, q) what its parent passed down: its couplings' share added into u,
+    then its rows' values (r, q) in ``scratch[2]``. An inner node returns True (its caller
+    passes the values on); a leaf adds its near part, writes its points' rows to ``out``
+    and returns False."""
     q = ct.shape[0]
-    _, skeleton_t, _, rest_buf, values_buf = scratch
+    _, skeleton_t, values_buf, identity = scratch
     k, r = skeleton[i], rows[i]
-    u = passed[skeleton_offsets[i]:skeleton_offsets[i] + k]
     # the couplings times the coefficients of the columns they meet
     cols = coupled[coupled_offsets[i]:coupled_offsets[i + 1]]
     _segments(couplings, coupling_offsets[i], k, len(cols), cols, ct, split, vertex_used,
@@ -175,22 +226,13 @@ def _product_node(i, order, start, children, skeleton, rows, skeleton_offsets, p
         for s in range(k):
             for a in range(q):
                 ut[a, s] = u[s, a]
-        rest = rest_buf[:r - k]
-        rest[:] = 0.0
-        _rows_dot(interpolation, interpolation_offsets[i], r - k, k, k, ut, rest)
-        for t in range(r - k):
+        for t in range(k, r):
             for a in range(q):
-                values[piv[k + t], a] = rest[t, a]
+                values[piv[t], a] = 0.0
+        _rows_dot(interpolation, interpolation_offsets[i], r - k, k, k, ut, values, piv[k:],
+                  identity)
     if children[i, 0] >= 0:
-        first = skeleton[children[i, 0]]
-        for side in range(2):
-            child = children[i, side]
-            into = passed[skeleton_offsets[child]:skeleton_offsets[child] + skeleton[child]]
-            lo = 0 if side == 0 else first
-            for s in range(skeleton[child]):
-                for a in range(q):
-                    into[s, a] += values[lo + s, a]
-        return
+        return True
     # a leaf: its near part, and its points' rows out
     near_cols = near_columns[near_column_offsets[i]:near_column_offsets[i + 1]]
     _segments(near, near_offsets[i], r, len(near_cols), near_cols, ct, split, vertex_used,
@@ -199,6 +241,7 @@ def _product_node(i, order, start, children, skeleton, rows, skeleton_offsets, p
         point = order[start[i] + p]
         for a in range(q):
             out[point, a] = values[p, a]
+    return False
 
 
 @nb.njit(cache=True)
