@@ -16,6 +16,8 @@ bench_bind.py), the size of Chen et al. 2023. Measured, in one run:
 - the first frame of a fresh float64 binding: in its own precision (the default, which
   follows numpy's convention) against a float32 product, which first converts the binding;
 - frames per second over a 100-frame batch (one call, frames batched into wide products);
+- the memory at the product's peak beyond its result (tracemalloc), for one local frame and
+  a batch of eight, dense and compressed;
 - the scene compressed at tolerance 1e-5 (flat blocks in float32 and float64, and the nested
   layout in float32): the product of its factors with one frame's coefficients, in GB/s of
   the factors read, against the floor over the same bytes and the dense product
@@ -32,6 +34,7 @@ import argparse
 import os
 import sys
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +92,25 @@ def frame_columns(rng, n_columns: int, n_vertices: int, k, dtype) -> np.ndarray:
     if k == "local":
         C[10 * n_vertices:, :9] = 0.0
     return C
+
+
+def memory_beyond_result(fn) -> tuple[float, float]:
+    """(MiB at the peak of ``fn()`` beyond the array it returns, that array's MiB), as
+    tracemalloc counts numpy's allocations (a compiled kernel's own scratch, a few MB, is
+    not counted)."""
+    tracemalloc.start()
+    try:
+        out = fn()
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return (peak - out.nbytes) / 2**20, out.nbytes / 2**20
+
+
+def local_batch(rng, n_columns: int, n_vertices: int, frames: int) -> np.ndarray:
+    """Coefficients of a batch of local frames side by side, (n_columns, 12 frames)."""
+    return np.hstack([frame_columns(rng, n_columns, n_vertices, "local", np.float64)
+                      for _ in range(frames)])
 
 
 def one_pass_or_two(data, C, width: int, repeat: int) -> tuple[float, float]:
@@ -218,6 +240,13 @@ def main(argv=None) -> int:
               f"({fq_time / products['float32', k]:.2f} x the float32 product)")
     binding64 = None                                      # free it before the batches
 
+    line = []
+    for n in (1, 8):
+        C = local_batch(rng, B, len(v), n)
+        extra, result = memory_beyond_result(lambda c=C: binding.product(c, np.float32))
+        line.append(f"{n} local frame{'s' * (n > 1)} {extra:5.1f} MiB over a {result:5.1f} MiB "
+                    "result")
+    print("memory at the float32 product's peak: " + ", ".join(line))
     t_batch = best_of(lambda: deform(binding, frames, **kw), 1)
     print(f"deform, {args.frames}-frame batch, local + bulge, float32  {t_batch:8.2f} s = "
           f"{t_batch / args.frames * 1e3:.2f} ms/frame, {args.frames / t_batch:.1f} frames/s "
@@ -274,6 +303,13 @@ def compressed_lines(v, f, pts, dense: dict, repeat: int) -> None:
                   f"{size / 1e9 / t_floor:5.1f} GB/s ({t_floor * 1e3:6.2f} ms)  ratio "
                   f"{t_prod / t_floor:4.2f}  ({t_prod / dense[dense_key]:.2f} x the dense "
                   f"{dense_key[0]} product)")
+        line = []
+        for frames in (1, 8):
+            C = local_batch(rng, b.n_columns, len(v), frames)
+            extra, result = memory_beyond_result(lambda c=C, b=b, d=dtype: b.product(c, d))
+            line.append(f"{frames} local frame{'s' * (frames > 1)} {extra:5.1f} MiB over a "
+                        f"{result:5.1f} MiB result")
+        print("    memory at the product's peak: " + ", ".join(line))
         b = flat = None                                  # free both before the next
 
 

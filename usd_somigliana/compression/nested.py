@@ -130,16 +130,18 @@ class NestedLayout:
         return {"near": int(self.near.size), "interpolation": int(self.interpolation.size),
                 "couplings": int(self.couplings.size)}
 
-    def product(self, c: np.ndarray, split: int | None = None) -> np.ndarray:
-        """(N, k) float64: the stored rows times ``c`` (B, k). ``split``: the first face
-        column (nv V), where the columns of c that are zero on the face columns (a local
-        frame's 9 of 12) or on the vertex columns are skipped; None: no split."""
+    def product(self, c: np.ndarray, split: int | None = None,
+                dtype=np.float64) -> np.ndarray:
+        """(N, k) in ``dtype`` (float32 or float64): the stored rows times ``c`` (B, k), each
+        point's values rounded once as they are written. ``split``: the first face column
+        (nv V), where the columns of c that are zero on the face columns (a local frame's 9
+        of 12) or on the vertex columns are skipped; None: no split."""
         c = np.ascontiguousarray(c, dtype=np.float64)
         if c.ndim != 2 or c.shape[0] != self.width:
             raise ValueError(f"c must be ({self.width}, k); got shape {c.shape}")
         t = self.tree
         split = self.width if split is None else int(split)
-        out = np.zeros((self.n_points, c.shape[1]))
+        out = np.empty((self.n_points, c.shape[1]), dtype=np.dtype(dtype))
         if self.n_points == 0:
             return out
         skeleton_offsets = np.concatenate([[0], np.cumsum(self.skeleton)]).astype(np.int64)

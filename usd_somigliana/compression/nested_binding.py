@@ -133,11 +133,11 @@ class NestedBinding:
     def product(self, coefficients: np.ndarray, dtype) -> np.ndarray:
         """The rows times coefficients, (N, B) @ (B, k) -> (N, k) in ``dtype``: one pass down
         the tree (:func:`usd_somigliana.kernels.nested.nested_product`), sums of the stored
-        precision's dot products in float64."""
+        precision's dot products in float64, written in ``dtype`` (no float64 copy of the
+        result: a float32 batch of eight local frames held twice its result before)."""
         nv, _ = kind_entry(self.kind).field_counts(3)
-        out = self.layout.product(np.asarray(coefficients, dtype=np.float64),
-                                  split=nv * self.cage.n_vertices)
-        return out if np.dtype(dtype) == out.dtype else out.astype(dtype)
+        return self.layout.product(np.asarray(coefficients, dtype=np.float64),
+                                   split=nv * self.cage.n_vertices, dtype=dtype)
 
     def dense_rows(self) -> np.ndarray:
         """(N, B) float64: the rows the layout holds (for checks; allocates N B numbers)."""
