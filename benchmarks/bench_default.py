@@ -20,7 +20,7 @@ stored; per scene the default's time and size over the dense bind's. Then, with
 level (seconds per point, measured and as the budget's judgement predicts it from its first
 tenth), the whole after the set up over the judged leaf level (the factor the build's
 budget extrapolates by) against the model of estimate.py
-(``NESTED_LEAF_SECONDS``, ``compression.level_factor``).
+(``estimate.nested_build_seconds``, ``compression.level_factor``).
 
 The machine is shared and noisy: compare within a run, run it twice.
 Run: python benchmarks/bench_default.py [--scenes beast:1:1,horse:0:0]
@@ -107,7 +107,7 @@ def calibrate(scene: str) -> dict:
     import usd_somigliana as us
     from usd_somigliana import compression
     from usd_somigliana.coordinates import prepare_points
-    from usd_somigliana.estimate import NESTED_LEAF_SECONDS, NESTED_SETUP_SECONDS
+    from usd_somigliana.estimate import NESTED_SETUP_SECONDS, nested_build_seconds
     from usd_somigliana.kinds import kind
 
     asset, ms, cs = scene.split(":")
@@ -123,7 +123,7 @@ def calibrate(scene: str) -> dict:
             "judged_per_point": timings["judged_leaves"] / n,
             "factor": after / timings["judged_leaves"], "model_factor":
             compression.level_factor(n, len(f)), "model_total":
-            n * (NESTED_SETUP_SECONDS + NESTED_LEAF_SECONDS * compression.level_factor(n, len(f))),
+            n * NESTED_SETUP_SECONDS + nested_build_seconds(n, len(f)),
             "ratio": binding.ratio if binding is not None else None}
 
 

@@ -194,7 +194,8 @@ def _instant_nested_estimate(monkeypatch):
     dense bind's time (and its own first leaves judge it)."""
     from usd_somigliana import estimate
 
-    for name in ("NESTED_LEAF_SECONDS", "NESTED_SETUP_SECONDS", "STORE_BYTE_SECONDS"):
+    for name in ("NESTED_LEAF_SECONDS", "NESTED_LEAF_FACE_SECONDS", "NESTED_SETUP_SECONDS",
+                 "STORE_BYTE_SECONDS"):
         monkeypatch.setattr(estimate, name, 1e-18)
     monkeypatch.setitem(estimate.PROBE_COLUMN_SECONDS, "somigliana", 1e-18)
 

@@ -24,8 +24,9 @@ machine (2 cores, 24 GiB) through ``usd_somigliana.usd.bind_file`` in a warm pro
   is stored, the probe coefficients, and each thread's leaf working set.
 
 - nested (Somigliana coordinates, at least :data:`NESTED_MIN_POINTS` points): a set up per
-  point, the leaf level's time per point times
-  :func:`usd_somigliana.compression.level_factor`, the probe coefficients and the file's
+  point, the leaf level's time per point (more where the faces are many against the
+  points) times :func:`usd_somigliana.compression.level_factor`, the probe coefficients and
+  the file's
   write; within :data:`NESTED_SLACK` of the dense bind, the bind tries it first
   (``BindEstimate.nested``), racing the dense bind, which it times on a sample of the
   points in the same run; its size and peak taken as the flat blocks'.
@@ -160,12 +161,16 @@ LEAF_WORKING = 2.0
 NEAR_SURFACE = 3.5
 
 #: A nested build's leaf level, seconds per point: the sub-cage kernel on each leaf's near
-#: and shaping faces and the leaves' skeletons. Measured 14-38 us on the shared assets in
-#: their own cages and subdivided once (15,002-193,934 points, 98-864 faces); the whole
-#: build is its set up plus this times :func:`usd_somigliana.compression.level_factor`
-#: (``benchmarks/bench_default.py --calibrate`` prints both): 0.55-1.51x the builds
-#: measured (the armadillo in its cage subdivided once, 864 faces, the 0.55x).
-NESTED_LEAF_SECONDS = 2.0e-5
+#: and shaping faces and the leaves' skeletons, NESTED_LEAF_SECONDS + NESTED_LEAF_FACE_SECONDS
+#: x F / sqrt(N) (the more faces against the points, the more of them near and shaping a
+#: leaf). Fitted on the means of two runs on the shared assets in their own cages and
+#: subdivided once (15,002-193,934 points, 98-864 faces, F / sqrt(N) 0.45-3.5, leaves of
+#: at most 64 points): measured 10-46 us, the fit 0.89-1.23x the means; the whole build is
+#: its set up plus this times :func:`usd_somigliana.compression.level_factor`
+#: (``benchmarks/bench_default.py --calibrate`` prints both), the two fits 0.94-1.14x the
+#: builds' means where one constant 20 us had been 0.77-1.94x.
+NESTED_LEAF_SECONDS = 6.1e-6
+NESTED_LEAF_FACE_SECONDS = 9.3e-6
 
 #: A nested build's set up per point (the tree, its far sets, the check's exact rows),
 #: besides the probe coefficients (PROBE_COLUMN_SECONDS): measured 1.9-5.0 us.
@@ -174,6 +179,17 @@ NESTED_SETUP_SECONDS = 4e-6
 #: Fewer points than this are never bound in the nested layout by default: its tree is a
 #: few levels, and no such nested bind measured came near the dense one's time.
 NESTED_MIN_POINTS = 4096
+
+
+
+def nested_build_seconds(n_points: int, n_faces: int) -> float:
+    """The estimated seconds of a nested build after its set up: its leaf level
+    (:data:`NESTED_LEAF_SECONDS`, :data:`NESTED_LEAF_FACE_SECONDS`) times the level factor
+    of :func:`usd_somigliana.compression.level_factor`."""
+    faces_per_root = n_faces / max(1.0, float(n_points)) ** 0.5
+    leaf = NESTED_LEAF_SECONDS + NESTED_LEAF_FACE_SECONDS * faces_per_root
+    return n_points * leaf * level_factor(n_points, n_faces)
+
 
 # --- the decision ------------------------------------------------------------------------
 
@@ -195,7 +211,7 @@ SLOW_COMPRESSION = "only where the dense bind would not fit in the free memory"
 ESTIMATE_SLACK = 2.0
 
 #: A Somigliana bind with a tolerance tries the nested layout (docs/theory.md section 9)
-#: where its estimate (NESTED_LEAF_SECONDS) is within this factor of the dense bind's, the
+#: where its estimate (:func:`nested_build_seconds`) is within this factor of the dense bind's, the
 #: estimate's error (above); the build itself then decides on its first leaves, and gives
 #: up where they do not predict a bind well within the dense estimate
 #: (:func:`usd_somigliana.compression.compress_nested`, ``budget=``; the headroom is
@@ -438,7 +454,7 @@ def _one_prim(entry, n: int, V: int, F: int, tolerance, min_ratio, plan,
     if entry.name != "somigliana" or n < NESTED_MIN_POINTS:
         return flat
     nested = (PROBE_COLUMN_SECONDS[entry.name] * width + stored * STORE_BYTE_SECONDS
-              + n * (NESTED_SETUP_SECONDS + NESTED_LEAF_SECONDS * level_factor(n, F))) * speed
+              + n * NESTED_SETUP_SECONDS + nested_build_seconds(n, F)) * speed
     if nested > NESTED_SLACK * dense_seconds and not only_compressed:
         return dataclasses.replace(flat, nested_seconds=nested)
     # the nested layout's size and peak taken as the flat blocks' (it measured 0.9-3x

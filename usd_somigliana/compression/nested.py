@@ -40,6 +40,13 @@ from .tree import Interactions, PointTree, interactions, point_tree, triangle_di
 #: far from its parent to shape its skeleton (see :func:`reference_build`).
 CELL_FACES = 32
 
+#: Points per leaf at most (the tree halves a node until it holds no more). Measured on the
+#: shared assets in their cages subdivided once (60,002-193,934 points in 392-864 faces,
+#: one process per build, bench_scale's products): 64 against 32 stored files within 0.5%
+#: of the size, bound 13-24% faster, and multiplied single frames up to 30% faster (fewer
+#: nodes, longer rows); 128 stored files 1-5% larger.
+NESTED_LEAF_POINTS = 64
+
 #: Subtrees per thread in the product (see :func:`usd_somigliana.kernels.nested.nested_product`):
 #: enough that the runs' shares even out where subtrees differ in size.
 SUBTREES = 8
@@ -273,7 +280,7 @@ def sketched_interpolative(A: np.ndarray, cut: float) -> tuple[np.ndarray, np.nd
 
 
 def reference_build(entry, cage, geometry, points: np.ndarray, tolerance: float,
-                    truncation: float, weights: np.ndarray, *, leaf: int = 32,
+                    truncation: float, weights: np.ndarray, *, leaf: int = NESTED_LEAF_POINTS,
                     eta: float = 1.0, all_far: bool = False, counter: list | None = None
                     ) -> NestedLayout:
     """The nested layout of ``points`` (N, 3) in ``cage``, node by node in Python.

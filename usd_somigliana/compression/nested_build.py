@@ -33,6 +33,7 @@ from .nested import (
     ANCESTORS,
     CELL_FACES,
     MIN_CELLS,
+    NESTED_LEAF_POINTS,
     PARTS,
     NestedLayout,
     assemble,
@@ -54,10 +55,11 @@ _DISTANCE_NODES = 2048
 #: LEVEL_BASE + LEVEL_SLOPE x F / sqrt(N) (:func:`level_factor`): the more faces against
 #: the points, the more the levels above the leaves compute. Fitted (least squares, on the
 #: means of two runs) on the shared assets in their own cages and subdivided once with
-#: them (15,002-193,934 points in 98-864 faces, F / sqrt(N) 0.45-3.5): measured 3.8-9.9,
-#: the fit -11% .. +17% of the means, a run 20% off its scene's mean at most
-#: (``python benchmarks/bench_default.py --calibrate`` prints both per scene).
-LEVEL_BASE, LEVEL_SLOPE = 3.5, 1.6
+#: them (15,002-193,934 points in 98-864 faces, F / sqrt(N) 0.45-3.5; leaves of at most
+#: :data:`.nested.NESTED_LEAF_POINTS`): measured 3.6-6.2, the fit 0.88-1.08x the means
+#: (``python benchmarks/bench_default.py --calibrate`` prints both per scene). With leaves
+#: of 32 points it had measured 3.8-9.9 (3.5 + 1.6 F / sqrt(N)).
+LEVEL_BASE, LEVEL_SLOPE = 3.5, 0.73
 
 
 def level_factor(n_points: int, n_faces: int) -> float:
@@ -139,9 +141,10 @@ class _Sets:
 
 
 def build(entry, cage, geometry, points: np.ndarray, tolerance: float, truncation: float,
-          weights: np.ndarray, *, leaf: int = 32, eta: float = ETA, counter: list | None = None,
-          progress=None, dtype=np.float64, budget: float | None = None,
-          timings: dict | None = None, map_subtrees=None) -> NestedLayout:
+          weights: np.ndarray, *, leaf: int = NESTED_LEAF_POINTS, eta: float = ETA,
+          counter: list | None = None, progress=None, dtype=np.float64,
+          budget: float | None = None, timings: dict | None = None,
+          map_subtrees=None) -> NestedLayout:
     """The nested layout of ``points`` (N, 3) in ``cage``, as
     :func:`.nested.reference_build` defines it, a level at a time in compiled calls.
 
@@ -248,7 +251,7 @@ SUBTREE_DEPTH = 4
 
 def build_subtree(kind_name: str, cage_points: np.ndarray, cage_faces: np.ndarray,
                   points: np.ndarray, tolerance: float, truncation: float,
-                  weights: np.ndarray, dtype: str, root: int, leaf: int = 32,
+                  weights: np.ndarray, dtype: str, root: int, leaf: int = NESTED_LEAF_POINTS,
                   eta: float = ETA) -> dict:
     """Build the subtree under node ``root`` elsewhere (a task on a cluster; see
     :func:`build`, ``map_subtrees``): node -> its parts, skeleton size, rows and skeleton
