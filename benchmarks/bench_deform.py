@@ -107,10 +107,17 @@ def memory_beyond_result(fn) -> tuple[float, float]:
     return (peak - out.nbytes) / 2**20, out.nbytes / 2**20
 
 
-def local_batch(rng, n_columns: int, n_vertices: int, frames: int) -> np.ndarray:
-    """Coefficients of a batch of local frames side by side, (n_columns, 12 frames)."""
-    return np.hstack([frame_columns(rng, n_columns, n_vertices, "local", np.float64)
-                      for _ in range(frames)])
+def memory_line(rng, n_columns: int, n_vertices: int, product) -> str:
+    """The memory at the peak of ``product(C)`` beyond its result, for one local frame's
+    coefficients C and a batch of eight side by side (:func:`memory_beyond_result`)."""
+    line = []
+    for frames in (1, 8):
+        C = np.hstack([frame_columns(rng, n_columns, n_vertices, "local", np.float64)
+                       for _ in range(frames)])
+        extra, result = memory_beyond_result(lambda c=C: product(c))
+        line.append(f"{frames} local frame{'s' * (frames > 1)} {extra:5.1f} MiB over a "
+                    f"{result:5.1f} MiB result")
+    return ", ".join(line)
 
 
 def one_pass_or_two(data, C, width: int, repeat: int) -> tuple[float, float]:
@@ -240,13 +247,8 @@ def main(argv=None) -> int:
               f"({fq_time / products['float32', k]:.2f} x the float32 product)")
     binding64 = None                                      # free it before the batches
 
-    line = []
-    for n in (1, 8):
-        C = local_batch(rng, B, len(v), n)
-        extra, result = memory_beyond_result(lambda c=C: binding.product(c, np.float32))
-        line.append(f"{n} local frame{'s' * (n > 1)} {extra:5.1f} MiB over a {result:5.1f} MiB "
-                    "result")
-    print("memory at the float32 product's peak: " + ", ".join(line))
+    print("memory at the float32 product's peak: "
+          + memory_line(rng, B, len(v), lambda c: binding.product(c, np.float32)))
     t_batch = best_of(lambda: deform(binding, frames, **kw), 1)
     print(f"deform, {args.frames}-frame batch, local + bulge, float32  {t_batch:8.2f} s = "
           f"{t_batch / args.frames * 1e3:.2f} ms/frame, {args.frames / t_batch:.1f} frames/s "
@@ -303,13 +305,8 @@ def compressed_lines(v, f, pts, dense: dict, repeat: int) -> None:
                   f"{size / 1e9 / t_floor:5.1f} GB/s ({t_floor * 1e3:6.2f} ms)  ratio "
                   f"{t_prod / t_floor:4.2f}  ({t_prod / dense[dense_key]:.2f} x the dense "
                   f"{dense_key[0]} product)")
-        line = []
-        for frames in (1, 8):
-            C = local_batch(rng, b.n_columns, len(v), frames)
-            extra, result = memory_beyond_result(lambda c=C, b=b, d=dtype: b.product(c, d))
-            line.append(f"{frames} local frame{'s' * (frames > 1)} {extra:5.1f} MiB over a "
-                        f"{result:5.1f} MiB result")
-        print("    memory at the product's peak: " + ", ".join(line))
+        print("    memory at the product's peak: "
+              + memory_line(rng, b.n_columns, len(v), lambda c, b=b, d=dtype: b.product(c, d)))
         b = flat = None                                  # free both before the next
 
 

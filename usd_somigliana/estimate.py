@@ -26,8 +26,7 @@ machine (2 cores, 24 GiB) through ``usd_somigliana.usd.bind_file`` in a warm pro
 - nested (Somigliana coordinates, at least :data:`NESTED_MIN_POINTS` points): a set up per
   point, the leaf level's time per point (more where the faces are many against the
   points) times :func:`usd_somigliana.compression.level_factor`, the probe coefficients and
-  the file's
-  write; within :data:`NESTED_SLACK` of the dense bind, the bind tries it first
+  the file's write; within :data:`NESTED_SLACK` of the dense bind, the bind tries it first
   (``BindEstimate.nested``), racing the dense bind, which it times on a sample of the
   points in the same run; its size and peak taken as the flat blocks'.
 
@@ -181,7 +180,6 @@ NESTED_SETUP_SECONDS = 4e-6
 NESTED_MIN_POINTS = 4096
 
 
-
 def nested_build_seconds(n_points: int, n_faces: int) -> float:
     """The estimated seconds of a nested build after its set up: its leaf level
     (:data:`NESTED_LEAF_SECONDS`, :data:`NESTED_LEAF_FACE_SECONDS`) times the level factor
@@ -211,8 +209,8 @@ SLOW_COMPRESSION = "only where the dense bind would not fit in the free memory"
 ESTIMATE_SLACK = 2.0
 
 #: A Somigliana bind with a tolerance tries the nested layout (docs/theory.md section 9)
-#: where its estimate (:func:`nested_build_seconds`) is within this factor of the dense bind's, the
-#: estimate's error (above); the build itself then decides on its first leaves, and gives
+#: where its estimate (:func:`nested_build_seconds`) is within this factor of the dense
+#: bind's, the estimate's error (above); the build itself then decides on its first leaves, and gives
 #: up where they do not predict a bind well within the dense estimate
 #: (:func:`usd_somigliana.compression.compress_nested`, ``budget=``; the headroom is
 #: ``compression.nested_build.HEADROOM``). Where it gives up the prim is stored dense;

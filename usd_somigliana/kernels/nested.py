@@ -35,12 +35,13 @@ def nested_product(level_offsets, order, start, children, skeleton, rows, skelet
     float64."""
     q = ct.shape[0]
     n_levels = len(level_offsets) - 1
+    width = max(np.diff(coupled_offsets).max(), np.diff(near_column_offsets).max(), 1)
+    most = max(rows.max(), 1)
     for d in range(min(top, n_levels)):
         lo, n = level_offsets[d], level_offsets[d + 1] - level_offsets[d]
         runs = min(threads, n)
         for t in prange(runs):
-            scratch = _scratch(q, coupled_offsets, near_column_offsets, rows, couplings.dtype,
-                               interpolation.dtype)
+            scratch = _scratch(q, width, most, couplings.dtype, interpolation.dtype)
             for i in range(lo + n * t // runs, lo + n * (t + 1) // runs):
                 u = passed[skeleton_offsets[i]:skeleton_offsets[i] + skeleton[i]]
                 if _product_node(i, u, order, start, children, skeleton, rows, pivot_offsets,
@@ -60,8 +61,7 @@ def nested_product(level_offsets, order, start, children, skeleton, rows, skelet
     runs = min(threads, n)
     widest = max(skeleton[lo:].max(), 1)
     for t in prange(runs):
-        scratch = _scratch(q, coupled_offsets, near_column_offsets, rows, couplings.dtype,
-                           interpolation.dtype)
+        scratch = _scratch(q, width, most, couplings.dtype, interpolation.dtype)
         stack = np.empty(n_levels - top + 1, dtype=np.int64)
         slots = np.empty((n_levels - top + 1, widest, q))
         for root in range(lo + n * t // runs, lo + n * (t + 1) // runs):
@@ -89,11 +89,10 @@ def nested_product(level_offsets, order, start, children, skeleton, rows, skelet
 
 
 @nb.njit(cache=True, nogil=True)
-def _scratch(q, coupled_offsets, near_column_offsets, rows, stored, interpolated):
-    """One run's buffers: gathered coefficients, a node's skeleton values transposed, its
-    rows' values, and the indices 0, 1, ..."""
-    width = max(np.diff(coupled_offsets).max(), np.diff(near_column_offsets).max(), 1)
-    most = max(rows.max(), 1)
+def _scratch(q, width, most, stored, interpolated):
+    """One run's buffers (``width`` the widest node's columns, ``most`` its most rows):
+    gathered coefficients, a node's skeleton values transposed, its rows' values, and the
+    indices 0, 1, ..."""
     return (np.empty(q * width, dtype=stored), np.empty(q * most, dtype=interpolated),
             np.empty((most, q)), np.arange(max(most, q)))
 
