@@ -171,6 +171,32 @@ def test_sketched_skeletons_interpolate_within_their_cut(n):
     np.testing.assert_array_equal(again[0], pivots)      # the same sketch every time
 
 
+@pytest.mark.parametrize("n", [150, 3000])
+def test_a_skeleton_from_a_nodes_columns_is_the_one_from_their_copy(n):
+    """The build takes a node's skeleton from its rows' far columns in place
+    (:func:`.nested.columns_interpolative`, the columns scaled as they are read), its near
+    block and couplings gathered in their dtype (``kernels.nested.gathered``): the same
+    numbers, to the bit, as copying the columns out first, sketched (3,000 columns) or not
+    (150)."""
+    from usd_somigliana.kernels.nested import gathered
+
+    rng = np.random.default_rng(5)
+    r = 60
+    values = (rng.standard_normal((r, 8)) @ rng.standard_normal((8, n + 40))
+              + 1e-12 * rng.standard_normal((r, n + 40)))
+    columns = np.sort(rng.choice(n + 40, n, replace=False))
+    scale = rng.uniform(0.5, 2.0, n)
+    copied = nested.sketched_interpolative(values[:, columns] * scale, 1e-7)
+    in_place = nested.columns_interpolative(values, columns, scale, 1e-7)
+    for a, b in zip(copied, in_place, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert 8 <= in_place[1].shape[1] < r
+    rows = rng.permutation(r)[:17]
+    for dtype in (np.float32, np.float64):
+        out = gathered(values, rows, columns, np.empty((17, n), dtype))
+        np.testing.assert_array_equal(out, values[rows][:, columns].astype(dtype))
+
+
 #: A float32 layout's product against its float64 one, relative to the largest value: the
 #: rounding of every stored number and of the dot products' sums (measured 1.7e-7 to 2.2e-7).
 FLOAT32_RTOL = 2e-6

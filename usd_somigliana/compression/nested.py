@@ -250,33 +250,62 @@ SKETCH_CUT = 0.4
 SKETCH_ROWS = 48
 
 
-def _sketch(A: np.ndarray, width: int) -> np.ndarray:
-    """(r, width): A's rows through a subsampled randomized cosine transform (random signs
-    per column, an orthonormal DCT along the rows, ``width`` of its n frequencies, scaled
-    by sqrt(n / width)), which keeps the rows' inner products on average. The signs and
-    frequencies are drawn from a generator seeded by A's shape: the same A gives the same
-    sketch on every machine."""
+def _sketch_draws(r: int, n: int, width: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """(m, signs (n,), keep (width,)): the transform's padded length and the random signs
+    and kept frequencies of :func:`_sketched_columns`, drawn from a generator seeded by the shape:
+    the same rows give the same sketch on every machine."""
     import scipy.fft as sf
 
-    r, n = A.shape
     m = sf.next_fast_len(n, real=True)          # zero padding: a fast length, the same norms
     rng = np.random.default_rng((n, r, 20231))
     signs = rng.integers(0, 2, n) * 2.0 - 1.0
     keep = np.sort(rng.choice(m, width, replace=False))
-    padded = np.zeros((r, m))
-    padded[:, :n] = A * signs
-    return sf.dct(padded, axis=1, norm="ortho", workers=1)[:, keep] * np.sqrt(m / width)
+    return m, signs, keep
+
+
+def _sketched_columns(values: np.ndarray, columns: np.ndarray, scale: np.ndarray,
+                      width: int) -> np.ndarray:
+    """(r, width): the rows ``values[:, columns] * scale`` (r, n) through a subsampled
+    randomized cosine transform (random signs per column, an orthonormal DCT along the
+    rows, ``width`` of its frequencies, scaled by sqrt(m / width)), which keeps the rows'
+    inner products on average. The weighted columns are written straight into the
+    transform's padded rows, transformed in place."""
+    import scipy.fft as sf
+
+    from ..kernels.nested import scaled_columns
+
+    r, n = values.shape[0], len(columns)
+    m, signs, keep = _sketch_draws(r, n, width)
+    padded = scaled_columns(values, columns, scale * signs, np.empty((r, m)))
+    padded = sf.dct(padded, axis=1, norm="ortho", workers=1, overwrite_x=True)
+    sketch = padded[:, keep]
+    sketch *= np.sqrt(m / width)
+    return sketch
 
 
 def sketched_interpolative(A: np.ndarray, cut: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`interpolative` of A (r, n) through :func:`_sketch` of its columns when it is
-    wide (n more than twice the sketch's width) and tall (:data:`SKETCH_ROWS`), cut at :data:`SKETCH_CUT` ``x cut``: the
-    QR costs O(r^2 width) in place of O(r^2 n), after a transform of O(r n log n)."""
-    r, n = A.shape
+    """:func:`interpolative` of A (r, n) through :func:`_sketched_columns` of its columns when it is
+    wide (n more than twice the sketch's width) and tall (:data:`SKETCH_ROWS`), cut at
+    :data:`SKETCH_CUT` ``x cut``: the QR costs O(r^2 width) in place of O(r^2 n), after a
+    transform of O(r n log n)."""
+    A = np.ascontiguousarray(A, dtype=np.float64)
+    n = A.shape[1]
+    return columns_interpolative(A, np.arange(n), np.ones(n), cut)
+
+
+def columns_interpolative(values: np.ndarray, columns: np.ndarray, scale: np.ndarray,
+                          cut: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sketched_interpolative` of ``values[:, columns] * scale`` (values (r, W)
+    float64 C-contiguous, columns (n,) int64, scale (n,) float64), those columns never
+    copied out of ``values`` on their own: a build node's skeleton from its rows' far
+    columns, the same numbers to the bit."""
+    from ..kernels.nested import scaled_columns
+
+    r, n = values.shape[0], len(columns)
     width = SKETCH_FACTOR * r + SKETCH_EXTRA
     if n <= 2 * width or r < SKETCH_ROWS:
-        return interpolative(A, cut)
-    return interpolative(_sketch(A, width), SKETCH_CUT * cut)
+        return interpolative(scaled_columns(values, columns, scale, np.empty((r, n))), cut)
+    return interpolative(_sketched_columns(values, columns, scale, width), SKETCH_CUT * cut)
 
 
 def reference_build(entry, cage, geometry, points: np.ndarray, tolerance: float,

@@ -37,6 +37,7 @@ from .nested import (
     PARTS,
     NestedLayout,
     assemble,
+    columns_interpolative,
     sketched_interpolative,
 )
 from .threads import one_blas_thread, product_pool
@@ -398,7 +399,14 @@ def _load_kernels(cage, geometry, points, buffer) -> None:
     need[0, 0] = True
     for *_, values, _share in _rows_in_calls(cage, geometry, points[:1], np.zeros(1, np.int64),
                                              [np.zeros(1, np.int64)], need, None, buffer):
-        sketched_interpolative(np.vstack([values[0], values[0] + 1.0]), 0.0)
+        from ..kernels.nested import gathered
+
+        two = np.vstack([values[0], values[0] + 1.0])
+        sketched_interpolative(two, 0.0)
+        columns_interpolative(two, np.arange(two.shape[1]), np.ones(two.shape[1]), 0.0)
+        for dtype in (np.float32, np.float64):
+            gathered(two, np.arange(2), np.arange(two.shape[1]),
+                     np.empty((2, two.shape[1]), dtype))
 
 
 def _rows_in_calls(cage, geometry, points, level, row_sets, need, counter, buffer):
@@ -456,32 +464,38 @@ class _State:
 
     def node(self, i, rows, verts, faces, values, sets: _Sets, weights, cut):
         """Node i's pivots, interpolation, couplings (and near block at a leaf) from its
-        ``values`` (r, 10 n_v + 7 n_f) on the sub-cage of ``verts`` and ``faces``."""
+        ``values`` (r, 10 n_v + 7 n_f) on the sub-cage of ``verts`` and ``faces``: each
+        part gathered from ``values`` in one compiled pass, in its storage dtype."""
+        from ..kernels.nested import gathered
+
         V = sets.cage.n_vertices
         column = np.concatenate([(10 * verts[:, None] + np.arange(10)).ravel(),
                                  (10 * V + 7 * faces[:, None] + np.arange(7)).ravel()])
 
         def per_column(vertex_flags, face_flags):
-            return np.concatenate([np.repeat(vertex_flags[verts], 10),
-                                   np.repeat(face_flags[faces], 7)])
+            return np.flatnonzero(np.concatenate([np.repeat(vertex_flags[verts], 10),
+                                                  np.repeat(face_flags[faces], 7)]))
 
         p = self.parts
         if self.tree.children[i, 0] < 0:
             near = per_column(~sets.far_vertex[i], ~sets.far[i])
             p["near_columns"][i] = column[near]
-            p["near"][i] = values[:, near].astype(self.dtype)
+            p["near"][i] = gathered(values, np.arange(len(rows)), near,
+                                    np.empty((len(rows), len(near)), self.dtype))
         else:
             p["near_columns"][i], p["near"][i] = np.zeros(0, np.int64), np.zeros((0, 0))
         coupled = per_column(sets.new_vertices[i], sets.new_faces[i])
         far = per_column(sets.far_vertex[i], sets.far[i])
-        if far.any():
-            pivots, T = sketched_interpolative(values[:, far] * weights[column[far]], cut)
+        if len(far):
+            pivots, T = columns_interpolative(values, far, weights[column[far]], cut)
         else:                                            # nothing far yet: every row kept
             pivots, T = np.arange(len(rows)), np.zeros((0, len(rows)))
         k = T.shape[1]
-        p["pivots"][i], p["interpolation"][i] = pivots.astype(np.int64), T
+        pivots = pivots.astype(np.int64)
+        p["pivots"][i], p["interpolation"][i] = pivots, T
         p["coupled"][i] = column[coupled]
-        p["couplings"][i] = values[pivots[:k]][:, coupled].astype(self.dtype)
+        p["couplings"][i] = gathered(values, pivots[:k], coupled,
+                                     np.empty((k, len(coupled)), self.dtype))
         self.skeleton[i], self.rows[i] = k, len(rows)
         self.skeleton_points[i] = rows[pivots[:k]]
 

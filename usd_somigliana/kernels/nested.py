@@ -243,6 +243,35 @@ def _product_node(i, u, order, start, children, skeleton, rows, pivot_offsets, p
     return False
 
 
+@nb.njit(cache=True, nogil=True)
+def scaled_columns(values, columns, scale, out):
+    """out (r, m) float64: ``out[i, j] = values[i, columns[j]] scale[j]`` for j < len(columns),
+    zeros after (a transform's padding): a build node's weighted far columns in one pass
+    over its rows, with no copy between (the mask, the weights and the padding were three
+    passes of numpy, each an array as large as the rows)."""
+    n = len(columns)
+    for i in range(values.shape[0]):
+        row = values[i]
+        dst = out[i]
+        for j in range(n):
+            dst[j] = row[columns[j]] * scale[j]
+        for j in range(n, out.shape[1]):
+            dst[j] = 0.0
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def gathered(values, rows, columns, out):
+    """out (len(rows), len(columns)) = values[rows][:, columns], rounded to out's dtype as
+    it is written (one pass: a build node's near block and couplings)."""
+    for a in range(len(rows)):
+        row = values[rows[a]]
+        dst = out[a]
+        for b in range(len(columns)):
+            dst[b] = row[columns[b]]
+    return out
+
+
 @nb.njit(cache=True)
 def sub_meshes(cage_faces, face_edges, n_vertices, n_edges, face_offsets, faces):
     """Per task (the sorted faces ``faces[face_offsets[t]:face_offsets[t + 1]]``) the sorted
