@@ -115,6 +115,7 @@ def main() -> int:
     extent = float(np.ptp(v, axis=0).max())
     us.somigliana_coordinates(v, f, x[:3000], tolerance=args.tolerance,   # compile, warm
                               layout=args.layout)
+    us.somigliana_coordinates(v, f, x[:300], dtype=np.float32)   # the dense kernels too
     base = _peak_mib()
 
     built = _count_sampled_leaves()
