@@ -270,6 +270,26 @@ def test_the_product_goes_depth_first_from_any_depth(scene, monkeypatch, subtree
     assert np.array_equal(layout.product(c, split=split), want)
 
 
+def test_one_compiled_product_writes_float32_and_float64_results(scene):
+    """A float32 result is the float64 one rounded once, and both come from the same
+    compiled product: asking for the other dtype compiles nothing more (a first deform
+    after a bind's check had compiled it again, 15-17 s). Another dtype is refused."""
+    from usd_somigliana.kernels.nested import nested_product
+
+    entry, cage, geometry, x, probes, dense = scene
+    layout = nested_build.build(entry, cage, geometry, x, TOLERANCE, 0.01,
+                                np.abs(probes).max(axis=1), dtype=np.float32)
+    c = np.random.default_rng(8).standard_normal((dense.shape[1], 3))
+    wide = layout.product(c, dtype=np.float64)
+    compiled = set(nested_product.signatures)
+    narrow = layout.product(c, dtype=np.float32)
+    assert set(nested_product.signatures) == compiled
+    assert narrow.dtype == np.float32 and wide.dtype == np.float64
+    np.testing.assert_array_equal(narrow, wide.astype(np.float32))
+    with pytest.raises(ValueError, match="dtype must be float32 or float64"):
+        layout.product(c, dtype=np.float16)
+
+
 @pytest.mark.parametrize("n", [0, 1, 2, 33])
 def test_few_points_or_none_bind_nested_or_dense_and_deform_exactly(n):
     """A single leaf keeps every column near and every row in its skeleton (exact); no

@@ -148,6 +148,8 @@ class NestedLayout:
             raise ValueError(f"c must be ({self.width}, k); got shape {c.shape}")
         t = self.tree
         split = self.width if split is None else int(split)
+        if np.dtype(dtype) not in (np.float32, np.float64):
+            raise ValueError(f"dtype must be float32 or float64; got {np.dtype(dtype)}")
         out = np.empty((self.n_points, c.shape[1]), dtype=np.dtype(dtype))
         if self.n_points == 0:
             return out
@@ -174,8 +176,16 @@ class NestedLayout:
                        self.coupled, self.coupling_offsets, self.couplings,
                        self.near_column_offsets, self.near_columns, self.near_offsets,
                        self.near, np.ascontiguousarray(c.T, dtype=self.couplings.dtype),
-                       split, vertex_used, face_used, top, passed, out, threads)
+                       split, vertex_used, face_used, top, passed, *_by_dtype(out), threads)
         return out
+
+
+def _by_dtype(out: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(out32, out64) for the compiled product: ``out`` as the one of its dtype, an empty
+    (0, q) array as the other."""
+    if out.dtype == np.float32:
+        return out, np.empty((0, out.shape[1]))
+    return np.empty((0, out.shape[1]), dtype=np.float32), out
 
 
 class _Columns:

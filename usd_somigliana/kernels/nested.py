@@ -17,7 +17,7 @@ def nested_product(level_offsets, order, start, children, skeleton, rows, skelet
                    pivot_offsets, pivots, interpolation_offsets, interpolation,
                    coupled_offsets, coupled, coupling_offsets, couplings, near_column_offsets,
                    near_columns, near_offsets, near, ct, split, vertex_used, face_used, top,
-                   passed, out, threads):
+                   passed, out32, out64, threads):
     """out (N, q) = the layout's rows times c (B, q), given as ``ct`` = c.T (q, B) C-contiguous
     in the stored numbers' dtype. The binding columns from ``split`` on (the face fields)
     meet only c's columns ``face_used``, those before it ``vertex_used`` (the others are
@@ -48,13 +48,15 @@ def nested_product(level_offsets, order, start, children, skeleton, rows, skelet
                                  pivots, interpolation_offsets, interpolation,
                                  coupled_offsets, coupled, coupling_offsets, couplings,
                                  near_column_offsets, near_columns, near_offsets, near, ct,
-                                 split, vertex_used, face_used, out, scratch):
+                                 split, vertex_used, face_used, scratch):
                     values = scratch[2]
                     for side in range(2):
                         c = children[i, side]
                         lo_c = 0 if side == 0 else skeleton[children[i, 0]]
                         passed[skeleton_offsets[c]:skeleton_offsets[c] + skeleton[c]] = \
                             values[lo_c:lo_c + skeleton[c]]
+                else:
+                    _write_leaf(out32, out64, order, start[i], rows[i], scratch[2])
     if top >= n_levels:
         return
     lo, n = level_offsets[top], level_offsets[top + 1] - level_offsets[top]
@@ -76,7 +78,7 @@ def nested_product(level_offsets, order, start, children, skeleton, rows, skelet
                                  skeleton, rows, pivot_offsets, pivots, interpolation_offsets,
                                  interpolation, coupled_offsets, coupled, coupling_offsets,
                                  couplings, near_column_offsets, near_columns, near_offsets,
-                                 near, ct, split, vertex_used, face_used, out, scratch):
+                                 near, ct, split, vertex_used, face_used, scratch):
                     # the second child waits in this node's slot, the first goes next
                     values = scratch[2]
                     c0, c1 = children[i, 0], children[i, 1]
@@ -86,6 +88,8 @@ def nested_product(level_offsets, order, start, children, skeleton, rows, skelet
                     slots[depth + 1, :k0] = values[:k0]
                     stack[depth + 1] = c0
                     depth += 2
+                else:
+                    _write_leaf(out32, out64, order, start[i], rows[i], scratch[2])
 
 
 @nb.njit(cache=True, nogil=True)
@@ -202,11 +206,11 @@ def _rows_dot(values, v0, n_rows, stride, width, ct, into, rows_at, columns_at):
 def _product_node(i, u, order, start, children, skeleton, rows, pivot_offsets, pivots,
                   interpolation_offsets, interpolation, coupled_offsets, coupled,
                   coupling_offsets, couplings, near_column_offsets, near_columns, near_offsets,
-                  near, ct, split, vertex_used, face_used, out, scratch):
+                  near, ct, split, vertex_used, face_used, scratch):
     """Node i, ``u`` (k, q) what its parent passed down: its couplings' share added into u,
     then its rows' values (r, q) in ``scratch[2]``. An inner node returns True (its caller
-    passes the values on); a leaf adds its near part, writes its points' rows to ``out``
-    and returns False."""
+    passes the values on); a leaf adds its near part and returns False (its caller writes
+    its points' rows, :func:`_write_leaf`)."""
     q = ct.shape[0]
     _, skeleton_t, values_buf, identity = scratch
     k, r = skeleton[i], rows[i]
@@ -236,11 +240,26 @@ def _product_node(i, u, order, start, children, skeleton, rows, pivot_offsets, p
     near_cols = near_columns[near_column_offsets[i]:near_column_offsets[i + 1]]
     _segments(near, near_offsets[i], r, len(near_cols), near_cols, ct, split, vertex_used,
               face_used, scratch, values)
-    for p in range(r):
-        point = order[start[i] + p]
-        for a in range(q):
-            out[point, a] = values[p, a]
     return False
+
+
+@nb.njit(cache=True, nogil=True)
+def _write_leaf(out32, out64, order, first, r, values):
+    """A leaf's r points' values (``values`` (r, q) float64) into their rows of the result,
+    ``out32`` where it has rows (each value rounded once), else ``out64``. The result comes
+    as one array of each dtype, the other empty, so that one compiled product serves both:
+    a dtype of its own compiled the whole product again, 15-17 s on a first deform after
+    the bind's check had compiled the other."""
+    if out32.shape[0] > 0:
+        for p in range(r):
+            point = order[first + p]
+            for a in range(out32.shape[1]):
+                out32[point, a] = values[p, a]
+    else:
+        for p in range(r):
+            point = order[first + p]
+            for a in range(out64.shape[1]):
+                out64[point, a] = values[p, a]
 
 
 @nb.njit(cache=True, nogil=True)
