@@ -91,6 +91,30 @@ def test_a_nested_bind_is_formatversion_3_of_plain_arrays(binds):
             <= TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(probe).max()
 
 
+def test_a_nested_binding_read_from_its_file_multiplies_with_the_bind_s_compiled_product(
+        binds):
+    """A layout read from a file holds its factors read-only (views of USD's arrays), a
+    built one as read-only views too: the product compiled for the bind's check is the one
+    a deform of the file runs (numba compiles once per array type; a first deform after a
+    bind compiled it again, 15-17 s)."""
+    from usd_somigliana.kernels.nested import nested_product
+
+    _dense, nested_path, _stderr = binds
+    _stage, prim = _limb(nested_path)
+    read, info = su.read_binding(prim, dtype=np.float32)
+    assert not read.layout.couplings.flags.writeable
+    cage = read.cage
+    built = us.somigliana_coordinates(cage.points, cage.faces, info.rest_points,
+                                      tolerance=TOLERANCE, dtype=np.float32, layout="nested")
+    c = np.random.default_rng(2).standard_normal((read.n_columns, 3))
+    for dtype in (np.float64, np.float32):
+        built.layout.product(c, dtype=dtype)
+    compiled = set(nested_product.signatures)
+    for dtype in (np.float64, np.float32):
+        read.layout.product(c, dtype=dtype)
+    assert set(nested_product.signatures) == compiled
+
+
 def test_info_reports_the_nested_tree_and_its_shares(binds):
     _dense, nested_path, stderr = binds
     (summary,) = json.loads(run("info", "--json", nested_path).stdout)["boundPrims"]

@@ -127,6 +127,16 @@ class NestedLayout:
     near_offsets: np.ndarray
     near: np.ndarray
 
+    def __post_init__(self):
+        # The stored numbers as read-only views (no copy): a layout read from a file holds
+        # them read-only (views of USD's arrays), and numba compiles the product once per
+        # array type, read-only or not, so a built layout that held writable ones compiled
+        # the product again on its first deform after a bind (15-17 s).
+        for name in ("interpolation", "couplings", "near"):
+            view = getattr(self, name).view()
+            view.setflags(write=False)
+            object.__setattr__(self, name, view)
+
     @property
     def n_points(self) -> int:
         return len(self.tree.order)
