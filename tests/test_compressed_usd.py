@@ -107,6 +107,28 @@ def test_a_compressed_bind_is_formatversion_2_of_plain_arrays(binds):
         <= TOLERANCE * extent + tol.CHUNK_ROUNDING * np.abs(probe).max()
 
 
+def test_a_compressed_binding_read_from_its_file_multiplies_with_the_bind_s_compiled_product(
+        binds):
+    """A file's factors are read-only, a bind's are not: both go to the compiled product
+    as read-only views, so the product compiled for a bind is the one a deform of its file
+    runs (numba compiles once per type; a first deform after a bind compiled it again)."""
+    from usd_somigliana.kernels.compressed import leaf_products
+
+    _dense, packed_path = binds
+    _stage, prim = _limb(packed_path)
+    read, info = su.read_binding(prim, dtype=np.float32)
+    assert not read.leaf_u[0].flags.writeable
+    built = us.somigliana_coordinates(read.cage.points, read.cage.faces, info.rest_points,
+                                      tolerance=TOLERANCE, dtype=np.float32)
+    assert isinstance(built, us.CompressedBinding) and built.leaf_u[0].flags.writeable
+    c = np.random.default_rng(2).standard_normal((read.n_columns, 3))
+    built.product(c, np.float32)
+    compiled = set(leaf_products.signatures)
+    got = read.product(c, np.float32)
+    assert set(leaf_products.signatures) == compiled
+    assert got.shape == (read.n_points, 3)
+
+
 def test_info_reports_the_stored_and_dense_sizes_the_tolerance_and_the_ratio(binds):
     dense_path, packed_path = binds
     result = run("info", "--json", packed_path)

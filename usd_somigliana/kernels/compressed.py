@@ -18,13 +18,16 @@ from .product import rows_times_serial, rows_times_two_serial
 
 
 def typed_arrays(arrays, dtype) -> List:
-    """A numba typed list of 2D C-contiguous arrays of ``dtype`` (empty lists typed too),
-    typed read-only when any of them is (arrays viewing a file's data)."""
-    readonly = any(not a.flags.writeable for a in arrays)
-    out = List.empty_list(types.Array(from_dtype(np.dtype(dtype)), 2, "C",
-                                      readonly=readonly))
+    """A numba typed list of 2D C-contiguous arrays of ``dtype`` (empty lists typed too), as
+    read-only views (no copy) whatever the arrays: a file's are read-only, a bind's are not,
+    and numba compiles :func:`leaf_products` once per list type, so a binding made in the
+    process and one read from a file compiled a product each (about 20 s each in a fresh
+    install)."""
+    out = List.empty_list(types.Array(from_dtype(np.dtype(dtype)), 2, "C", readonly=True))
     for a in arrays:
-        out.append(a)
+        view = a.view()
+        view.setflags(write=False)
+        out.append(view)
     return out
 
 
