@@ -38,7 +38,6 @@ from .nested import (
     NestedLayout,
     assemble,
     columns_interpolative,
-    sketched_interpolative,
 )
 from .threads import one_blas_thread, product_pool
 from .tree import ETA, Interactions, interactions, point_tree, triangle_distances
@@ -402,7 +401,6 @@ def _load_kernels(cage, geometry, points, buffer) -> None:
         from ..kernels.nested import gathered
 
         two = np.vstack([values[0], values[0] + 1.0])
-        sketched_interpolative(two, 0.0)
         columns_interpolative(two, np.arange(two.shape[1]), np.ones(two.shape[1]), 0.0)
         for dtype in (np.float32, np.float64):
             gathered(two, np.arange(2), np.arange(two.shape[1]),

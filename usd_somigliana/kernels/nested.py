@@ -107,13 +107,8 @@ def _gather(ct, used, cols, buffer):
     each of ct's rows (a coefficient column over the binding's columns) gathered once,
     written in order (gathering c's rows instead, transposed, cost 60% of the dot products
     after it)."""
-    into = buffer[:len(used) * len(cols)].reshape((len(used), len(cols)))
-    for a in range(len(used)):
-        row = ct[used[a]]
-        dst = into[a]
-        for j in range(len(cols)):
-            dst[j] = row[cols[j]]
-    return into
+    return gathered(ct, used, cols, buffer[:len(used) * len(cols)].reshape((len(used),
+                                                                             len(cols))))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -251,15 +246,18 @@ def _write_leaf(out32, out64, order, first, r, values):
     a dtype of its own compiled the whole product again, 15-17 s on a first deform after
     the bind's check had compiled the other."""
     if out32.shape[0] > 0:
-        for p in range(r):
-            point = order[first + p]
-            for a in range(out32.shape[1]):
-                out32[point, a] = values[p, a]
+        _write_rows(out32, order, first, r, values)
     else:
-        for p in range(r):
-            point = order[first + p]
-            for a in range(out64.shape[1]):
-                out64[point, a] = values[p, a]
+        _write_rows(out64, order, first, r, values)
+
+
+@nb.njit(cache=True, nogil=True)
+def _write_rows(out, order, first, r, values):
+    """``out[order[first + p]] = values[p]`` for p < r, in out's dtype."""
+    for p in range(r):
+        point = order[first + p]
+        for a in range(out.shape[1]):
+            out[point, a] = values[p, a]
 
 
 @nb.njit(cache=True, nogil=True)
